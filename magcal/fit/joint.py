@@ -14,6 +14,10 @@ trace(M) = 3 fixes the overall gain (only the field's direction matters), a ridg
 body-fixed hard iron take what both could explain, a weak prior keeps M near identity, and kappa is held at 0
 unless asked for (estimate_gyro_scale=True).
 
+On a flat turn a second stage (magcal/fit/consensus.py) then replaces h, M, psi0, H and V by what the largest
+part of the turn agrees on: the field of world-fixed objects mimics a hard iron on a flat turn, but only over the
+stretch of the turn that passes them, so the whole-turn fit is pulled and the consensus is not.
+
 The Calibration keeps h and soft_iron = M^-1 (scaled to unit determinant) and turns the rest into the compass
 deviation curve A..E, fitted to the corrected heading minus the model heading psi_k.
 """
@@ -26,9 +30,11 @@ from scipy.optimize import least_squares
 from magcal.fit.common import (FitData, FitResult, apply_deviation, evenly_spaced, field_spread, fit_deviation,
                                heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
 from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, refine, spread_ratio
+from magcal.fit.consensus import find_consensus
 from magcal.fit.quality import Gates, matrix_bound_problems
 
 JOINT_READINGS = 2500  # readings used by the iterative fit; the deviation curve uses all of them
+CONSENSUS_READINGS = 2500
 NOISE_UT = 0.5  # expected per-axis reading noise; residuals are in units of it
 ROBUST_SCALE = 1.0  # the Cauchy loss stops trusting a residual beyond about this many noise units
 PRIOR_GAIN = 1e-4
@@ -197,6 +203,11 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     quality = {"n_mag": gates.readings(len(data))}
     quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
     p = solve(data, estimate_gyro_scale)
+    level = level_readings(data)
+    flat_turn = level.sum() >= 50 and level.mean() >= DEVIATION_MIN_LEVEL_FRACTION
+    agreeing = consensus_step(data, p) if flat_turn else None
+    if agreeing is not None:
+        quality["consensus_share"] = agreeing.share
     h, m, psi0, big_h, big_v, kappa, fourier = JointModel.unpack(p)
     soft = np.linalg.inv(m)
     det = np.linalg.det(soft)
@@ -230,6 +241,27 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     return FitResult(cal, data.t, heading, "joint", quality=quality, warnings=gates.warnings, gyro_heading=psi_deg)
 
 
+def level_readings(data: FitData) -> np.ndarray:
+    """Readings with roll and pitch under DEVIATION_MAX_TILT_DEG: the flat-turn part of the recording."""
+    limit = np.radians(DEVIATION_MAX_TILT_DEG)
+    return (np.abs(data.roll) < limit) & (np.abs(data.pitch) < limit)
+
+
+def consensus_step(data: FitData, p: np.ndarray):
+    """Replace the hard iron, soft iron, start heading and field of `p` by the turn's consensus
+    (magcal/fit/consensus.py); returns the Consensus, or None (p unchanged) when the turn has none."""
+    sub = data.subset(evenly_spaced(len(data), CONSENSUS_READINGS))
+    sub.yaw = sub.yaw * (1.0 + p[12])  # the model's heading runs (1 + kappa) times the filter's yaw
+    found = find_consensus(sub)
+    if found is None:
+        return None
+    m = np.linalg.inv(found.soft_iron)
+    gain = 3.0 / np.trace(m)  # the model keeps trace(M) = 3; the field scales the other way
+    p[:3], p[3:9] = found.hard_iron, (m * gain)[_IU]
+    p[9:12] = found.start_heading_rad, found.horizontal_uT / gain, found.vertical_uT / gain
+    return found
+
+
 def heading_deviation(raw_heading, psi_deg, data: FitData) -> np.ndarray:
     """The A..E curve from the near-level readings, or none when most readings are not near level.
 
@@ -237,7 +269,7 @@ def heading_deviation(raw_heading, psi_deg, data: FitData) -> np.ndarray:
     motion (a board tumbled in the hand) the Euler yaw it is fitted against is poor and the curve would fit
     that error instead: on BROAD trial 36 it took the next segment's heading error from 2.9° to 8.7°.
     """
-    level = (np.abs(data.roll) < np.radians(DEVIATION_MAX_TILT_DEG)) & (np.abs(data.pitch) < np.radians(DEVIATION_MAX_TILT_DEG))
+    level = level_readings(data)
     if level.sum() < 50 or level.mean() < DEVIATION_MIN_LEVEL_FRACTION:
         return np.zeros(5)
     return fit_deviation(raw_heading[level], psi_deg[level], data.weight[level])

@@ -37,15 +37,22 @@ def test_paper_ordering_is_plausible(table):
     for place in "ABC":
         # every correction helps, and the disturbance grows from A to C as in the paper
         assert mean("conventional", place) < mean("none", place)
-        assert mean("joint", place) < mean("conventional", place)
-        assert mean("joint", place) < mean("ellipsoid", place)
-    assert mean("joint", "A") < mean("sinusoidal", "A") and mean("joint", "C") < mean("sinusoidal", "C")
     assert mean("none", "A") < mean("none", "B") < mean("none", "C")
     # the paper's headline: at the worst place the linear fit beats the ellipse-based corrections by far
     assert mean("linear", "C") < 0.6 * mean("conventional", "C")
     # no correction within 25% of the paper's figures (the simulator's places are tuned to them)
     for place, paper in zip("ABC", PAPER_TABLE_I["none"]):
         assert mean("none", place) == pytest.approx(paper, rel=0.25)
+
+
+def test_joint_beats_every_other_method_at_every_place(table):
+    # seeds 0-1; measured 3.0 / 6.8 / 5.4 for joint against linear, the best of the rest, 3.9 / 8.7 / 8.0
+    rows = table["rows"]
+    for place in "ABC":
+        for other in ("conventional", "linear", "sinusoidal", "ellipsoid"):
+            assert rows["joint"][place]["mean"] < 0.9 * rows[other][place]["mean"], (place, other)
+            assert (rows["joint cross-session"][place]["mean"]
+                    < 0.9 * rows[f"{other} cross-session"][place]["mean"]), (place, other)
 
 
 def test_oracle_is_the_true_calibration():
