@@ -16,7 +16,9 @@ unless asked for (estimate_gyro_scale=True).
 
 On a flat turn a second stage (magcal/fit/consensus.py) then replaces h, M, psi0, H and V by what the largest
 part of the turn agrees on: the field of world-fixed objects mimics a hard iron on a flat turn, but only over the
-stretch of the turn that passes them, so the whole-turn fit is pulled and the consensus is not.
+stretch of the turn that passes them, so the whole-turn fit is pulled and the consensus is not. Then the gyro's
+drift over the turn, measured by the magnetometer at the opening and closing stills (magcal/fit/closure.py), is
+taken out of the yaw and the consensus searched again.
 
 The Calibration keeps h and soft_iron = M^-1 (scaled to unit determinant) and turns the rest into the compass
 deviation curve A..E, fitted to the corrected heading minus the model heading psi_k.
@@ -30,6 +32,7 @@ from scipy.optimize import least_squares
 from magcal.fit.common import (FitData, FitResult, apply_deviation, evenly_spaced, field_spread, fit_deviation,
                                heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
 from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, refine, spread_ratio
+from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
 from magcal.fit.quality import Gates, matrix_bound_problems
 
@@ -206,6 +209,11 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     level = level_readings(data)
     flat_turn = level.sum() >= 50 and level.mean() >= DEVIATION_MIN_LEVEL_FRACTION
     agreeing = consensus_step(data, p) if flat_turn else None
+    drift = turn_drift(data, p) if flat_turn else None
+    if drift is not None:  # take the gyro's drift out of the yaw and look for the consensus again
+        data = FitData.build(data.t, data.mag, data.roll, data.pitch, data.yaw - drift * (data.t - data.t[0]))
+        agreeing = consensus_step(data, p) or agreeing
+        quality["gyro_drift_deg_per_min"] = float(np.degrees(drift) * 60.0)
     if agreeing is not None:
         quality["consensus_share"] = agreeing.share
     h, m, psi0, big_h, big_v, kappa, fourier = JointModel.unpack(p)
@@ -260,6 +268,12 @@ def consensus_step(data: FitData, p: np.ndarray):
     p[:3], p[3:9] = found.hard_iron, (m * gain)[_IU]
     p[9:12] = found.start_heading_rad, found.horizontal_uT / gain, found.vertical_uT / gain
     return found
+
+
+def turn_drift(data: FitData, p: np.ndarray) -> float | None:
+    """The gyro's yaw drift over the turn (rad/s, magcal/fit/closure.py), with the calibration in `p`."""
+    corrected = (data.mag - p[:3]) @ np.linalg.inv(_sym(p[3:9])).T
+    return drift_rate(data.t, data.yaw, heading_tilt(corrected, data.roll, data.pitch))
 
 
 def heading_deviation(raw_heading, psi_deg, data: FitData) -> np.ndarray:

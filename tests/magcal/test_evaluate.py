@@ -46,7 +46,7 @@ def test_paper_ordering_is_plausible(table):
 
 
 def test_joint_beats_every_other_method_at_every_place(table):
-    # seeds 0-1; measured 3.0 / 6.8 / 5.4 for joint against linear, the best of the rest, 3.9 / 8.7 / 8.0
+    # seeds 0-1; measured 2.8 / 5.4 / 5.5 for joint against linear, the best of the rest, 3.9 / 8.7 / 8.0
     rows = table["rows"]
     for place in "ABC":
         for other in ("conventional", "linear", "sinusoidal", "ellipsoid"):
