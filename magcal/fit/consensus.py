@@ -21,7 +21,7 @@ from itertools import combinations
 
 import numpy as np
 
-from magcal.angles import wrap_180, wrap_360
+from magcal.angles import wrap_360
 from magcal.fit.common import FitData
 
 ARC_DEG = 30.0  # a sample is three arcs of this width: enough readings for a stable 6-unknown fit
@@ -43,8 +43,7 @@ class Consensus:
     horizontal_uT: float  # H and V of the agreeing field, in corrected units
     vertical_uT: float
     share: float  # weighted share of the readings that agree
-    agree: np.ndarray  # (n,) bool
-    threshold_uT: float
+    agree: np.ndarray  # (n,) bool: the readings that agree
 
 
 def attitude_matrices(yaw, pitch, roll) -> np.ndarray:
@@ -129,7 +128,6 @@ def _ransac(data: FitData, rot: np.ndarray, soft: np.ndarray, threshold: float) 
         vertical_uT=float(c[2]),
         share=float(np.sum(data.weight[agree]) / np.sum(data.weight)),
         agree=agree,
-        threshold_uT=float(threshold),
     )
 
 
@@ -150,9 +148,3 @@ def _refit_soft_iron(data: FitData, rot: np.ndarray, agree: np.ndarray) -> np.nd
     e1, e2 = np.linalg.lstsq(a, b, rcond=None)[0][:2]
     return np.array([[1 + e1, e2, 0.0], [e2, 1 - e1, 0.0], [0.0, 0.0, 1.0]])
 
-
-def offset_spread_deg(heading_deg: np.ndarray, yaw_rad: np.ndarray, agree: np.ndarray) -> float:
-    """How much the agreeing readings' corrected heading minus yaw scatters (deg, robust): a quality figure."""
-    d = wrap_180(heading_deg[agree] - np.degrees(yaw_rad[agree]))
-    d = wrap_180(d - np.median(d))
-    return float(1.4826 * np.median(np.abs(d)))
