@@ -158,6 +158,8 @@ def _fill_empty_cells(body: bytes) -> bytes:
     sentinel = _EMPTY_BYTES
     if b"\r" in body:
         body = body.replace(b"\r\n", b"\n")
+    if b",,,," in body:  # the common case in one pass: a row without a new reading leaves mx,my,mz empty
+        body = body.replace(b",,,,", b"," + sentinel + b"," + sentinel + b"," + sentinel + b",")
     if b",," in body:  # twice: ",,," holds two empty cells that overlap in one pass
         body = body.replace(b",,", b"," + sentinel + b",").replace(b",,", b"," + sentinel + b",")
     if b",\n" in body:
