@@ -34,6 +34,22 @@ def test_reads_required_extra_and_metadata():
     assert math.isnan(rec.extra["heading_true"][1]) and rec.extra["heading_true"][2] == 91.5
 
 
+def test_runs_of_empty_cells_of_every_length_become_nan():
+    # the reader fills the usual run of three empty cells in one pass and any other run in two: runs of 1 to 6
+    header = HEADER + ",e1,e2,e3"
+    rows = {"0,0,0,-9.8,0,0,0,1,2,3,4,5,6": [],
+            "1,0,0,-9.8,0,0,0,1,2,3,,5,6": [3],
+            "2,0,0,-9.8,0,0,0,1,2,3,,,6": [3, 4],
+            "3,0,0,-9.8,0,0,0,1,2,3,,,": [3, 4, 5],
+            "4,0,0,-9.8,0,0,0,,,,4,5,6": [0, 1, 2],
+            "5,0,0,-9.8,0,0,0,,,,,5,6": [0, 1, 2, 3],
+            "6,0,0,-9.8,0,0,0,,,,,,": [0, 1, 2, 3, 4, 5]}
+    rec = parse_recording(header + "\n" + "\n".join(rows) + "\n")
+    table = np.column_stack([rec.mag, rec.extra["e1"], rec.extra["e2"], rec.extra["e3"]])
+    for k, empty in enumerate(rows.values()):
+        assert np.flatnonzero(np.isnan(table[k])).tolist() == empty, k
+
+
 def test_columns_in_any_order_and_text_extras_kept():
     header = "mx,my,mz,label,t,ax,ay,az,gx,gy,gz"
     rec = parse_recording(header + "\n1,2,3,hello,0,0,0,-9.8,0,0,0\n,,,,0.5,0,0,-9.8,0,0,0\n")
