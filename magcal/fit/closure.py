@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from magcal.angles import wrap_180
+from magcal.angles import circular_mean, wrap_180
 
 STILL_RATE_DEG_S = 2.0  # a reading is still when the yaw moves slower than this over STILL_WINDOW_S around it
 STILL_WINDOW_S = 1.0
@@ -59,12 +59,7 @@ def drift_rate(t: np.ndarray, yaw_rad: np.ndarray, heading_deg: np.ndarray) -> f
     if stills is None:
         return None
     first, last = stills
-
-    def circular_mean_deg(values):
-        r = np.radians(values)
-        return float(np.degrees(np.arctan2(np.mean(np.sin(r)), np.mean(np.cos(r)))))
-
-    seen = wrap_180(circular_mean_deg(heading_deg[last]) - circular_mean_deg(heading_deg[first]))
+    seen = wrap_180(circular_mean(heading_deg[last]) - circular_mean(heading_deg[first]))
     if abs(seen) > MAX_END_OFFSET_DEG:
         return None
     turned = float(np.degrees(np.mean(yaw_rad[last]) - np.mean(yaw_rad[first])))

@@ -99,6 +99,16 @@ def evenly_spaced(n: int, limit: int) -> np.ndarray:
 # Heading maths (conventions of DESIGN.md: body FRD, nav NED, heading = atan2(-y, x) clockwise from north)
 
 
+def attitude_matrices(yaw, pitch, roll) -> np.ndarray:
+    """R(yaw, pitch, roll), body to nav (ZYX), for each reading: (n, 3, 3)."""
+    cr, sr, ct, st, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    r = np.empty((len(yaw), 3, 3))
+    r[:, 0] = np.column_stack([cy * ct, cy * st * sr - sy * cr, cy * st * cr + sy * sr])
+    r[:, 1] = np.column_stack([sy * ct, sy * st * sr + cy * cr, sy * st * cr - cy * sr])
+    r[:, 2] = np.column_stack([-st, ct * sr, ct * cr])
+    return r
+
+
 def heading_2d(mag: np.ndarray) -> np.ndarray:
     """Azimuth in degrees [0, 360) from the x, y components alone (the paper's 2-D azimuth)."""
     return wrap_360(np.degrees(np.arctan2(-mag[:, 1], mag[:, 0])))

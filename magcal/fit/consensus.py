@@ -22,7 +22,7 @@ from itertools import combinations
 import numpy as np
 
 from magcal.angles import wrap_360
-from magcal.fit.common import FitData
+from magcal.fit.common import FitData, attitude_matrices
 
 ARC_DEG = 30.0  # a sample is three arcs of this width: enough readings for a stable 6-unknown fit
 NOISE_WIDTHS = 5.0  # a reading agrees when its residual is under this many per-axis noise widths (the norm of
@@ -44,16 +44,6 @@ class Consensus:
     vertical_uT: float
     share: float  # weighted share of the readings that agree
     agree: np.ndarray  # (n,) bool: the readings that agree
-
-
-def attitude_matrices(yaw, pitch, roll) -> np.ndarray:
-    """R(yaw, pitch, roll), body to nav (ZYX), for each reading: (n, 3, 3)."""
-    cr, sr, ct, st, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    r = np.empty((len(yaw), 3, 3))
-    r[:, 0] = np.column_stack([cy * ct, cy * st * sr - sy * cr, cy * st * cr + sy * sr])
-    r[:, 1] = np.column_stack([sy * ct, sy * st * sr + cy * cr, sy * st * cr - cy * sr])
-    r[:, 2] = np.column_stack([-st, ct * sr, ct * cr])
-    return r
 
 
 def reading_noise_uT(mag: np.ndarray) -> float:

@@ -29,8 +29,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from magcal.fit.common import (FitData, FitResult, apply_deviation, evenly_spaced, field_spread, fit_deviation,
-                               heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
+from magcal.fit.common import (FitData, FitResult, apply_deviation, attitude_matrices, evenly_spaced, field_spread,
+                               fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
 from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, refine, spread_ratio
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
@@ -173,20 +173,11 @@ def start_params(data: FitData) -> np.ndarray:
     m *= 3.0 / np.trace(m)
     corrected = (data.mag - hard) @ np.linalg.inv(m).T
     # Rotating each corrected reading by the filter's attitude (yaw from 0) leaves the field turned by -psi0.
-    nav = _to_nav(corrected, data.yaw, data.pitch, data.roll)
+    nav = np.einsum("kij,kj->ki", attitude_matrices(data.yaw, data.pitch, data.roll), corrected)
     mean = np.average(nav, axis=0, weights=data.weight)
     psi0 = np.arctan2(-mean[1], mean[0])
     return np.concatenate([hard, m[_IU], [psi0, np.hypot(mean[0], mean[1]), mean[2], 0.0],
                            np.zeros(3 * 2 * N_HARMONICS)])
-
-
-def _to_nav(body, yaw, pitch, roll) -> np.ndarray:
-    """R(yaw, pitch, roll) @ body for each row."""
-    cr, sr, ct, st, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    x, y, z = body.T
-    y1, z1 = cr * y - sr * z, sr * y + cr * z
-    x2, z2 = ct * x + st * z1, -st * x + ct * z1
-    return np.column_stack([cy * x2 - sy * y1, sy * x2 + cy * y1, z2])
 
 
 def solve(data: FitData, estimate_gyro_scale: bool = False) -> np.ndarray:
@@ -206,10 +197,9 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     quality = {"n_mag": gates.readings(len(data))}
     quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
     p = solve(data, estimate_gyro_scale)
-    level = level_readings(data)
-    flat_turn = level.sum() >= 50 and level.mean() >= DEVIATION_MIN_LEVEL_FRACTION
-    agreeing = consensus_step(data, p) if flat_turn else None
-    drift = turn_drift(data, p) if flat_turn else None
+    level = flat_turn_readings(data)  # None under 3-D motion: no consensus, no closure, no deviation curve
+    agreeing = consensus_step(data, p) if level is not None else None
+    drift = turn_drift(data, p) if level is not None else None
     if drift is not None:  # take the gyro's drift out of the yaw and look for the consensus again
         data = FitData.build(data.t, data.mag, data.roll, data.pitch, data.yaw - drift * (data.t - data.t[0]))
         agreeing = consensus_step(data, p) or agreeing
@@ -234,7 +224,8 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     model = JointModel(data)
     psi_deg = np.degrees(model.heading(p)) % 360.0
     raw_heading = heading_tilt(corrected, data.roll, data.pitch)
-    deviation = heading_deviation(raw_heading, psi_deg, data)
+    deviation = (np.zeros(5) if level is None
+                 else fit_deviation(raw_heading[level], psi_deg[level], data.weight[level]))
     cal = make_calibration(h, soft, deviation, "tilt", field, np.degrees(np.arctan2(big_v, big_h)), "joint", {})
     heading = apply_deviation(raw_heading, deviation)
     resid = model.predict(p) - data.mag
@@ -249,10 +240,19 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     return FitResult(cal, data.t, heading, "joint", quality=quality, warnings=gates.warnings, gyro_heading=psi_deg)
 
 
-def level_readings(data: FitData) -> np.ndarray:
-    """Readings with roll and pitch under DEVIATION_MAX_TILT_DEG: the flat-turn part of the recording."""
+def flat_turn_readings(data: FitData) -> np.ndarray | None:
+    """The near-level readings (roll and pitch under DEVIATION_MAX_TILT_DEG) when they make most of the
+    recording, i.e. it is a flat turn; None under 3-D motion.
+
+    The deviation curve, the consensus and the closure all read the filter's yaw as the heading of a flat turn.
+    Under full 3-D motion (a board tumbled in the hand) the Euler yaw is poor and the curve would fit that error
+    instead: on BROAD trial 36 it took the next segment's heading error from 2.9° to 8.7°.
+    """
     limit = np.radians(DEVIATION_MAX_TILT_DEG)
-    return (np.abs(data.roll) < limit) & (np.abs(data.pitch) < limit)
+    level = (np.abs(data.roll) < limit) & (np.abs(data.pitch) < limit)
+    if level.sum() < 50 or level.mean() < DEVIATION_MIN_LEVEL_FRACTION:
+        return None
+    return level
 
 
 def consensus_step(data: FitData, p: np.ndarray):
@@ -274,19 +274,6 @@ def turn_drift(data: FitData, p: np.ndarray) -> float | None:
     """The gyro's yaw drift over the turn (rad/s, magcal/fit/closure.py), with the calibration in `p`."""
     corrected = (data.mag - p[:3]) @ np.linalg.inv(_sym(p[3:9])).T
     return drift_rate(data.t, data.yaw, heading_tilt(corrected, data.roll, data.pitch))
-
-
-def heading_deviation(raw_heading, psi_deg, data: FitData) -> np.ndarray:
-    """The A..E curve from the near-level readings, or none when most readings are not near level.
-
-    The curve describes world-fixed iron passed on a flat turn as a function of heading. Under full 3-D
-    motion (a board tumbled in the hand) the Euler yaw it is fitted against is poor and the curve would fit
-    that error instead: on BROAD trial 36 it took the next segment's heading error from 2.9° to 8.7°.
-    """
-    level = level_readings(data)
-    if level.sum() < 50 or level.mean() < DEVIATION_MIN_LEVEL_FRACTION:
-        return np.zeros(5)
-    return fit_deviation(raw_heading[level], psi_deg[level], data.weight[level])
 
 
 def fit_joint(rec, attitude=None, force: bool = False, estimate_gyro_scale: bool = False) -> FitResult:
