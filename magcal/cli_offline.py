@@ -44,15 +44,32 @@ def _fmt_quality(quality: dict) -> str:
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Save the calibration as JSON here.")
 @click.option("--headings", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
-@click.option("--force", is_flag=True, help="Fit even when a quality gate fails (with a warning).")
+@click.option("--current", "current_path", type=click.Path(dir_okay=False),
+              help="The calibration the board holds now (JSON); default identity, as for a raw recording. The fit "
+                   "replaces it only when clearly better on the recording's own evidence.")
+@click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
+              help="Gyro bias in rad/s to remove; auto: from a still period, or without one from the gyro's "
+                   "agreement with the magnetometer over the motion.")
+@click.option("--force", is_flag=True,
+              help="Fit even when a quality gate fails, and take the fit even when it is not clearly better than "
+                   "the current calibration (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def fit(recording, method, output, headings, force, as_json):
-    """Fit a calibration to a recording of one full turn."""
+def fit(recording, method, output, headings, current_path, gyro_bias, force, as_json):
+    """Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations.
+
+    Every method that the motion supports is scored against the gyro; the best replaces the current calibration
+    (identity unless --current is given) only when it is clearly better, and otherwise the current one is saved
+    as the result and the output says so.
+    """
+    from magcal.calibration import Calibration
     from magcal.fit import fit as run_fit
+    from magcal.fit.gyro_bias import parse_gyro_bias
     from magcal.recording import read_recording
 
+    bias = parse_gyro_bias(gyro_bias)
+    current = Calibration.load(current_path) if current_path else None
     rec = read_recording(recording)
-    result = run_fit(rec, method=method, force=force)
+    result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current)
     if output:
         result.calibration.save(output)
     if headings:
@@ -64,6 +81,8 @@ def fit(recording, method, output, headings, force, as_json):
         "calibration": calibration_summary(result.calibration),
         "quality": result.quality,
         "warnings": result.warnings,
+        "kept_current": bool(result.quality.get("kept_current")),
+        "gyro_bias": result.gyro_bias.summary() if result.gyro_bias is not None else None,
         "calibration_file": output,
         "headings_file": headings,
     }
@@ -73,7 +92,13 @@ def fit(recording, method, output, headings, force, as_json):
     for warning in result.warnings:
         click.echo(f"warning: {warning}", err=True)
     cal = report["calibration"]
-    click.echo(f"method: {result.method}" + (f" ({result.reason})" if result.reason else ""))
+    if report["kept_current"]:
+        click.echo(f"kept the current calibration ({result.method}): {result.reason}")
+    else:
+        click.echo(f"method: {result.method}" + (f" ({result.reason})" if result.reason else ""))
+    if result.gyro_bias is not None:
+        dps = ", ".join(f"{v:.3f}" for v in result.gyro_bias.summary()["gyro_bias_dps"])
+        click.echo(f"gyro bias: ({dps}) deg/s, {result.gyro_bias.detail}")
     click.echo(f"hard iron: {cal['hard_iron_uT']} µT")
     click.echo(f"soft iron: {cal['soft_iron']}")
     click.echo(f"deviation A..E: {cal['deviation_deg']} deg; heading mode {cal['heading_mode']}")

@@ -46,14 +46,25 @@ class UnknownMethodError(UsageError, ValueError):
     """The method name is not one of METHODS."""
 
 
-def fit(rec, method: str = "auto", attitude=None, force: bool = False) -> FitResult:
-    """Fit `rec` with the named method; attitude (AttitudeTrack) is tracked from the recording when None."""
+def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias=None, current=None) -> FitResult:
+    """Fit `rec` with the named method; attitude (AttitudeTrack) is tracked from the recording when None, with
+    `gyro_bias` (rad/s) or the bias estimated from the recording when that is None too.
+
+    `current` is the calibration the board holds now (identity for a raw recording). The result replaces it only
+    when clearly better on the recording's own evidence (`magcal.fit.auto`); otherwise the result is `current`,
+    with method "identity" or "current" and a reason saying so. force=True takes the fitted calibration anyway.
+    """
     if method not in METHODS:
         raise UnknownMethodError(f"unknown fit method {method!r}; choose one of {', '.join(METHODS)}.")
-    data = prepare(rec, attitude)
+    data = prepare(rec, attitude, gyro_bias)
     if method == "auto":
-        return auto.fit_from_data(data, force)
-    return DATA_FITS[method](data, force)
+        result = auto.fit_from_data(data, force, current=current)
+    else:
+        result = auto.fit_from_data(data, force, candidates=[method], current=current, refuse_like_the_method=True)
+    if data.gyro_bias is not None:
+        result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))
+    result.gyro_bias = data.gyro_bias
+    return result
 
 
 __all__ = ["DATA_FITS", "FitData", "FitInputError", "FitResult", "METHODS", "UnknownMethodError", "fit", "prepare"]

@@ -1,70 +1,216 @@
-"""`auto`: pick the method for this recording from evidence inside it, never from truth columns.
+"""`auto`: pick the method for this recording from evidence inside it, never from truth columns, and never leave
+the board worse than its current calibration.
 
-Every method that passes its quality gates is scored by blocked cross-validation against the gyro: the readings
-are cut into CV_BLOCKS consecutive blocks, the method is fitted on the even blocks and its calibration applied to
-the odd ones (and the other way round), and the score is how far the held-out corrected heading strays from the
-gyro's rotation angle once the start heading is lined up (RMS, degrees). Alternating blocks keep every direction
-in both halves, so a method that needs the full circle is not penalised; holding data out keeps a method with
-more unknowns from winning by fitting the noise. The lowest score wins.
+Every method that passes its quality gates is scored against the gyro. The score depends on the motion:
+
+- a flat turn (the readings lie in one plane, `ellipsoid.spread_ratio`): how far the corrected heading strays from the gyro's rotation angle once
+  the start heading is lined up (the whole turn is the baseline, so the deviation curve is judged too). The
+  methods fit that same heading, so they are scored on data they were not fitted on: blocked two-fold
+  cross-validation, the turn cut into CV_BLOCKS consecutive blocks, fitted on the even blocks and scored on the
+  odd ones and the other way round (alternating blocks keep every direction in both halves);
+- any other motion: the gyro's agreement with the corrected field vector over short turns
+  (`magcal.fit.evidence`), which needs no level board and no full turn. The joint fit uses the gyro too, and in a
+  disturbed room it bends its calibration to the disturbance it was fitted on, so this is cross-validated the same
+  way, with blocks at least PAIR_BLOCK_S long (pairs span up to evidence.PAIR_MAX_S) and only the pairs whose two
+  readings fall in held-out blocks.
+
+The board's current calibration (identity for a raw recording) is scored on the same held-out units, with no
+fit. The best candidate replaces it only when it is clearly better (`evidence.clearly_better`: a paired test over
+time blocks); otherwise the result is the current calibration, and says so. force=True takes the best candidate
+anyway.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from magcal.angles import wrap_180
+from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused
-from magcal.fit.common import FitData, FitResult, calibration_heading, evenly_spaced, heading_rms_vs_gyro, prepare
+from magcal.fit import evidence
+from magcal.fit.common import FitData, FitResult, calibration_heading, evenly_spaced, gyro_offset_deg, prepare
+from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, spread_ratio
 
 CV_BLOCKS = 24  # 15° of a single turn per block
 CV_READINGS = 20000  # cross-validation uses at most this many readings, evenly spaced
+PAIR_BLOCK_S = 2.0 * evidence.PAIR_MAX_S
 
 
-def cross_validated_rms(fit_from_data, data: FitData) -> float:
-    """Blocked two-fold cross-validation score (deg) of one method on these readings."""
-    sub = data.subset(evenly_spaced(len(data), CV_READINGS))
-    block = np.minimum((np.arange(len(sub)) * CV_BLOCKS) // max(len(sub), 1), CV_BLOCKS - 1)
-    even = block % 2 == 0
-    squares = []
-    for train, test in ((even, ~even), (~even, even)):
-        held_out = sub.subset(test)
-        try:
-            cal = fit_from_data(sub.subset(train), force=True).calibration
-        except CalibrationRefused:  # half the data cannot even give a calibration: the method is not a candidate
-            return float("inf")
-        squares.append(heading_rms_vs_gyro(calibration_heading(cal, held_out), held_out.yaw, held_out.weight) ** 2)
-    return float(np.sqrt(np.mean(squares)))
+@dataclass
+class Scored:
+    """Held-out squared errors (deg^2) of one calibration on the shared units, and their time blocks."""
+
+    squares: np.ndarray
+    weight: np.ndarray
+    block: np.ndarray
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(np.sum(self.weight * self.squares) / np.sum(self.weight))) if len(self.squares) else float("nan")
 
 
-def fit_from_data(data: FitData, force: bool = False, candidates=None) -> FitResult:
+def is_flat_turn(data: FitData) -> bool:
+    """The readings lie nearly in one plane: the same test that keeps the ellipsoid fit from a level turn."""
+    return spread_ratio(data.mag) < MIN_SPREAD_RATIO
+
+
+def _blocks(n: int) -> np.ndarray:
+    return np.minimum((np.arange(n) * CV_BLOCKS) // max(n, 1), CV_BLOCKS - 1)
+
+
+def _heading_squares(cal: Calibration, data: FitData) -> np.ndarray:
+    """Squared heading error (deg^2) against the gyro's rotation angle, start heading lined up."""
+    h = calibration_heading(cal, data)
+    psi0 = gyro_offset_deg(h, data.yaw, data.weight)
+    return wrap_180(h - psi0 - np.degrees(data.yaw)) ** 2
+
+
+class Judge:
+    """Scores calibrations on one recording's held-out data, the same way for every candidate and the current."""
+
+    def __init__(self, data: FitData):
+        self.data = data.subset(evenly_spaced(len(data), CV_READINGS))
+        self.flat = is_flat_turn(self.data)
+        self.kind = "heading against the gyro over the turn" if self.flat else "field direction against the gyro"
+        n = len(self.data)
+        if self.flat:
+            self.block = _blocks(n)
+        else:
+            span = float(self.data.t[-1] - self.data.t[0]) if n else 0.0
+            n_blocks = int(max(2, min(CV_BLOCKS, span // PAIR_BLOCK_S)))
+            self.block = np.minimum(((self.data.t - self.data.t[0]) / max(span, 1e-9) * n_blocks).astype(int),
+                                    n_blocks - 1)
+            pairs = evidence.find_pairs(self.data)
+            same = (self.block[pairs.first] % 2) == (self.block[pairs.second] % 2)
+            self.pairs = evidence.Pairs(pairs.first[same], pairs.second[same], pairs.turn[same], pairs.block[same])
+            self.pair_even = self.block[self.pairs.first] % 2 == 0
+        self.even = self.block % 2 == 0
+
+    def _score(self, cal: Calibration, held_out_even: bool) -> Scored:
+        if self.flat:
+            part = self.even if held_out_even else ~self.even
+            sub = self.data.subset(part)
+            return Scored(_heading_squares(cal, sub), sub.weight, self.block[part])
+        pick = self.pair_even if held_out_even else ~self.pair_even
+        d = evidence.pair_errors(cal, self.data, self.pairs)[pick]
+        return Scored(np.minimum(d, evidence.PAIR_CLIP_DEG) ** 2 / 2.0, np.ones(len(d)), self.pairs.block[pick])
+
+    def current(self, cal: Calibration) -> Scored:
+        return _join(self._score(cal, True), self._score(cal, False))
+
+    def candidate(self, fit_from_data) -> Scored | None:
+        """Fitted on one half, scored on the other, both ways; None when a half cannot give a calibration."""
+        parts = []
+        for train_even in (True, False):
+            try:
+                cal = fit_from_data(self.data.subset(self.even if train_even else ~self.even), force=True).calibration
+            except CalibrationRefused:
+                return None
+            parts.append(self._score(cal, not train_even))
+        return _join(*parts)
+
+
+def _join(a: Scored, b: Scored) -> Scored:
+    return Scored(np.concatenate([a.squares, b.squares]), np.concatenate([a.weight, b.weight]),
+                  np.concatenate([a.block, b.block]))
+
+
+def clearly_better(candidate: Scored, current: Scored) -> tuple[bool, float]:
+    """Paired test over time blocks: (better with significance, the difference in standard errors)."""
+    diff = current.weight * (current.squares - candidate.squares)
+    blocks = np.unique(current.block)
+    if len(blocks) < 3:
+        return False, 0.0
+    means = np.array([diff[current.block == b].sum() / current.weight[current.block == b].sum() for b in blocks])
+    se = float(np.std(means, ddof=1) / np.sqrt(len(means)))
+    z = float(np.mean(means) / max(se, 1e-12))
+    return z > evidence.SIGNIFICANCE and candidate.rms < current.rms, z
+
+
+def keep_current(current: Calibration, data: FitData, reason: str) -> FitResult:
+    """The result that leaves the board on its current calibration (its field and dip measured here when it
+    does not carry them, as an identity calibration does not)."""
+    name = "identity" if current.method == "identity" else "current"
+    kept = Calibration.from_dict(current.to_dict())
+    if not np.isfinite(kept.field_uT) or not np.isfinite(kept.dip_deg):
+        kept.field_uT, kept.dip_deg = evidence.field_and_dip(kept, data)
+    return FitResult(kept, data.t, calibration_heading(kept, data), name, reason=reason,
+                     quality={"kept_current": 1.0})
+
+
+def report_evidence(result: FitResult, data: FitData, flat: bool) -> None:
+    """Put the evidence figures of the result's calibration into its quality; on 3-D motion its estimated
+    heading error is the evidence's (the heading against the gyro's yaw means nothing there)."""
+    ev = evidence.score(result.calibration, data)
+    result.quality.update({f"evidence_{k}": v for k, v in ev.summary().items() if v is not None})
+    if not flat and np.isfinite(ev.heading_rms_deg):
+        result.quality["est_heading_rms_deg"] = ev.heading_rms_deg
+    result.calibration.quality = dict(result.quality)
+
+
+def fit_from_data(data: FitData, force: bool = False, candidates=None, current: Calibration | None = None,
+                  refuse_like_the_method: bool = False) -> FitResult:
+    """The best of `candidates` (default every method) if clearly better than `current` (default identity).
+
+    refuse_like_the_method: one named method, whose own refusal (or forced fit) passes through unchanged.
+    """
     from magcal.fit import DATA_FITS
 
+    current = current if current is not None else Calibration.identity()
     names = list(candidates or [n for n in DATA_FITS if n != "auto"])
     fitted, refused = {}, {}
     for name in names:
         try:
-            fitted[name] = DATA_FITS[name](data, force=False)
+            fitted[name] = DATA_FITS[name](data, force=force and refuse_like_the_method)
         except CalibrationRefused as exc:
+            if refuse_like_the_method:
+                raise
             refused[name] = str(exc)
     if not fitted:
         if force:  # nothing passes its gates: take the most general method past them, and say so
             result = DATA_FITS[names[0]](data, force=True)
             result.reason = f"every method was refused; forced {names[0]} past its gates"
             return result
-        first = names[0]
-        raise CalibrationRefused(f"no method can calibrate this recording; {first}: {refused[first]}")
-    scores = {name: cross_validated_rms(DATA_FITS[name], data) for name in fitted}
-    scores = {name: score for name, score in scores.items() if np.isfinite(score)} or scores
-    ranked = sorted(scores, key=scores.get)
-    best = ranked[0]
-    result = fitted[best]
-    result.quality["cv_heading_rms_deg"] = scores[best]
-    runner_up = f", next {ranked[1]} {scores[ranked[1]]:.1f}°" if len(ranked) > 1 else ""
+        # The two most general methods name what each kind of motion lacks: a level turn and a 3-D tumble.
+        general = [name for name in ("joint", "ellipsoid") if name in refused] or names[:1]
+        raise CalibrationRefused("no method can calibrate this recording; "
+                                 + " ".join(f"{name}: {refused[name]}" for name in general))
+    judge = Judge(data)
+    scores = {name: judge.candidate(DATA_FITS[name]) for name in fitted}
+    scores = {name: s for name, s in scores.items() if s is not None and np.isfinite(s.rms)}
     not_used = f"; refused by the gates: {', '.join(refused)}" if refused else ""
-    result.reason = (f"{best}: its calibration followed the gyro best on held-out parts of the turn "
-                     f"({scores[best]:.1f}° RMS{runner_up}{not_used})")
+    if not scores:
+        result = fitted[next(iter(fitted))]
+        result.reason = f"{result.method}: no held-out data to compare methods on{not_used}"
+        return result
+    ranked = sorted(scores, key=lambda n: scores[n].rms)
+    best = ranked[0]
+    base = judge.current(current)
+    better, z = clearly_better(scores[best], base)
+    result = fitted[best]
+    result.quality.update(cv_heading_rms_deg=scores[best].rms, current_heading_rms_deg=base.rms,
+                          improvement_z=z)
+    runner_up = f", next {ranked[1]} {scores[ranked[1]].rms:.1f}°" if len(ranked) > 1 else ""
+    versus = (f"{scores[best].rms:.2f}° against {base.rms:.2f}° for the current {current.method} calibration "
+              f"({z:.1f} standard errors; {evidence.SIGNIFICANCE:.0f} needed)")
+    if not better and not force:
+        kept = keep_current(current, data, f"no method is clearly better than the current {current.method} "
+                            f"calibration: best {best} {versus}; kept the current one (--force takes {best})")
+        kept.quality.update(current_heading_rms_deg=base.rms, best_candidate_rms_deg=scores[best].rms,
+                            improvement_z=z)
+        report_evidence(kept, data, judge.flat)
+        return kept
+    forced = "" if better else " (forced: not clearly better)"
+    result.reason = (f"{best}: its calibration followed the gyro best on held-out data, {judge.kind}{runner_up}; "
+                     f"{versus}{forced}{not_used}")
+    if not better:
+        result.warnings.append(f"{best} is not clearly better than the current calibration: {versus}")
+    report_evidence(result, data, judge.flat)
     return result
 
 
-def fit_auto(rec, attitude=None, force: bool = False) -> FitResult:
-    """The method whose calibration best agrees with the gyro on held-out data; `reason` says why."""
-    return fit_from_data(prepare(rec, attitude), force)
+def fit_auto(rec, attitude=None, force: bool = False, current: Calibration | None = None) -> FitResult:
+    """The method whose calibration best agrees with the gyro on held-out data, if clearly better than current."""
+    return fit_from_data(prepare(rec, attitude), force, current=current)

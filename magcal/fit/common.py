@@ -35,6 +35,7 @@ class FitResult:
     quality: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     gyro_heading: np.ndarray | None = None  # (M,) deg: the fit's gyro-based heading (start heading + yaw), if any
+    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate the attitude was tracked with, when known
 
 
 @dataclass
@@ -47,6 +48,9 @@ class FitData:
     pitch: np.ndarray  # (M,) rad
     yaw: np.ndarray  # (M,) rad, continuous, relative to the start of the recording
     weight: np.ndarray  # (M,) direction-balancing weights, mean 1
+    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate when `prepare` estimated it, else None
+    accel: np.ndarray | None = None  # (M, 3) m/s^2 at the magnetometer rows, when known (for the dip evidence)
+    orientation: np.ndarray | None = None  # (M, 3, 3) the gyro's own integrated orientation (`gyro_orientation`)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -54,28 +58,77 @@ class FitData:
     def subset(self, mask_or_index) -> "FitData":
         """The chosen readings, with weights recomputed for them."""
         pick = lambda a: a[mask_or_index]  # noqa: E731
-        return FitData.build(pick(self.t), pick(self.mag), pick(self.roll), pick(self.pitch), pick(self.yaw))
+        sub = FitData.build(pick(self.t), pick(self.mag), pick(self.roll), pick(self.pitch), pick(self.yaw))
+        sub.gyro_bias = self.gyro_bias
+        sub.accel = None if self.accel is None else pick(self.accel)
+        sub.orientation = None if self.orientation is None else pick(self.orientation)
+        return sub
 
     @classmethod
     def build(cls, t, mag, roll, pitch, yaw) -> "FitData":
         return cls(t, mag, roll, pitch, yaw, direction_weights(yaw))
 
 
-def prepare(rec, attitude=None) -> FitData:
-    """The magnetometer rows of `rec` with the attitude filter's angles; runs the filter when `attitude` is None."""
+def prepare(rec, attitude=None, gyro_bias=None) -> FitData:
+    """The magnetometer rows of `rec` with the attitude filter's angles; runs the filter when `attitude` is None,
+    with `gyro_bias` (rad/s) or, when that is None too, the bias estimated from the recording
+    (`magcal.fit.gyro_bias`: a still period if there is one, else the gyro's agreement with the magnetometer)."""
     rows = np.flatnonzero(rec.has_mag)
     if rows.size == 0:
         raise FitInputError(f"{rec.source} has no magnetometer readings; record with the magnetometer switched on.")
-    if attitude is None:
-        from magcal.ekf import track_attitude
+    if attitude is not None:
+        from magcal.fit.gyro_bias import BiasEstimate
 
-        attitude = track_attitude(rec.t, rec.accel, rec.gyro)
+        bias_note = BiasEstimate(np.asarray(attitude.gyro_bias, dtype=float), "attitude", "from the attitude track")
+    else:
+        from magcal.ekf import track_attitude
+        from magcal.fit.gyro_bias import estimate_gyro_bias
+
+        bias_note = estimate_gyro_bias(rec, gyro_bias)
+        attitude = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias_note.bias)
     if len(attitude.yaw) != len(rec):
         raise FitInputError(
             f"the attitude track has {len(attitude.yaw)} samples but the recording has {len(rec)} rows; "
             "track the attitude of this same recording."
         )
-    return FitData.build(rec.t[rows], rec.mag[rows], attitude.roll[rows], attitude.pitch[rows], attitude.yaw[rows])
+    data = FitData.build(rec.t[rows], rec.mag[rows], attitude.roll[rows], attitude.pitch[rows], attitude.yaw[rows])
+    data.gyro_bias = bias_note
+    data.accel = rec.accel[rows]
+    data.orientation = gyro_orientation(rec.t, rec.gyro - attitude.gyro_bias)[rows]
+    return data
+
+
+def gyro_orientation(t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+    """Body-to-reference rotation matrices (N, 3, 3) from the gyro alone, identity at the first sample; sample k
+    turns by gyro[k] over t[k] - t[k-1], as in the attitude filter.
+
+    The product of N small rotations is taken as a parallel prefix scan (log2 N vectorised quaternion products)
+    because a Python loop over every sample would cost a second per 100k rows.
+    """
+    dt = np.diff(t, prepend=t[0])
+    rotvec = np.asarray(gyro, dtype=float) * dt[:, None]
+    angle = np.linalg.norm(rotvec, axis=1)
+    half = angle / 2.0
+    scale = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-12), 0.5)
+    q = np.column_stack([np.cos(half), rotvec * scale[:, None]])  # w, x, y, z
+    step = 1
+    while step < len(q):
+        q[step:] = _quat_multiply(q[:-step], q[step:])
+        step *= 2
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.column_stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+        np.column_stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+        np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+    ], axis=1)
+
+
+def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.column_stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
 
 
 def direction_weights(yaw_rad: np.ndarray) -> np.ndarray:

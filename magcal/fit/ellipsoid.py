@@ -19,7 +19,7 @@ from scipy.optimize import least_squares
 
 from magcal.fit.common import (FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
                                heading_rms_vs_gyro, horizontal, make_calibration, prepare)
-from magcal.fit.quality import Gates, matrix_bound_problems
+from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 
 REFINE_READINGS = 4000
 NOISE_REL = 0.01  # expected residual relative to the radius (0.5 µT in 50 µT); scales the data against the priors
@@ -127,13 +127,14 @@ def spread_ratio(mag: np.ndarray) -> float:
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("ellipsoid", force)
     quality = {"n_mag": gates.readings(len(data))}
-    quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
     quality["spread_ratio"] = spread_ratio(data.mag)
+    quality["sphere_coverage"] = sphere_coverage(data.mag)
     gates.refuse_if(
         quality["spread_ratio"] < MIN_SPREAD_RATIO,
         f"the readings lie nearly in one plane (spread ratio {quality['spread_ratio']:.2f}, at least "
-        f"{MIN_SPREAD_RATIO} needed), which leaves the vertical hard iron and the dip undetermined for an ellipsoid "
-        "fit; tilt the board through many orientations, or use the joint fit for a flat turn.",
+        f"{MIN_SPREAD_RATIO} needed): a level turn determines only the horizontal calibration, which the joint and "
+        "conventional fits use; for the ellipsoid's 3-D calibration, also tip the board nose up and down and roll "
+        "it onto each side.",
     )
     flat = quality["spread_ratio"] < MIN_SPREAD_RATIO
     try:

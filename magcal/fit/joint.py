@@ -195,7 +195,7 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     disturbances it trades off against them (docs/joint_fit.md); in a clean place it is well determined."""
     gates = Gates("joint", force)
     quality = {"n_mag": gates.readings(len(data))}
-    quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
+    quality.update(gates.motion(data))
     p = solve(data, estimate_gyro_scale)
     level = flat_turn_readings(data)  # None under 3-D motion: no consensus, no closure, no deviation curve
     agreeing = consensus_step(data, p) if level is not None else None
