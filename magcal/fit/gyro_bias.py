@@ -2,19 +2,21 @@
 
 A still period measures the bias directly (`magcal.ekf.estimate_still_bias`), and is used when there is one. Real
 recordings often have none (a phone walked with a person, a board picked up and turned at once), so without one
-the bias comes from the consistency of the gyro with the magnetometer over the whole motion:
+the bias comes from the gyro's consistency with the two fields that do not move, over the whole motion:
 
-    model: h_k = psi0 + yaw_k - (b_y C_y(k) + b_z C_z(k)) + e_k
+    b_j = dR(beta)^T b_k,      dR(beta) = Q_k(beta)^T Q_j(beta)
 
-h_k is the tilt-compensated heading of a magnetometer-only calibration (which needs no gyro), yaw_k the attitude
-filter's yaw integrated with zero bias, C_y, C_z the running integrals of sin(roll)/cos(pitch) and
-cos(roll)/cos(pitch) (how a body-frame bias b enters the ZYX yaw rate, (w_y sin phi + w_z cos phi) / cos theta),
-and e_k the heading error of that calibration plus room disturbances. e_k does not grow with time and the bias
-term does, so a robust straight-line-like regression over the whole recording separates them: the long baseline
-makes the bias precise even though each heading is off by degrees. The x bias does not enter the yaw and is left
-at 0 (the accelerometer corrects the roll and pitch it would disturb). Readings tilted past MAX_TILT_DEG are left
-out of the regression: the ZYX heading is ill-defined near pitch 90 deg, and the tilt errors of fast
-hand-held motion leak into it.
+for readings k, j a few seconds apart, where b is the corrected magnetometer field of a magnetometer-only
+calibration (which needs no gyro) or the accelerometer's gravity, and Q(beta) the orientation integrated from
+the gyro minus beta. To first order in a bias change delta, with A_j = sum_{i<=j} Q_i dt_i,
+
+    dR(delta)^T b_k  =  p - [p]x Q_j^T A_j delta + dR^T [b_k]x Q_k^T A_k delta,      p = dR^T b_k
+
+which is linear in delta: a few Gauss-Newton steps (re-integrating the gyro each time) with Cauchy weights, so
+that a magnet passing by or a hand's acceleration stops pulling. The calibration's own error is orientation-
+dependent and does not grow with the time between readings, while the bias term does, so pairs up to
+PAIR_LAGS_S[-1] seconds apart make the bias precise. Gravity pairs are used only where the board is not
+accelerating (|f| within QUIET_ACCEL of its median).
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from magcal.ekf import NoStillPeriodError, estimate_still_bias, track_attitude
+from magcal.ekf import NoStillPeriodError, estimate_still_bias
 
-MAX_TILT_DEG = 45.0  # past this, hand-held tilt errors of a few degrees move the heading by more than the drift
-PRIOR_BIAS = 0.02  # rad/s (1.1 deg/s, the size of a consumer MEMS gyro's zero-rate offset after factory trim):
-#   a ridge that settles what the motion cannot tell (b_y needs the board rolled, which hand-held motion rarely is)
-CAUCHY_SCALE = 2.5  # robust scale in units of the residuals' robust spread: disturbed stretches stop pulling
+PAIR_LAGS_S = (1.0, 3.0, 8.0)
+MAX_PAIRS_PER_LAG = 3000
+QUIET_ACCEL = 0.5  # m/s^2
+CAUCHY_SCALE = 2.5  # robust scale in units of the residuals' robust spread
+PRIOR_BIAS = 0.05  # rad/s: a weak ridge that settles any bias direction the motion leaves unseen
+ITERATIONS = 4
 MIN_READINGS = 50
 
 
@@ -74,18 +78,16 @@ def estimate_gyro_bias(rec, given=None) -> BiasEstimate:
     rows = np.flatnonzero(rec.has_mag)
     if rows.size < MIN_READINGS:
         return BiasEstimate(np.zeros(3), "zero", "no still period and too few magnetometer readings; bias taken as 0")
-    track = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=np.zeros(3))
-    heading = _magnetometer_only_heading(rec.mag[rows], track.roll[rows], track.pitch[rows])
-    if heading is None:
+    corrected = _magnetometer_only_field(rec.mag[rows])
+    if corrected is None:
         return BiasEstimate(np.zeros(3), "zero", "no still period and no magnetometer-only fit; bias taken as 0")
-    bias = bias_from_headings(rec.t, track.roll, track.pitch, track.yaw, rows, heading)
-    return BiasEstimate(bias, "consistency", "from the gyro's agreement with the magnetometer over the motion")
+    bias = bias_from_fields(rec.t, rec.gyro, rows, corrected, rec.accel)
+    return BiasEstimate(bias, "consistency", "from the gyro's agreement with the magnetometer and gravity")
 
 
-def _magnetometer_only_heading(mag, roll, pitch):
-    """Tilt-compensated heading (deg) from an ellipsoid fit, or the horizontal ellipse on a flat turn."""
+def _magnetometer_only_field(mag):
+    """The corrected field of an ellipsoid fit, or of the horizontal ellipse on a flat turn (None if neither)."""
     from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, spread_ratio
-    from magcal.fit.common import heading_tilt
 
     weight = np.ones(len(mag))
     try:
@@ -95,34 +97,65 @@ def _magnetometer_only_heading(mag, roll, pitch):
             hard, soft = flat_turn_fit(mag, weight)
     except (QuadricFitError, ValueError, np.linalg.LinAlgError):
         return None
-    return heading_tilt((mag - hard) @ soft.T, roll, pitch)
+    return (mag - hard) @ soft.T
 
 
-def yaw_bias_integrals(t, roll, pitch) -> tuple[np.ndarray, np.ndarray]:
-    """C_y, C_z: running integrals (s) of how a unit body y / z bias enters the ZYX yaw, sample k over t[k]-t[k-1]."""
+def _pairs(t: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (into rows) about each of PAIR_LAGS_S apart, at most MAX_PAIRS_PER_LAG per lag."""
+    first, second = [], []
+    tr = t[rows]
+    for lag in PAIR_LAGS_S:
+        j = np.searchsorted(tr, tr + lag)
+        ok = np.flatnonzero(j < len(tr))
+        ok = ok[np.unique(np.linspace(0, len(ok) - 1, min(len(ok), MAX_PAIRS_PER_LAG)).round().astype(int))] \
+            if len(ok) else ok
+        first.append(ok)
+        second.append(j[ok])
+    return np.concatenate(first), np.concatenate(second)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def bias_from_fields(t, gyro, mag_rows, mag_field, accel) -> np.ndarray:
+    """beta (rad/s) by the Gauss-Newton steps of the module docstring, from the corrected field at `mag_rows` and
+    the accelerometer's gravity at the quiet rows."""
+    from magcal.fit.common import gyro_orientation
+
+    f = np.linalg.norm(accel, axis=1)
+    quiet = np.flatnonzero(np.abs(f - np.median(f)) < QUIET_ACCEL)
+    sets = [(mag_rows, mag_field / np.linalg.norm(mag_field, axis=1, keepdims=True))]
+    if len(quiet) >= MIN_READINGS:
+        sets.append((quiet, -accel[quiet] / f[quiet, None]))
     dt = np.diff(t, prepend=t[0])
-    cos_pitch = np.maximum(np.cos(pitch), 1e-3)  # the EKF's own clamp near pitch 90 deg
-    return np.cumsum(np.sin(roll) / cos_pitch * dt), np.cumsum(np.cos(roll) / cos_pitch * dt)
-
-
-def bias_from_headings(t, roll, pitch, yaw, rows, heading_deg) -> np.ndarray:
-    """(0, b_y, b_z) rad/s from the regression in the module docstring (robust, Cauchy weights by IRLS)."""
-    c_y, c_z = yaw_bias_integrals(t, roll, pitch)
-    keep = (np.abs(np.degrees(pitch[rows])) < MAX_TILT_DEG) & (np.abs(np.degrees(roll[rows])) < MAX_TILT_DEG)
-    if keep.sum() < MIN_READINGS:
-        return np.zeros(3)
-    r = rows[keep]
-    e = np.unwrap(np.radians(heading_deg[keep]) - yaw[r])
-    design = np.column_stack([np.ones(len(r)), -c_y[r], -c_z[r]])
-    weight = np.ones(len(r))
-    ridge = np.diag([0.0, 1.0, 1.0]) / PRIOR_BIAS**2
-    coef = np.zeros(3)
-    for _ in range(8):
-        resid = e - design @ coef
-        scale = max(1.4826 * np.median(np.abs(resid - np.median(resid))), np.radians(0.5))
-        if _ > 0:
-            weight = 1.0 / (1.0 + (resid / (CAUCHY_SCALE * scale)) ** 2)
+    beta = np.zeros(3)
+    for _ in range(ITERATIONS):
+        q = gyro_orientation(t, gyro - beta)
+        a = np.cumsum(q * dt[:, None, None], axis=0)
+        rows_j, rhs = [], []
+        for rows, unit in sets:
+            k, j = _pairs(t, rows)
+            qk, qj = q[rows[k]], q[rows[j]]
+            d_r = np.einsum("nji,njl->nil", qk, qj)  # Q_k^T Q_j
+            p = np.einsum("nji,nj->ni", d_r, unit[k])  # dR^T b_k
+            jk = np.einsum("nji,njl->nil", qk, a[rows[k]])  # Q_k^T A_k
+            jj = np.einsum("nji,njl->nil", qj, a[rows[j]])  # Q_j^T A_j
+            design = -_skew(p) @ jj + np.einsum("nji,njl->nil", d_r, _skew(unit[k])) @ jk
+            rows_j.append(design)
+            rhs.append(unit[j] - p)
+        design = np.concatenate(rows_j).reshape(-1, 3)
+        resid = np.concatenate(rhs).reshape(-1)
+        per_pair = np.linalg.norm(resid.reshape(-1, 3), axis=1)
+        scale = max(1.4826 * np.median(per_pair), 1e-3)
+        w = np.repeat(1.0 / (1.0 + (per_pair / (CAUCHY_SCALE * scale)) ** 2), 3)
         noise_var = scale**2
-        a = design.T @ (design * weight[:, None]) / noise_var + ridge
-        coef = np.linalg.solve(a, design.T @ (weight * e) / noise_var)
-    return np.array([0.0, coef[1], coef[2]])
+        normal = design.T @ (design * w[:, None]) / noise_var + np.eye(3) / PRIOR_BIAS**2
+        delta = np.linalg.solve(normal, design.T @ (w * resid) / noise_var - beta / PRIOR_BIAS**2)
+        beta = beta + delta
+        if np.linalg.norm(delta) < 1e-5:
+            break
+    return beta
