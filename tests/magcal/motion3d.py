@@ -14,8 +14,9 @@ from magcal.recording import Recording
 
 
 def tumble(seconds=40.0, rate_hz=100.0, hard_iron=(20.0, -15.0, 30.0), soft_iron=None, gyro_bias=(0.01, -0.02, 0.015),
-           field_uT=48.0, dip_deg=60.0, turn_rad_s=1.2, mag_noise=0.3, seed=0, still_s=0.0, level=False) -> Recording:
-    """A recording of smooth random 3-D rotation (level=True: a yaw turn with a few degrees of wobble instead),
+           field_uT=48.0, dip_deg=60.0, turn_rad_s=1.2, mag_noise=0.3, seed=0, still_s=0.0, level=False,
+           turns=1.1) -> Recording:
+    """A recording of smooth random 3-D rotation (level=True: `turns` yaw turns with a few degrees of wobble instead),
     optionally with `still_s` seconds still at the start. Truth in metadata and a heading_true column."""
     rng = np.random.default_rng(seed)
     n = int(seconds * rate_hz)
@@ -26,7 +27,7 @@ def tumble(seconds=40.0, rate_hz=100.0, hard_iron=(20.0, -15.0, 30.0), soft_iron
     w *= turn_rad_s / 1.7
     if level:
         w[:, :2] *= 0.05
-        w[:, 2] = 2 * np.pi / seconds * 1.1 * (1 + 0.3 * np.sin(2 * np.pi * 0.1 * t))
+        w[:, 2] = 2 * np.pi / seconds * turns * (1 + 0.3 * np.sin(2 * np.pi * 0.1 * t))
     w[t < still_s] = 0.0
     rotations = [Rotation.identity()]
     for k in range(1, n):

@@ -1,0 +1,128 @@
+"""Fits on the motion people really record: no still period, 3-D hand motion, partial turns, boards already
+calibrated (synthetic truth from tests/magcal/motion3d.py)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from motion3d import tumble  # noqa: E402
+
+from magcal.calibration import Calibration  # noqa: E402
+from magcal.cli import cli as main  # noqa: E402
+from magcal.errors import CalibrationRefused, UsageError  # noqa: E402
+from magcal.fit import evidence, fit, prepare  # noqa: E402
+from magcal.fit.gyro_bias import estimate_gyro_bias, parse_gyro_bias  # noqa: E402
+from magcal.recording import write_recording  # noqa: E402
+
+
+@pytest.mark.parametrize("kwargs, tolerance", [
+    (dict(seed=1), 0.001),
+    (dict(seed=3, gyro_bias=(-0.03, 0.0, 0.05)), 0.001),
+    (dict(seed=2, level=True), 0.006),  # a level turn: the horizontal-ellipse calibration leaves more error
+])
+def test_gyro_bias_without_a_still_comes_from_the_fields(kwargs, tolerance):
+    rec = tumble(**kwargs)
+    found = estimate_gyro_bias(rec)
+    assert found.source == "consistency"
+    assert np.abs(found.bias - rec.metadata["true_gyro_bias"]).max() < tolerance
+
+
+def test_a_still_period_is_used_when_there_is_one():
+    found = estimate_gyro_bias(tumble(seed=4, still_s=6.0))
+    assert found.source == "still"
+    assert np.abs(found.bias - [0.01, -0.02, 0.015]).max() < 0.005
+
+
+def test_gyro_bias_option():
+    assert parse_gyro_bias("auto") is None
+    assert parse_gyro_bias(None) is None
+    assert np.array_equal(parse_gyro_bias("zero"), np.zeros(3))
+    assert np.allclose(parse_gyro_bias("0.1,-0.2,0.3"), [0.1, -0.2, 0.3])
+    for bad in ("1,2", "a,b,c", "nan,0,0"):
+        with pytest.raises(UsageError, match="--gyro-bias"):
+            parse_gyro_bias(bad)
+
+
+def test_fit_command_takes_the_gyro_bias(tmp_path):
+    path = tmp_path / "rec.csv"
+    write_recording(path, tumble(seed=1))
+    for option, source in (("zero", "zero"), ("0.01,-0.02,0.015", "given"), ("auto", "consistency")):
+        run = CliRunner().invoke(main, ["fit", str(path), "--gyro-bias", option, "--json"])
+        assert run.exit_code == 0, run.output
+        assert json.loads(run.output)["gyro_bias"]["gyro_bias_source"] == source
+
+
+def test_3d_motion_is_fitted_in_3d():
+    rec = tumble(seed=5, seconds=25.0, turn_rad_s=0.8)
+    result = fit(rec)
+    assert result.method in ("ellipsoid", "joint")
+    assert np.abs(result.calibration.hard_iron - rec.metadata["true_hard_iron"]).max() < 0.5
+    assert abs(result.calibration.field_uT - 48.0) < 1.0
+    assert result.quality["sphere_coverage"] > 0.5
+    # 3-D motion: the estimated heading error comes from the evidence, not from yaw against heading
+    assert result.quality["est_heading_rms_deg"] < 3.0
+
+
+def test_a_partial_level_turn_is_refused_naming_the_motion_that_is_missing():
+    rec = tumble(seed=6, level=True, seconds=15.0, turns=0.4)  # about 145 degrees of a level turn
+    with pytest.raises(CalibrationRefused) as refused:
+        fit(rec)
+    message = str(refused.value)
+    assert "full circle" in message and "tip the board" in message
+
+
+def test_an_already_calibrated_board_keeps_its_calibration(tmp_path):
+    rec = tumble(seed=7, hard_iron=(0.0, 0.0, 0.0))
+    result = fit(rec)
+    assert result.method == "identity" and result.quality["kept_current"] == 1.0
+    assert np.array_equal(result.calibration.hard_iron, np.zeros(3))
+    assert abs(result.calibration.field_uT - 48.0) < 1.0  # measured, since identity carries none
+    path = tmp_path / "rec.csv"
+    write_recording(path, rec)
+    run = CliRunner().invoke(main, ["fit", str(path), "-o", str(tmp_path / "cal.json")])
+    assert run.exit_code == 0, run.output
+    assert "kept the current calibration (identity)" in run.output
+    assert Calibration.load(tmp_path / "cal.json").method == "identity"
+    forced = CliRunner().invoke(main, ["fit", str(path), "--force", "--json"])
+    assert forced.exit_code == 0 and json.loads(forced.output)["method"] != "identity"
+
+
+def test_the_current_calibration_is_kept_when_no_candidate_beats_it(tmp_path):
+    hard = (25.0, -10.0, 15.0)
+    rec = tumble(seed=8, hard_iron=hard)
+    truth = Calibration(hard_iron=np.array(hard), soft_iron=np.eye(3), deviation=np.zeros(5), heading_mode="tilt",
+                        field_uT=48.0, dip_deg=60.0, method="ellipsoid")
+    result = fit(rec, current=truth)
+    assert result.method == "current"
+    assert np.array_equal(result.calibration.hard_iron, hard)
+    truth.save(tmp_path / "current.json")
+    write_recording(tmp_path / "rec.csv", rec)
+    run = CliRunner().invoke(main, ["fit", str(tmp_path / "rec.csv"), "--current", str(tmp_path / "current.json"),
+                                    "--json"])
+    assert run.exit_code == 0 and json.loads(run.output)["kept_current"] is True
+    # a wrong current calibration is replaced
+    wrong = Calibration.from_dict(truth.to_dict())
+    wrong.hard_iron = np.array([5.0, 5.0, 5.0])
+    assert fit(rec, current=wrong).method == "ellipsoid"
+
+
+def test_evidence_grows_with_the_calibration_error():
+    rec = tumble(seed=9, hard_iron=(10.0, 5.0, -5.0))
+    data = prepare(rec)
+    right = Calibration(hard_iron=np.array([10.0, 5.0, -5.0]), soft_iron=np.eye(3), deviation=np.zeros(5),
+                        heading_mode="tilt", field_uT=48.0, dip_deg=60.0, method="ellipsoid")
+    figures = []
+    for error in (0.0, 3.0, 10.0):
+        cal = Calibration.from_dict(right.to_dict())
+        cal.hard_iron = cal.hard_iron + [error, 0.0, 0.0]
+        figures.append(evidence.score(cal, data))
+    assert figures[0].heading_rms_deg < figures[1].heading_rms_deg < figures[2].heading_rms_deg
+    assert figures[0].field_spread < figures[2].field_spread
+    assert figures[0].direction_rms_deg < 1.0  # noise and bias alone
