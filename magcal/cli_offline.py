@@ -50,11 +50,16 @@ def _fmt_quality(quality: dict) -> str:
 @click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
               help="Gyro bias in rad/s to remove; auto: from a still period, or without one from the gyro's "
                    "agreement with the magnetometer over the motion.")
+@click.option("--earth-field", "earth_field", metavar="STRENGTH_uT,DIP_deg",
+              help="The Earth's field where the recording was made: gives a level turn its vertical hard iron.")
+@click.option("--location", metavar="LAT,LON[,ALT_km]",
+              help="Where the recording was made: the Earth's field from the World Magnetic Model (instead of "
+                   "--earth-field); the declination is reported too.")
 @click.option("--force", is_flag=True,
               help="Fit even when a quality gate fails, and take the fit even when it is not clearly better than "
                    "the current calibration (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def fit(recording, method, output, headings, current_path, gyro_bias, force, as_json):
+def fit(recording, method, output, headings, current_path, gyro_bias, earth_field, location, force, as_json):
     """Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations.
 
     Every method that the motion supports is scored against the gyro; the best replaces the current calibration
@@ -66,10 +71,16 @@ def fit(recording, method, output, headings, current_path, gyro_bias, force, as_
     from magcal.fit.gyro_bias import parse_gyro_bias
     from magcal.recording import read_recording
 
+    from magcal.earth_field import from_location, parse_earth_field
+    from magcal.errors import UsageError
+
+    if earth_field and location:
+        raise UsageError("give either --earth-field or --location, not both.")
+    field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
     bias = parse_gyro_bias(gyro_bias)
     current = Calibration.load(current_path) if current_path else None
     rec = read_recording(recording)
-    result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current)
+    result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
     if output:
         result.calibration.save(output)
     if headings:
@@ -82,6 +93,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, force, as_
         "quality": result.quality,
         "warnings": result.warnings,
         "kept_current": bool(result.quality.get("kept_current")),
+        "earth_field": field.summary() if field else None,
         "gyro_bias": result.gyro_bias.summary() if result.gyro_bias is not None else None,
         "calibration_file": output,
         "headings_file": headings,
@@ -104,6 +116,9 @@ def fit(recording, method, output, headings, current_path, gyro_bias, force, as_
     click.echo(f"deviation A..E: {cal['deviation_deg']} deg; heading mode {cal['heading_mode']}")
     click.echo(f"field: {cal['field_uT']} µT, dip {cal['dip_deg']} deg")
     click.echo(f"quality: {_fmt_quality(result.quality)}")
+    if field is not None and field.declination_deg is not None:
+        click.echo(f"declination: {field.declination_deg:.2f}° ({field.source}); add it to a magnetic heading for "
+                   "true north")
     if output:
         click.echo(f"saved calibration to {output}")
     if headings:

@@ -150,27 +150,48 @@ def report_evidence(result: FitResult, data: FitData, flat: bool) -> None:
     result.calibration.quality = dict(result.quality)
 
 
+def with_earth_field(fit_from_data, field):
+    """`fit_from_data` whose calibration takes its vertical hard iron from the Earth's dip (level turns only)."""
+    from magcal.earth_field import vertical_from_dip
+
+    def fit_level_turn(data: FitData, force: bool = False) -> FitResult:
+        result = fit_from_data(data, force=force)
+        result.calibration = vertical_from_dip(result.calibration, data, field)
+        result.calibration.quality = dict(result.quality)
+        result.heading = calibration_heading(result.calibration, data)
+        result.quality["vertical_from_earth_field"] = 1.0
+        return result
+
+    return fit_level_turn
+
+
 def fit_from_data(data: FitData, force: bool = False, candidates=None, current: Calibration | None = None,
-                  refuse_like_the_method: bool = False) -> FitResult:
+                  refuse_like_the_method: bool = False, earth_field=None) -> FitResult:
     """The best of `candidates` (default every method) if clearly better than `current` (default identity).
 
     refuse_like_the_method: one named method, whose own refusal (or forced fit) passes through unchanged.
+    earth_field (magcal.earth_field.EarthField): on a level turn, the vertical hard iron comes from its dip;
+    without it a level turn leaves the vertical hard iron to what the turn's small tilts show, and says so.
     """
     from magcal.fit import DATA_FITS
 
     current = current if current is not None else Calibration.identity()
     names = list(candidates or [n for n in DATA_FITS if n != "auto"])
+    fits = dict(DATA_FITS)
+    level_turn = is_flat_turn(data)
+    if level_turn and earth_field is not None:
+        fits = {name: with_earth_field(fn, earth_field) for name, fn in DATA_FITS.items()}
     fitted, refused = {}, {}
     for name in names:
         try:
-            fitted[name] = DATA_FITS[name](data, force=force and refuse_like_the_method)
+            fitted[name] = fits[name](data, force=force and refuse_like_the_method)
         except CalibrationRefused as exc:
             if refuse_like_the_method:
                 raise
             refused[name] = str(exc)
     if not fitted:
         if force:  # nothing passes its gates: take the most general method past them, and say so
-            result = DATA_FITS[names[0]](data, force=True)
+            result = fits[names[0]](data, force=True)
             result.reason = f"every method was refused; forced {names[0]} past its gates"
             return result
         # The two most general methods name what each kind of motion lacks: a level turn and a 3-D tumble.
@@ -178,7 +199,7 @@ def fit_from_data(data: FitData, force: bool = False, candidates=None, current: 
         raise CalibrationRefused("no method can calibrate this recording; "
                                  + " ".join(f"{name}: {refused[name]}" for name in general))
     judge = Judge(data)
-    scores = {name: judge.candidate(DATA_FITS[name]) for name in fitted}
+    scores = {name: judge.candidate(fits[name]) for name in fitted}
     scores = {name: s for name, s in scores.items() if s is not None and np.isfinite(s.rms)}
     not_used = f"; refused by the gates: {', '.join(refused)}" if refused else ""
     if not scores:
@@ -208,6 +229,10 @@ def fit_from_data(data: FitData, force: bool = False, candidates=None, current: 
     if not better:
         result.warnings.append(f"{best} is not clearly better than the current calibration: {versus}")
     report_evidence(result, data, judge.flat)
+    if level_turn and earth_field is None and result.calibration.heading_mode == "tilt":
+        result.warnings.append("a level turn cannot tell the vertical hard iron from the vertical field; pass "
+                               "--earth-field STRENGTH,DIP or --location LAT,LON for it, or also tip the board nose "
+                               "up and down and roll it onto each side")
     return result
 
 
