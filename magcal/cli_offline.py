@@ -116,6 +116,10 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     click.echo(f"deviation A..E: {cal['deviation_deg']} deg; heading mode {cal['heading_mode']}")
     click.echo(f"field: {cal['field_uT']} µT, dip {cal['dip_deg']} deg")
     click.echo(f"quality: {_fmt_quality(result.quality)}")
+    if result.quality.get("vertical_undetermined"):
+        click.echo("note: a level turn cannot tell the vertical hard iron from the vertical field; --earth-field "
+                   "STRENGTH,DIP or --location LAT,LON gives it, or tip the board nose up and down and roll it onto "
+                   "each side as well")
     if field is not None and field.declination_deg is not None:
         click.echo(f"declination: {field.declination_deg:.2f}° ({field.source}); add it to a magnetic heading for "
                    "true north")
@@ -191,17 +195,25 @@ def export(calibration_path, fmt, output):
 
 @click.command()
 @click.argument("recording", type=recording_path)
+@click.option("--current", "current_path", type=click.Path(dir_okay=False),
+              help="The calibration the board holds now (JSON), scored beside the methods; default identity.")
+@click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
+              help="Gyro bias in rad/s, as for `magcal fit`.")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
-def compare(recording, as_json):
-    """All methods side by side on one recording.
+def compare(recording, current_path, gyro_bias, as_json):
+    """All methods side by side on one recording, with the current calibration.
 
-    Shows each method's fit residual and estimated heading error, which one auto picks and why, and, when the
-    recording has a heading_true column, the true RMS heading error over the moving rows.
+    Shows each method's fit residual (in its own unit), the held-out evidence auto judges by (agreement with the
+    gyro, degrees), which one auto picks and why, and, when the recording has a heading_true column, the true RMS
+    heading error over the moving rows.
     """
+    from magcal.calibration import Calibration
     from magcal.evaluate import compare_methods, format_comparison
+    from magcal.fit.gyro_bias import parse_gyro_bias
     from magcal.recording import read_recording
 
-    result = compare_methods(read_recording(recording))
+    current = Calibration.load(current_path) if current_path else None
+    result = compare_methods(read_recording(recording), parse_gyro_bias(gyro_bias), current)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_comparison(result))
 
 

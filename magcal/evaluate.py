@@ -240,55 +240,75 @@ def format_recordings(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def compare_methods(rec: Recording) -> dict:
-    """Every method on one recording: fit residual, estimated heading error, auto's pick, and the true RMS heading
-    error over the moving rows when the recording has `heading_true`. A method refused by a gate is reported with
-    the reason, and its numbers come from a forced fit."""
-    track = track_attitude(rec.t, rec.accel, rec.gyro)
+def compare_methods(rec: Recording, gyro_bias=None, current=None) -> dict:
+    """Every method on one recording: fit residual, the evidence auto judges by (held-out, against the gyro), the
+    current calibration on the same evidence, auto's pick, and the true RMS heading error over the moving rows
+    when the recording has `heading_true`. A method refused by a gate is reported with the reason, and its numbers
+    come from a forced fit."""
+    from magcal.calibration import Calibration
+    from magcal.fit.gyro_bias import estimate_gyro_bias
+
+    bias = estimate_gyro_bias(rec, gyro_bias)
+    track = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias.bias)
     data = prepare(rec, track)
+    data.gyro_bias = bias
+    current = current if current is not None else Calibration.identity()
+    judge = auto.Judge(data)
     truth = rec.extra.get("heading_true")
     use = moving_rows(rec, track) if truth is not None else None
     rows = []
-    for name in DATA_FITS:
+    for name in list(DATA_FITS) + ["current"]:
         row = {"method": name, "refused": None}
-        try:
-            result = DATA_FITS[name](data, force=False)
-        except CalibrationRefused as exc:
-            row["refused"] = str(exc)
+        if name == "current":
+            result = auto.keep_current(current, data, "")
+            row["method"] = f"current ({current.method})"
+            row["evidence_deg"] = judge.current(current).rms
+        else:
             try:
-                result = DATA_FITS[name](data, force=True)
-            except CalibrationRefused:
-                result = None
+                result = DATA_FITS[name](data, force=False)
+            except CalibrationRefused as exc:
+                row["refused"] = str(exc)
+                try:
+                    result = DATA_FITS[name](data, force=True)
+                except CalibrationRefused:
+                    result = None
+            scored = judge.candidate(DATA_FITS[name]) if result is not None else None
+            row["evidence_deg"] = scored.rms if scored is not None else None
         if result is not None:
             q = result.quality
             row["fit_residual"] = q.get("fit_rms_uT", q.get("fit_rms_deg"))
             row["fit_residual_unit"] = "uT" if "fit_rms_uT" in q else "deg"
-            row["est_heading_rms_deg"] = q.get("est_heading_rms_deg")
             if use is not None and use.any():
                 row["true_rms_deg"] = rms_error(result.heading[use], truth[rec.has_mag][use])
         rows.append(row)
     try:
-        picked = auto.fit_from_data(data)
+        picked = auto.fit_from_data(data, current=current)
         pick = {"method": picked.method, "reason": picked.reason}
     except CalibrationRefused as exc:
         pick = {"method": None, "reason": str(exc)}
-    return {"recording": rec.source, "methods": rows, "auto": pick}
+    return {"recording": rec.source, "evidence": judge.kind, "gyro_bias": bias.summary(), "methods": rows,
+            "auto": pick}
 
 
 def format_comparison(result: dict) -> str:
     has_truth = any("true_rms_deg" in r for r in result["methods"])
-    header = f"{'method':<13}{'fit residual':>15}{'est. heading':>14}" + (f"{'true RMS':>11}" if has_truth else "")
-    lines = [header]
+    header = (f"{'method':<22}{'fit residual':>13} {'unit':<5}{'evidence':>10}" +
+              (f"{'true RMS':>10}" if has_truth else ""))
+    lines = [f"evidence: {result['evidence']}, held out (degrees; lower is better)", header]
     notes = []
     for r in result["methods"]:
         if "fit_residual" not in r:
-            lines.append(f"{r['method']:<13}{'no calibration':>15}")
+            lines.append(f"{r['method']:<22}{'no calibration':>13}")
         else:
-            resid = f"{r['fit_residual']:.2f} {r['fit_residual_unit']}" if r["fit_residual"] is not None else "-"
-            est = f"{r['est_heading_rms_deg']:.1f}°" if r["est_heading_rms_deg"] is not None else "-"
-            true = f"{r['true_rms_deg']:.1f}°" if "true_rms_deg" in r else ""
+            resid = f"{r['fit_residual']:.2f}" if r["fit_residual"] is not None else "-"
+            unit = "µT" if r["fit_residual_unit"] == "uT" else "deg"
+            if r["fit_residual"] is None:
+                unit = ""
+            ev = f"{r['evidence_deg']:.2f}°" if r.get("evidence_deg") is not None else "-"
+            true = f"{r['true_rms_deg']:.2f}°" if "true_rms_deg" in r else ""
             flag = " *" if r["refused"] else ""
-            lines.append(f"{r['method']:<13}{resid:>15}{est:>14}" + (f"{true:>11}" if has_truth else "") + flag)
+            lines.append(f"{r['method']:<22}{resid:>13} {unit:<5}{ev:>10}" + (f"{true:>10}" if has_truth else "")
+                         + flag)
         if r["refused"]:
             notes.append(f"* {r['method']}: refused by a quality gate ({r['refused']}); numbers from a forced fit")
     pick = result["auto"]

@@ -229,10 +229,8 @@ def fit_from_data(data: FitData, force: bool = False, candidates=None, current: 
     if not better:
         result.warnings.append(f"{best} is not clearly better than the current calibration: {versus}")
     report_evidence(result, data, judge.flat)
-    if level_turn and earth_field is None and result.calibration.heading_mode == "tilt":
-        result.warnings.append("a level turn cannot tell the vertical hard iron from the vertical field; pass "
-                               "--earth-field STRENGTH,DIP or --location LAT,LON for it, or also tip the board nose "
-                               "up and down and roll it onto each side")
+    if level_turn and earth_field is None:
+        result.quality["vertical_undetermined"] = 1.0  # the CLI says what would determine it
     return result
 
 

@@ -95,9 +95,11 @@ def test_compare_shows_every_method_and_the_truth(run_cli, turn_file):
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     names = [row["method"] for row in report["methods"]]
-    assert names == ["joint", "ellipsoid", "sinusoidal", "linear", "conventional"]
-    joint = report["methods"][0]
+    assert names == ["joint", "ellipsoid", "sinusoidal", "linear", "conventional", "current (identity)"]
+    joint, current = report["methods"][0], report["methods"][-1]
     assert joint["refused"] is None and joint["true_rms_deg"] < 8.0
+    assert joint["evidence_deg"] < current["evidence_deg"]  # the uncalibrated board is worse on the evidence too
+    assert report["evidence"] == "heading against the gyro over the turn"
     assert report["methods"][1]["refused"]  # a flat turn leaves the 3-D ellipsoid undetermined
     assert report["auto"]["method"] == "joint" and report["auto"]["reason"]
 

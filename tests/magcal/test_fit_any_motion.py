@@ -126,3 +126,32 @@ def test_evidence_grows_with_the_calibration_error():
     assert figures[0].heading_rms_deg < figures[1].heading_rms_deg < figures[2].heading_rms_deg
     assert figures[0].field_spread < figures[2].field_spread
     assert figures[0].direction_rms_deg < 1.0  # noise and bias alone
+
+
+def test_a_level_turn_takes_its_vertical_hard_iron_from_the_earth_field():
+    from magcal.earth_field import EarthField
+
+    rec = tumble(seed=10, level=True, hard_iron=(20.0, -15.0, 30.0), field_uT=48.0, dip_deg=60.0)
+    result = fit(rec, method="joint", earth_field=EarthField(48.0, 60.0))
+    assert abs(result.calibration.hard_iron[2] - 30.0) < 3.0
+    assert abs(result.calibration.field_uT - 48.0) < 4.8
+    assert result.calibration.dip_deg == 60.0
+
+
+def test_earth_field_options(tmp_path):
+    from magcal.earth_field import from_location, parse_earth_field
+
+    assert parse_earth_field("50,53").strength_uT == 50.0
+    for bad in ("50", "5,53", "50,95", "x,y"):
+        with pytest.raises(UsageError):
+            parse_earth_field(bad)
+    grenoble = from_location("45.19,5.72")  # WMM: about 47.5 µT, dip 61°, declination 3° east
+    assert 46.0 < grenoble.strength_uT < 49.0 and 60.0 < grenoble.dip_deg < 62.5
+    assert 2.0 < grenoble.declination_deg < 4.5
+    path = tmp_path / "rec.csv"
+    write_recording(path, tumble(seed=11, level=True, seconds=20.0))
+    both = CliRunner().invoke(main, ["fit", str(path), "--earth-field", "50,60", "--location", "45,5"])
+    assert both.exit_code == 2 and "not both" in both.output
+    located = CliRunner().invoke(main, ["fit", str(path), "--location", "45.19,5.72"])
+    assert located.exit_code == 0, located.output
+    assert "declination" in located.output
