@@ -24,6 +24,7 @@ import numpy as np
 
 from magcal.angles import wrap_180
 from magcal.calibration import Calibration
+from magcal.errors import MagcalError
 from magcal.fit import fit
 from magcal.heading import track_heading
 from magcal.recording import read_recording
@@ -33,8 +34,12 @@ BASELINES = ("a_raw", "b_os", "c_sphere", "d_ellipsoid", "e_vqf_os", "f_vqf_elli
 
 
 def truth_rms(rec, cal: Calibration, truth: np.ndarray) -> float:
-    """RMS (deg) of `magcal heading` with `cal` on `rec` against truth rows (t, heading), matched by time."""
-    track = track_heading(rec, cal)
+    """RMS (deg) of `magcal heading` with `cal` on `rec` against truth rows (t, heading), matched by time; NaN
+    when the filter gives no heading."""
+    try:
+        track = track_heading(rec, cal)
+    except MagcalError:
+        return float("nan")
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
     idx = np.clip(np.searchsorted(t, truth[:, 0]), 0, len(t) - 1)

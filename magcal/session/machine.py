@@ -335,8 +335,10 @@ class CalibrationMachine:
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")
         table = []
         for row in compare_methods(rec)["methods"]:
+            if row["method"].startswith("current"):
+                continue
             table.append({
-                "method": row["method"], "est_heading_rms_deg": row.get("est_heading_rms_deg"),
+                "method": row["method"], "est_heading_rms_deg": row.get("evidence_deg"),
                 "fit_residual": row.get("fit_residual"), "fit_residual_unit": row.get("fit_residual_unit"),
                 "refused": row["refused"], "chosen": row["method"] == result.method,
                 "board_can_hold": self.candidates is None or row["method"] in self.candidates,
