@@ -165,13 +165,31 @@ def with_earth_field(fit_from_data, field):
     return fit_level_turn
 
 
+def without_deviation(fit_from_data):
+    """`fit_from_data` whose calibration drops its deviation curve, for a board that stores only hard and soft
+    iron: the joint fit then gives its hard and soft iron, which a flat turn determines better than the rest."""
+
+    def fit_plain(data: FitData, force: bool = False) -> FitResult:
+        result = fit_from_data(data, force=force)
+        if np.any(result.calibration.deviation):
+            result.calibration = Calibration.from_dict(result.calibration.to_dict())
+            result.calibration.deviation = np.zeros(5)
+            result.heading = calibration_heading(result.calibration, data)
+            result.quality["deviation_dropped"] = 1.0
+            result.calibration.quality = dict(result.quality)
+        return result
+
+    return fit_plain
+
+
 def fit_from_data(data: FitData, force: bool = False, candidates=None, current: Calibration | None = None,
-                  refuse_like_the_method: bool = False, earth_field=None) -> FitResult:
+                  refuse_like_the_method: bool = False, earth_field=None, deviation: bool = True) -> FitResult:
     """The best of `candidates` (default every method) if clearly better than `current` (default identity).
 
     refuse_like_the_method: one named method, whose own refusal (or forced fit) passes through unchanged.
     earth_field (magcal.earth_field.EarthField): on a level turn, the vertical hard iron comes from its dip;
     without it a level turn leaves the vertical hard iron to what the turn's small tilts show, and says so.
+    deviation=False: the calibration must not carry a deviation curve (the board cannot store one).
     """
     from magcal.fit import DATA_FITS
 
@@ -179,8 +197,10 @@ def fit_from_data(data: FitData, force: bool = False, candidates=None, current: 
     names = list(candidates or [n for n in DATA_FITS if n != "auto"])
     fits = dict(DATA_FITS)
     level_turn = is_flat_turn(data)
+    if not deviation:
+        fits = {name: without_deviation(fn) for name, fn in fits.items()}
     if level_turn and earth_field is not None:
-        fits = {name: with_earth_field(fn, earth_field) for name, fn in DATA_FITS.items()}
+        fits = {name: with_earth_field(fn, earth_field) for name, fn in fits.items()}
     fitted, refused = {}, {}
     for name in names:
         try:
