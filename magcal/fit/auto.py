@@ -140,12 +140,15 @@ def keep_current(current: Calibration, data: FitData, reason: str) -> FitResult:
                      quality={"kept_current": 1.0})
 
 
-def report_evidence(result: FitResult, data: FitData, flat: bool) -> None:
-    """Put the evidence figures of the result's calibration into its quality; on 3-D motion its estimated
-    heading error is the evidence's (the heading against the gyro's yaw means nothing there)."""
+def report_evidence(result: FitResult, data: FitData, flat: bool, held_out_rms: float) -> None:
+    """Put the evidence figures of the result's calibration into its quality. Its estimated heading error is the
+    held-out score on a flat turn, and the field-direction evidence's heading figure under 3-D motion (the
+    heading against the gyro's yaw means nothing there)."""
     ev = evidence.score(result.calibration, data)
     result.quality.update({f"evidence_{k}": v for k, v in ev.summary().items() if v is not None})
-    if not flat and np.isfinite(ev.heading_rms_deg):
+    if flat and np.isfinite(held_out_rms):
+        result.quality["est_heading_rms_deg"] = held_out_rms
+    elif not flat and np.isfinite(ev.heading_rms_deg):
         result.quality["est_heading_rms_deg"] = ev.heading_rms_deg
     result.calibration.quality = dict(result.quality)
 
@@ -241,14 +244,14 @@ def fit_from_data(data: FitData, force: bool = False, candidates=None, current: 
                             f"calibration: best {best} {versus}; kept the current one (--force takes {best})")
         kept.quality.update(current_heading_rms_deg=base.rms, best_candidate_rms_deg=scores[best].rms,
                             improvement_z=z)
-        report_evidence(kept, data, judge.flat)
+        report_evidence(kept, data, judge.flat, base.rms)
         return kept
     forced = "" if better else " (forced: not clearly better)"
     result.reason = (f"{best}: its calibration followed the gyro best on held-out data, {judge.kind}{runner_up}; "
                      f"{versus}{forced}{not_used}")
     if not better:
         result.warnings.append(f"{best} is not clearly better than the current calibration: {versus}")
-    report_evidence(result, data, judge.flat)
+    report_evidence(result, data, judge.flat, scores[best].rms)
     if level_turn and earth_field is None:
         result.quality["vertical_undetermined"] = 1.0  # the CLI says what would determine it
     return result
