@@ -19,8 +19,8 @@ CRC_SIZE = 2
 MAX_PAYLOAD = 245
 MIN_BODY = HEADER_SIZE + CRC_SIZE  # 5
 MAX_BODY = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 250
-MAX_ENCODED = 252  # longest chunk the decoder buffers; a longer one counts as oversize
-MAX_WIRE_FRAME = MAX_ENCODED + 1  # with its delimiter
+MAX_ENCODED = MAX_BODY + 1  # 251: COBS of the longest body; a longer chunk counts as oversize (SPEC.md §2.1)
+MAX_WIRE_FRAME = MAX_ENCODED + 1  # 252, with its delimiter
 
 Frame = namedtuple("Frame", "version type seq payload")
 Frame.__doc__ = "One decoded frame with a good CRC: header fields as ints, payload as bytes."

@@ -11,6 +11,7 @@ RECORD_SIZE = 92
 RECORD_FORMAT_VERSION = 1
 _BODY = struct.Struct("<BBH3f9f5ffffI")  # bytes 0..87; the CRC-32 follows
 assert _BODY.size == RECORD_SIZE - 4
+_F32X9 = struct.Struct("<9f")
 
 METHOD_IDS = {
     "identity": 0,
@@ -23,15 +24,52 @@ METHOD_IDS = {
     "external": 255,
 }
 
-# Rejection limits (SPEC.md "Calibration record"); a board refuses a record outside them with OUT_OF_RANGE.
-HARD_IRON_MAX_UT = 1000.0
+# Physical bounds (SPEC.md §9 "Checks"): a board refuses a record outside them with OUT_OF_RANGE, and the host
+# applies the same numbers before it fits, exports or writes anything. This is their one Python home.
+# Hard iron, soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator
+# (libraries/AP_Compass: COMPASS_OFFS_MAX = 1800 mGauss per axis; CompassCalibrator.cpp fit_acceptable:
+# diagonals 0.2..5, off-diagonals below 1, field radius FIELD_RADIUS_MIN..MAX = 150..950 mGauss).
+HARD_IRON_MAX_UT = 180.0  # per axis, inclusive
 SOFT_IRON_DIAGONAL = (0.2, 5.0)
 SOFT_IRON_OFF_DIAGONAL_MAX = 1.0  # exclusive
+SOFT_IRON_CONDITION_MAX = 15.0  # Frobenius condition number; admits every matrix whose 2-norm one is <= 10
 DEVIATION_MAX_DEG = 45.0
-FIELD_RANGE_UT = (0.0, 1000.0)
+FIELD_UNKNOWN_UT = 0.0  # "not measured" (the identity record); any other field must lie in FIELD_RANGE_UT
+FIELD_RANGE_UT = (15.0, 95.0)
 DIP_RANGE_DEG = (-90.0, 90.0)
 
 _IDENTITY_3X3 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _soft_iron_terms(soft_iron):
+    """(det S, |S|_F^2, |adj S|_F^2) of a row-major 3x3, in the C library's order of operations."""
+    a, b, c, d, e, f, g, h, i = (float(v) for v in soft_iron)
+    cofactors = (e * i - f * h, f * g - d * i, d * h - e * g,
+                 c * h - b * i, a * i - c * g, b * g - a * h,
+                 b * f - c * e, c * d - a * f, a * e - b * d)
+    det = a * cofactors[0] + b * cofactors[1] + c * cofactors[2]
+    norm2 = a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i
+    return det, norm2, sum(x * x for x in cofactors)
+
+
+def soft_iron_condition(soft_iron):
+    """Frobenius condition number |S|_F * |S^-1|_F of a row-major 3x3 (3.0 for the identity; inf when singular).
+
+    Always >= the 2-norm condition number (largest over smallest singular value) and at most 3x it. Computed
+    as |S|_F * |adj S|_F / |det S| with arithmetic only, because a board without libm must get the same
+    answer (numpy.linalg.cond(S, "fro") agrees to rounding).
+    """
+    det, norm2, adj2 = _soft_iron_terms(soft_iron)
+    return math.inf if det == 0.0 else math.sqrt(norm2 * adj2) / abs(det)
+
+
+def soft_iron_acceptable(soft_iron):
+    """True when det S > 0 and the Frobenius condition number is <= SOFT_IRON_CONDITION_MAX.
+
+    Compared squared, exactly as the C library does it, so host and board agree on every binary32 matrix.
+    """
+    det, norm2, adj2 = _soft_iron_terms(soft_iron)
+    return det > 0.0 and norm2 * adj2 <= SOFT_IRON_CONDITION_MAX * SOFT_IRON_CONDITION_MAX * det * det
 
 
 class RecordError(ProtocolError):
@@ -136,11 +174,18 @@ class CalibrationRecord:
                     refuse(f"soft-iron diagonal {value} is outside [{low:g}, {high:g}]")
             elif abs(value) >= SOFT_IRON_OFF_DIAGONAL_MAX:
                 refuse(f"soft-iron off-diagonal {value} has magnitude >= {SOFT_IRON_OFF_DIAGONAL_MAX:g}")
+        soft32 = _F32X9.unpack(_F32X9.pack(*self.soft_iron))  # the board judges the binary32 values it receives
+        if not soft_iron_acceptable(soft32):
+            if _soft_iron_terms(soft32)[0] <= 0.0:
+                refuse("the soft-iron matrix is singular or a mirror image (determinant <= 0)")
+            refuse(f"the soft-iron matrix has condition number {soft_iron_condition(soft32):.3g} (Frobenius), "
+                   f"above {SOFT_IRON_CONDITION_MAX:g}")
         for value in self.deviation_deg:
             if abs(value) > DEVIATION_MAX_DEG:
                 refuse(f"deviation coefficient {value}° exceeds ±{DEVIATION_MAX_DEG:g}°")
-        if not FIELD_RANGE_UT[0] <= self.field_uT <= FIELD_RANGE_UT[1]:
-            refuse(f"field strength {self.field_uT} µT is outside [{FIELD_RANGE_UT[0]:g}, {FIELD_RANGE_UT[1]:g}]")
+        if self.field_uT != FIELD_UNKNOWN_UT and not FIELD_RANGE_UT[0] <= self.field_uT <= FIELD_RANGE_UT[1]:
+            refuse(f"field strength {self.field_uT} µT is neither 0 (unknown) nor within "
+                   f"[{FIELD_RANGE_UT[0]:g}, {FIELD_RANGE_UT[1]:g}] µT")
         if not DIP_RANGE_DEG[0] <= self.dip_deg <= DIP_RANGE_DEG[1]:
             refuse(f"dip angle {self.dip_deg}° is outside [{DIP_RANGE_DEG[0]:g}, {DIP_RANGE_DEG[1]:g}]")
         if self.quality_deg < 0:

@@ -72,3 +72,13 @@ def plan_commit(slot0, slot1, record):
     if newest + 1 >= ERASED_GENERATION:
         raise StorageError("Slot generation counter is exhausted; a factory reset is needed before the next commit.")
     return target, pack_slot(newest + 1, record)
+
+
+def factory_reset_order(slot0, slot1):
+    """The order to erase the slots in for a factory reset: (first, second) slot indices.
+
+    The slot not in force (the older or invalid one) goes first, so a power cut between the two erases leaves
+    the record that was in force, never an older one (SPEC.md §11 "Factory reset").
+    """
+    in_force = read_slots(slot0, slot1)[1]
+    return (0, 1) if in_force == 1 else (1, 0)

@@ -118,9 +118,15 @@ class EepromCalibrationStore:
         self.eeprom.write(address + 4, slot[4:])
         self.eeprom.write(address, slot[:4])
         if self.eeprom.read(address, storage.SLOT_SIZE) != slot:
+            self.invalidate(index)  # SPEC.md §11 step 5: a refused commit must never become active later
             raise EepromError(f"{self} read back different bytes after writing slot {index}; the chip may be worn out.")
         return index
 
+    def invalidate(self, index):
+        """Mark a slot erased (generation 0xFFFFFFFF) so a refused commit never comes back at boot."""
+        self.eeprom.write(storage.EEPROM_SLOT_ADDRESSES[index], b"\xff" * 4)
+
     def erase(self):
-        for address in storage.EEPROM_SLOT_ADDRESSES:
-            self.eeprom.write(address, storage.ERASED_SLOT)
+        # SPEC.md §11 "Factory reset": the slot not in force first, so a power cut never brings back an older record.
+        for index in storage.factory_reset_order(*self.read_slots()):
+            self.eeprom.write(storage.EEPROM_SLOT_ADDRESSES[index], storage.ERASED_SLOT)

@@ -21,7 +21,7 @@ from firmware_protocol import messages as m
 from firmware_protocol.errors import ErrorCode, ProtocolError
 from firmware_protocol.framing import VERSION, FrameDecoder, encode_frame
 from firmware_protocol.record import CalibrationRecord, RecordError
-from firmware_protocol.storage import ERASED_SLOT, SLOT_SIZE, plan_commit, read_slots
+from firmware_protocol.storage import ERASED_SLOT, factory_reset_order, plan_commit, read_slots
 
 from devices.drivers.protocol import ProtocolBoard
 from devices.errors import DeviceError
@@ -195,17 +195,25 @@ class FirmwareIdentity:
     mag_scale: float = MAG_SCALE
 
 
+class PowerCut(Exception):
+    """The simulated board lost power in the middle of a flash step (see ProtocolFirmware.power_cut_at)."""
+
+
 class ProtocolFirmware:
     """Board side of the magcal protocol over a sample source; the endpoint of a MemoryTransport.
 
     `flash` is a list of two bytearrays (the two slots); pass the same list to a new firmware to "power-cycle".
+    `power_cut_at` = n makes the n-th flash step from now (an erase or a write of one slot) stop half done and
+    raise PowerCut, as a power cut would; tests then boot a new firmware on the same `flash`.
     `drop_every` > 0 leaves out every n-th SAMPLE frame (its counter still advances), to exercise gap counting.
     `t0_us` starts the device clock there (near 2**32 to exercise the wrap).
     """
 
     def __init__(self, source, clock=None, identity: FirmwareIdentity | None = None, flash=None,
-                 drop_every: int = 0, t0_us: int = 0):
+                 drop_every: int = 0, t0_us: int = 0, power_cut_at: int | None = None):
         self.source = source
+        self.power_cut_at = power_cut_at
+        self.flash_steps = 0
         self.clock = clock or VirtualClock()
         self.identity = identity or FirmwareIdentity()
         self.flash = flash if flash is not None else [bytearray(ERASED_SLOT), bytearray(ERASED_SLOT)]
@@ -230,6 +238,15 @@ class ProtocolFirmware:
 
     def stored_record(self):
         return read_slots(bytes(self.flash[0]), bytes(self.flash[1]))[0]
+
+    def _flash_step(self, index: int, data: bytes) -> None:
+        """Erase (data = ERASED_SLOT) or write one slot: every flash change goes through here."""
+        self.flash_steps += 1
+        if self.power_cut_at is not None and self.flash_steps == self.power_cut_at:
+            half = len(data) // 2
+            self.flash[index][:half] = data[:half]
+            raise PowerCut(f"power cut during flash step {self.flash_steps}")
+        self.flash[index][:] = data
 
     # endpoint interface
     def receive(self, data: bytes) -> None:
@@ -325,6 +342,8 @@ class ProtocolFirmware:
         return self._frame(m.Identity.TYPE, identity.pack())
 
     def _on_streamstart(self, frame, msg) -> bytes:
+        if not self.identity.capabilities & m.Capability.CAN_STREAM:
+            return self._nak(frame, ErrorCode.UNKNOWN_TYPE)  # SPEC.md §6: a capability not announced is not there
         self.streaming = True
         return self._ack(frame)
 
@@ -354,12 +373,14 @@ class ProtocolFirmware:
     def _on_commit(self, frame, msg) -> bytes:
         if self.staged is None:
             return self._nak(frame, ErrorCode.NOTHING_STAGED)
+        if not self.identity.capabilities & m.Capability.CAN_STORE:
+            return self._nak(frame, ErrorCode.STORAGE_FAILURE)
         try:
             index, slot = plan_commit(bytes(self.flash[0]), bytes(self.flash[1]), self.staged)
         except ProtocolError:
             return self._nak(frame, ErrorCode.STORAGE_FAILURE)
-        self.flash[index][:] = bytes(SLOT_SIZE * [0xFF])  # erase, then write: a power cut leaves the other slot
-        self.flash[index][:] = slot
+        self._flash_step(index, ERASED_SLOT)  # erase, then write: a power cut leaves the other slot
+        self._flash_step(index, slot)
         self.active, self.staged = self.staged, None
         return self._ack(frame)
 
@@ -369,8 +390,11 @@ class ProtocolFirmware:
         return self._ack(frame)
 
     def _on_factoryreset(self, frame, msg) -> bytes:
-        for slot in self.flash:
-            slot[:] = ERASED_SLOT
+        if not self.identity.capabilities & m.Capability.FACTORY_RESET:
+            return self._nak(frame, ErrorCode.UNKNOWN_TYPE)
+        # SPEC.md §11: the slot not in force first, so a power cut in between never brings back an older record.
+        for index in factory_reset_order(bytes(self.flash[0]), bytes(self.flash[1])):
+            self._flash_step(index, ERASED_SLOT)
         self.staged = None
         self.active = CalibrationRecord.identity()
         return self._ack(frame)

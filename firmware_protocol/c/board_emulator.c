@@ -59,6 +59,7 @@ typedef struct {
     double drop_bytes;
     double corrupt_frames;
     long die_in_commit;
+    long die_in_reset;
     unsigned long long seed;
     const char *name;
     uint8_t uid[8];
@@ -69,6 +70,7 @@ static void usage(FILE *to)
     fprintf(to,
             "usage: " PROG " (--pty | --stdio) [--recording CSV] [--realtime | --fast]\n"
             "       [--flash PATH] [--drop-bytes P] [--corrupt-frames P] [--die-in-commit N]\n"
+            "       [--die-in-reset N]\n"
             "       [--seed S] [--name NAME] [--uid HEX16]\n"
             "  --pty             open a pseudo-terminal, print its slave path as the first line\n"
             "  --stdio           speak the protocol on stdin/stdout\n"
@@ -78,7 +80,9 @@ static void usage(FILE *to)
             "  --drop-bytes P    drop each byte, either direction, with probability P\n"
             "  --corrupt-frames P  flip a bit in each sent frame / drop each received request\n"
             "  --die-in-commit N exit with status 99 during the N-th flash step of the next\n"
-            "                    commit (1 = sector erase, 2.. = 4-byte writes, generation last)\n");
+            "                    commit (1 = sector erase, 2.. = 4-byte writes, generation last)\n"
+            "  --die-in-reset N  exit with status 99 during the N-th flash step of the next\n"
+            "                    factory reset (1 = erase of the slot not in force, 2 = the other)\n");
 }
 
 static double parse_probability(const char *s, const char *opt)
@@ -124,10 +128,12 @@ static void parse_options(int argc, char **argv, options *o)
         else if (strcmp(a, "--flash") == 0) o->flash_path = v;
         else if (strcmp(a, "--drop-bytes") == 0) o->drop_bytes = parse_probability(v, a);
         else if (strcmp(a, "--corrupt-frames") == 0) o->corrupt_frames = parse_probability(v, a);
-        else if (strcmp(a, "--die-in-commit") == 0) {
+        else if (strcmp(a, "--die-in-commit") == 0 || strcmp(a, "--die-in-reset") == 0) {
             char *end;
-            o->die_in_commit = strtol(v, &end, 10);
-            if (*end != '\0' || o->die_in_commit < 1) die("--die-in-commit needs a step number >= 1, got '%s'", v);
+            long step = strtol(v, &end, 10);
+            if (*end != '\0' || step < 1) die("%s needs a step number >= 1", a);
+            if (strcmp(a, "--die-in-commit") == 0) o->die_in_commit = step;
+            else o->die_in_reset = step;
         } else if (strcmp(a, "--seed") == 0) {
             char *end;
             o->seed = strtoull(v, &end, 10);
@@ -327,9 +333,9 @@ static void still_recording(recording *rec)
 typedef struct {
     uint8_t mem[FLASH_SIZE];
     int fd;          /* -1: RAM only */
-    int in_commit;   /* set while a COMMIT request is being handled */
-    long die_at;     /* 0: disarmed */
-    long steps;      /* flash steps of the current commit */
+    int in_op;       /* set while a COMMIT (1) or FACTORY_RESET (2) request is being handled */
+    long die_at[3];  /* flash step of the next COMMIT [1] / FACTORY_RESET [2] to die in; 0: disarmed */
+    long steps;      /* flash steps of the current request */
 } emu_flash;
 
 static void flash_persist(emu_flash *f, uint32_t addr, size_t len)
@@ -339,16 +345,19 @@ static void flash_persist(emu_flash *f, uint32_t addr, size_t len)
     }
 }
 
-/* Counts a commit step; at the chosen one, does half of it and dies like a power cut. */
+/* Counts a flash step of a COMMIT or FACTORY_RESET; at the chosen one, does half of it and
+ * dies like a power cut. */
 static void maybe_die(emu_flash *f, uint32_t addr, const uint8_t *data, size_t len, int is_erase)
 {
     size_t i;
-    if (!f->in_commit || f->die_at == 0) return;
-    if (++f->steps != f->die_at) return;
+    if (f->in_op == 0) return;
+    ++f->steps;
+    if (f->die_at[f->in_op] == 0 || f->steps != f->die_at[f->in_op]) return;
     for (i = 0; i < len / 2; i++) f->mem[addr + i] = is_erase ? 0xFF : (uint8_t)(f->mem[addr + i] & data[i]);
     flash_persist(f, addr, len);
-    fprintf(stderr, PROG ": power cut during commit step %ld (%s at 0x%03lX)\n", f->steps,
-            is_erase ? "erase" : "write", (unsigned long)addr);
+    fprintf(stderr, PROG ": power cut during %s step %ld (%s at 0x%03lX)\n",
+            f->in_op == 1 ? "commit" : "factory-reset", f->steps, is_erase ? "erase" : "write",
+            (unsigned long)addr);
     _exit(99);
 }
 
@@ -528,7 +537,8 @@ int main(int argc, char **argv)
     else still_recording(&rec);
 
     open_flash(&flash, opt.flash_path);
-    flash.die_at = opt.die_in_commit;
+    flash.die_at[1] = opt.die_in_commit;
+    flash.die_at[2] = opt.die_in_reset;
     memset(&iface, 0, sizeof iface);
     iface.read = flash_read;
     iface.write = flash_write;
@@ -588,7 +598,7 @@ int main(int argc, char **argv)
                 timeout = due <= 0 ? 0 : (int)(due * 1000.0) + 1;
             }
         }
-        if (!connected) timeout = 20; /* POLLHUP until the host opens the slave */
+        if (!connected) timeout = 20; /* POLLHUP until the host opens the slave (see below) */
         pfd[0].fd = in_fd;
         pfd[0].events = POLLIN;
         pfd[0].revents = 0;
@@ -607,7 +617,13 @@ int main(int argc, char **argv)
         in_ev = rc > 0 ? pfd[0].revents : 0;
 
         if (!connected) {
-            if (in_ev & POLLHUP) continue; /* nobody has the slave open yet */
+            if (in_ev & POLLHUP) {
+                /* Nobody has the slave open yet. A pty master reports POLLHUP at once then, so
+                 * poll() does not wait: sleep instead of spinning a CPU at 100 %. */
+                struct timespec nap = {0, 20 * 1000 * 1000};
+                nanosleep(&nap, NULL);
+                continue;
+            }
             connected = 1;
         }
         if (in_ev & POLLIN) {
@@ -624,11 +640,11 @@ int main(int argc, char **argv)
                     size_t m;
                     int was_streaming = board.streaming;
                     if (g_corrupt_p > 0 && rnd01() < g_corrupt_p) continue; /* as if its CRC failed */
-                    flash.in_commit = req.type == MCP_T_COMMIT;
+                    flash.in_op = req.type == MCP_T_COMMIT ? 1 : req.type == MCP_T_FACTORY_RESET ? 2 : 0;
                     flash.steps = 0;
                     m = mcb_handle_frame(&board, &req, reply, sizeof reply);
-                    if (flash.in_commit && flash.steps > 0) flash.die_at = 0; /* only the next commit */
-                    flash.in_commit = 0;
+                    if (flash.in_op && flash.steps > 0) flash.die_at[flash.in_op] = 0; /* only the next one */
+                    flash.in_op = 0;
                     queue_frame(&txq, reply, m);
                     if (board.streaming && (!was_streaming || req.type == MCP_T_STREAM_START)) {
                         play.wall0 = now_s();

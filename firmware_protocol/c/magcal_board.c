@@ -49,6 +49,17 @@ static size_t nak(mcb_board *b, const mcp_frame *req, uint8_t code, uint8_t *out
     return send(b, MCP_T_NAK, p, sizeof p, out, cap);
 }
 
+static int has_cap(const mcb_board *b, uint32_t cap)
+{
+    return (b->identity.capabilities & cap) != 0;
+}
+
+/* Storage is used only when the board both has it and announces it (SPEC section 6). */
+static int has_storage(const mcb_board *b)
+{
+    return b->flash != NULL && has_cap(b, MCP_CAP_CAN_STORE);
+}
+
 static void identity_record(uint8_t out[MCR_RECORD_LEN])
 {
     mcr_record id;
@@ -69,11 +80,13 @@ mcs_status mcb_init(mcb_board *board, const mcb_identity *identity, const mcs_fl
     board->busy = 0;
     board->tx_seq = 0;
     board->sample_counter = 0;
+    board->tx_too_small = 0;
     board->hook = NULL;
     board->hook_ctx = NULL;
     if (flash == NULL) {
         board->store.flash = NULL;
         board->store.valid[0] = board->store.valid[1] = 0;
+        board->store.poisoned[0] = board->store.poisoned[1] = 0;
         identity_record(board->active);
         board->last_storage_status = MCS_EMPTY;
     } else {
@@ -139,7 +152,7 @@ static size_t handle_get_cal(mcb_board *b, const mcp_frame *req, uint8_t *out, s
         }
         return reply_cal(b, req, WHICH_STAGED, b->staged, out, cap);
     case WHICH_STORED:
-        if (b->flash == NULL) {
+        if (!has_storage(b)) {
             return nak(b, req, MCP_E_STORAGE_FAILURE, out, cap);
         }
         /* Read the flash itself, so the host verifies what really persisted. */
@@ -180,7 +193,7 @@ static size_t handle_commit(mcb_board *b, const mcp_frame *req, uint8_t *out, si
     if (b->busy) {
         return nak(b, req, MCP_E_BUSY, out, cap);
     }
-    if (b->flash == NULL) {
+    if (!has_storage(b)) {
         return nak(b, req, MCP_E_STORAGE_FAILURE, out, cap);
     }
     st = mcs_commit(&b->store, b->staged);
@@ -196,13 +209,20 @@ static size_t handle_commit(mcb_board *b, const mcp_frame *req, uint8_t *out, si
 
 static size_t handle_revert(mcb_board *b, const mcp_frame *req, uint8_t *out, size_t cap)
 {
-    b->has_staged = 0;
-    if (b->flash == NULL) {
-        identity_record(b->active);
+    uint8_t stored[MCR_RECORD_LEN];
+    if (!has_storage(b)) {
+        identity_record(stored);
     } else {
-        /* mcs_load falls back to the identity record when nothing valid is stored. */
-        b->last_storage_status = mcs_load(&b->store, b->active);
+        /* mcs_load gives the identity record when nothing valid is stored (MCS_EMPTY); a read
+         * error must not pass for "nothing stored", so it changes nothing and NAKs. */
+        mcs_status st = mcs_load(&b->store, stored);
+        b->last_storage_status = st;
+        if (st != MCS_OK && st != MCS_EMPTY) {
+            return nak(b, req, MCP_E_STORAGE_FAILURE, out, cap);
+        }
     }
+    b->has_staged = 0;
+    copy_bytes(b->active, stored, MCR_RECORD_LEN);
     notify(b, MCB_EVENT_ACTIVE_CHANGED);
     return ack(b, req, out, cap);
 }
@@ -210,7 +230,13 @@ static size_t handle_revert(mcb_board *b, const mcp_frame *req, uint8_t *out, si
 static size_t handle_factory_reset(mcb_board *b, const mcp_frame *req, uint8_t *out,
                                    size_t cap)
 {
-    if (b->flash != NULL) {
+    if (!has_cap(b, MCP_CAP_FACTORY_RESET)) {
+        return nak(b, req, MCP_E_UNKNOWN_TYPE, out, cap);
+    }
+    if (b->busy) {
+        return nak(b, req, MCP_E_BUSY, out, cap);
+    }
+    if (has_storage(b)) {
         mcs_status st = mcs_factory_reset(&b->store);
         b->last_storage_status = st;
         if (st != MCS_OK) {
@@ -225,7 +251,9 @@ static size_t handle_factory_reset(mcb_board *b, const mcp_frame *req, uint8_t *
 
 size_t mcb_handle_frame(mcb_board *b, const mcp_frame *req, uint8_t *out, size_t cap)
 {
-    if (cap < MCP_MAX_FRAME_ON_WIRE) {
+    if (cap < MCB_TX_BUFFER_MIN) {
+        b->tx_too_small++;
+        notify(b, MCB_EVENT_TX_TOO_SMALL);
         return 0;
     }
     if (req->version != MCP_PROTOCOL_VERSION) {
@@ -235,6 +263,9 @@ size_t mcb_handle_frame(mcb_board *b, const mcp_frame *req, uint8_t *out, size_t
     case MCP_T_IDENTIFY:
         return reply_identity(b, req, out, cap);
     case MCP_T_STREAM_START:
+        if (!has_cap(b, MCP_CAP_CAN_STREAM)) {
+            return nak(b, req, MCP_E_UNKNOWN_TYPE, out, cap);
+        }
         if (req->len < 2) {
             return nak(b, req, MCP_E_BAD_LENGTH, out, cap);
         }

@@ -58,7 +58,8 @@ typedef struct {
 typedef enum {
     MCB_EVENT_STREAM_START, /* board.stream_rate_hz holds the requested rate (0 = native) */
     MCB_EVENT_STREAM_STOP,
-    MCB_EVENT_ACTIVE_CHANGED /* board.active changed (COMMIT, REVERT, FACTORY_RESET) */
+    MCB_EVENT_ACTIVE_CHANGED, /* board.active changed (COMMIT, REVERT, FACTORY_RESET) */
+    MCB_EVENT_TX_TOO_SMALL    /* mcb_handle_frame got out_cap < MCB_TX_BUFFER_MIN: no reply */
 } mcb_event;
 
 typedef struct mcb_board mcb_board;
@@ -73,10 +74,12 @@ struct mcb_board {
     uint8_t has_staged;
     uint8_t streaming;
     uint16_t stream_rate_hz;
-    uint8_t busy;          /* set by the firmware while it cannot write flash: COMMIT -> BUSY */
+    uint8_t busy;          /* set by the firmware while it cannot write flash: COMMIT and
+                              FACTORY_RESET -> BUSY */
     uint8_t tx_seq;        /* sequence number of the next frame this board sends */
     uint16_t sample_counter;
     mcs_status last_storage_status;
+    uint32_t tx_too_small; /* requests left unanswered because out_cap < MCB_TX_BUFFER_MIN */
     mcb_event_hook hook; /* optional */
     void *hook_ctx;
 };
@@ -84,8 +87,13 @@ struct mcb_board {
 /* Sets the identity, boots storage (active = newest valid slot or identity record). */
 mcs_status mcb_init(mcb_board *board, const mcb_identity *identity, const mcs_flash *flash);
 
+/* Transmit buffer every reply, SAMPLE and LOG fits in (SPEC section 2.1: 252 bytes). */
+#define MCB_TX_BUFFER_MIN MCP_MAX_FRAME_ON_WIRE
+
 /* Handles one decoded request and writes the reply frame (COBS + delimiter) into out.
- * Returns the reply's length (0 only when out_cap < MCP_MAX_FRAME_ON_WIRE). */
+ * Returns the reply's length. out_cap < MCB_TX_BUFFER_MIN is a firmware bug, reported
+ * loudly rather than only by a silent host: nothing is done, 0 is returned, tx_too_small
+ * counts it and the hook gets MCB_EVENT_TX_TOO_SMALL. */
 size_t mcb_handle_frame(mcb_board *board, const mcp_frame *request, uint8_t *out,
                         size_t out_cap);
 

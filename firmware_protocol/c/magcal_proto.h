@@ -21,9 +21,11 @@ extern "C" {
 #define MCP_MAX_PAYLOAD 245u
 #define MCP_MIN_BODY (MCP_HEADER_LEN + MCP_CRC_LEN)                   /* 5 */
 #define MCP_MAX_BODY (MCP_HEADER_LEN + MCP_MAX_PAYLOAD + MCP_CRC_LEN) /* 250 */
-#define MCP_MAX_ENCODED 252u /* longest chunk a decoder buffers (design limit) */
-/* Bytes mcp_encode_frame may need: COBS(250 bytes) = 251, plus the 0x00 delimiter. */
-#define MCP_MAX_FRAME_ON_WIRE 253u
+/* Longest chunk a decoder buffers: COBS of a 250-byte body is at most 251 bytes. */
+#define MCP_MAX_ENCODED (MCP_MAX_BODY + 1u)              /* 251 */
+/* Bytes mcp_encode_frame may need, and the transmit buffer every reply fits in: the longest
+ * chunk plus the 0x00 delimiter (SPEC section 2.1). */
+#define MCP_MAX_FRAME_ON_WIRE (MCP_MAX_ENCODED + 1u)     /* 252 */
 
 /* Message types. Host -> board 0x01..0x3F, board -> host 0x80..0xBF. */
 enum {
@@ -140,7 +142,7 @@ typedef enum {
     MCP_FEED_FRAME = 1,         /* *frame holds a complete frame */
     MCP_FEED_CRC_ERROR = 2,     /* a chunk ended whose CRC did not match */
     MCP_FEED_FRAMING_ERROR = 3, /* a chunk ended that was not valid COBS or too short */
-    MCP_FEED_OVERSIZE = 4       /* the current chunk passed 252 bytes (counted once) */
+    MCP_FEED_OVERSIZE = 4       /* the current chunk passed 251 bytes (counted once) */
 } mcp_feed_result;
 
 void mcp_decoder_init(mcp_decoder *dec);

@@ -3,13 +3,18 @@
 
 #include "magcal_proto.h"
 
-/* Limits from the design (firmware_protocol/SPEC.md). */
-#define HARD_IRON_MAX_UT 1000.0f
+/* Physical bounds, SPEC.md section 9 "Checks" (the Python side: firmware_protocol/record.py).
+ * Hard iron, soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator
+ * (libraries/AP_Compass: COMPASS_OFFS_MAX 1800 mGauss per axis; CompassCalibrator.cpp:
+ * diagonals 0.2..5, off-diagonals below 1, field radius 150..950 mGauss). */
+#define HARD_IRON_MAX_UT 180.0f
 #define SOFT_DIAG_MIN 0.2f
 #define SOFT_DIAG_MAX 5.0f
 #define SOFT_OFFDIAG_LIMIT 1.0f /* |x| must be strictly below */
+#define SOFT_CONDITION_MAX 15.0 /* Frobenius condition number */
 #define DEVIATION_MAX_DEG 45.0f
-#define FIELD_MAX_UT 1000.0f
+#define FIELD_MIN_UT 15.0f /* or exactly 0: not measured */
+#define FIELD_MAX_UT 95.0f
 #define DIP_MAX_DEG 90.0f
 
 /* Field offsets. */
@@ -77,6 +82,34 @@ static float absf(float v)
     return v < 0.0f ? -v : v;
 }
 
+/* det(S) > 0 and |S|_F * |adj S|_F <= SOFT_CONDITION_MAX * det(S), squared so no sqrt (no
+ * libm) is needed. Doubles, in the same order as firmware_protocol/record.py, so both sides
+ * agree. A singular or mirror-image matrix (det <= 0) is refused too. */
+static int soft_iron_well_conditioned(const float m[9])
+{
+    double a = m[0], b = m[1], c = m[2], d = m[3], e = m[4], f = m[5], g = m[6], h = m[7], i = m[8];
+    double cof[9], det, norm2, adj2 = 0.0;
+    int k;
+    cof[0] = e * i - f * h;
+    cof[1] = f * g - d * i;
+    cof[2] = d * h - e * g;
+    cof[3] = c * h - b * i;
+    cof[4] = a * i - c * g;
+    cof[5] = b * g - a * h;
+    cof[6] = b * f - c * e;
+    cof[7] = c * d - a * f;
+    cof[8] = a * e - b * d;
+    det = a * cof[0] + b * cof[1] + c * cof[2];
+    norm2 = a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i;
+    for (k = 0; k < 9; k++) {
+        adj2 += cof[k] * cof[k];
+    }
+    if (!(det > 0.0)) {
+        return 0;
+    }
+    return norm2 * adj2 <= SOFT_CONDITION_MAX * SOFT_CONDITION_MAX * det * det;
+}
+
 mcr_status mcr_check_ranges(const mcr_record *rec)
 {
     int i;
@@ -109,10 +142,13 @@ mcr_status mcr_check_ranges(const mcr_record *rec)
             return MCR_OUT_OF_RANGE;
         }
     }
+    if (!soft_iron_well_conditioned(rec->soft_iron)) return MCR_OUT_OF_RANGE;
     for (i = 0; i < 5; i++) {
         if (absf(rec->deviation[i]) > DEVIATION_MAX_DEG) return MCR_OUT_OF_RANGE;
     }
-    if (rec->field_uT < 0.0f || rec->field_uT > FIELD_MAX_UT) return MCR_OUT_OF_RANGE;
+    if (rec->field_uT != 0.0f && (rec->field_uT < FIELD_MIN_UT || rec->field_uT > FIELD_MAX_UT)) {
+        return MCR_OUT_OF_RANGE;
+    }
     if (rec->dip_deg < -DIP_MAX_DEG || rec->dip_deg > DIP_MAX_DEG) return MCR_OUT_OF_RANGE;
     if (rec->quality < 0.0f) return MCR_OUT_OF_RANGE;
     return MCR_OK;

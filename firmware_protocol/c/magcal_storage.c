@@ -87,7 +87,7 @@ static mcs_status scan(mcs_store *store, uint8_t *out)
                                MCS_SLOT_LEN) != 0) {
             return MCS_IO_ERROR;
         }
-        if (mcs_slot_valid(slot, &store->generation[i])) {
+        if (!store->poisoned[i] && mcs_slot_valid(slot, &store->generation[i])) {
             store->valid[i] = 1;
             if (best < 0 || store->generation[i] > store->generation[best]) {
                 best = i;
@@ -129,14 +129,17 @@ mcs_status mcs_load(mcs_store *store, uint8_t out[MCR_RECORD_LEN])
 mcs_status mcs_boot(mcs_store *store, const mcs_flash *flash, uint8_t active[MCR_RECORD_LEN])
 {
     store->flash = flash;
+    store->poisoned[0] = store->poisoned[1] = 0;
     return mcs_load(store, active);
 }
 
-/* Clears a slot to 0xFF: erase() on flash, 0xFF writes on an EEPROM. */
-static mcs_status erase_slot(const mcs_flash *f, uint32_t addr)
+/* Clears a slot to 0xFF: erase() on flash. On an EEPROM (no erase()) every write costs a
+ * write cycle (about 5 ms), so a commit overwrites only the first unit, the one holding the
+ * generation (SPEC section 11 step 3); a factory reset fills the whole slot. */
+static mcs_status erase_slot(const mcs_flash *f, uint32_t addr, int whole)
 {
     uint8_t ff[MCS_MAX_WRITE_SPAN];
-    size_t off;
+    size_t off, end;
     size_t i;
 
     if (f->erase != NULL) {
@@ -145,12 +148,25 @@ static mcs_status erase_slot(const mcs_flash *f, uint32_t addr)
     for (i = 0; i < f->write_size; i++) {
         ff[i] = 0xFF;
     }
-    for (off = 0; off < padded_slot_len(f->write_size); off += f->write_size) {
+    end = whole ? padded_slot_len(f->write_size) : f->write_size;
+    for (off = 0; off < end; off += f->write_size) {
         if (f->write(f->ctx, addr + (uint32_t)off, ff, f->write_size) != 0) {
             return MCS_IO_ERROR;
         }
     }
     return MCS_OK;
+}
+
+/* Every unit after the first, then the first (which holds the generation). */
+static mcs_status write_image(const mcs_flash *f, uint32_t addr, const uint8_t *image, size_t span)
+{
+    size_t off;
+    for (off = f->write_size; off < span; off += f->write_size) {
+        if (f->write(f->ctx, addr + (uint32_t)off, &image[off], f->write_size) != 0) {
+            return MCS_IO_ERROR;
+        }
+    }
+    return f->write(f->ctx, addr, image, f->write_size) == 0 ? MCS_OK : MCS_IO_ERROR;
 }
 
 mcs_status mcs_commit(mcs_store *store, const uint8_t record[MCR_RECORD_LEN])
@@ -159,7 +175,7 @@ mcs_status mcs_commit(mcs_store *store, const uint8_t record[MCR_RECORD_LEN])
     uint8_t image[MCS_MAX_WRITE_SPAN];
     uint8_t back[MCS_SLOT_LEN];
     uint32_t generation;
-    size_t span, off, i;
+    size_t span, i;
     int newest, target;
     mcs_status st;
 
@@ -193,32 +209,35 @@ mcs_status mcs_commit(mcs_store *store, const uint8_t record[MCR_RECORD_LEN])
     }
     mcs_pack_slot(generation, record, image);
 
-    st = erase_slot(f, f->slot_addr[target]);
+    st = erase_slot(f, f->slot_addr[target], 0);
+    if (st == MCS_OK) {
+        st = write_image(f, f->slot_addr[target], image, span);
+    }
+    if (st == MCS_OK) {
+        if (f->read(f->ctx, f->slot_addr[target], back, MCS_SLOT_LEN) != 0) {
+            st = MCS_IO_ERROR;
+        } else {
+            for (i = 0; i < MCS_SLOT_LEN; i++) {
+                if (back[i] != image[i]) {
+                    st = MCS_VERIFY_FAILED;
+                    break;
+                }
+            }
+        }
+    }
     if (st != MCS_OK) {
+        /* The host is told the commit failed, so the slot must never win later (REVERT, GET_CAL 2,
+         * boot) even if its bytes landed: erase it again. If even that fails, keep it out of every
+         * scan until the next successful commit or factory reset. */
+        store->valid[target] = 0;
+        if (erase_slot(f, f->slot_addr[target], 0) != MCS_OK) {
+            store->poisoned[target] = 1;
+        }
         return st;
-    }
-    /* Every unit after the first, then the first (which holds the generation). */
-    for (off = f->write_size; off < span; off += f->write_size) {
-        if (f->write(f->ctx, f->slot_addr[target] + (uint32_t)off, &image[off],
-                     f->write_size) != 0) {
-            return MCS_IO_ERROR;
-        }
-    }
-    if (f->write(f->ctx, f->slot_addr[target], image, f->write_size) != 0) {
-        return MCS_IO_ERROR;
-    }
-
-    if (f->read(f->ctx, f->slot_addr[target], back, MCS_SLOT_LEN) != 0) {
-        return MCS_IO_ERROR;
-    }
-    for (i = 0; i < MCS_SLOT_LEN; i++) {
-        if (back[i] != image[i]) {
-            store->valid[target] = 0;
-            return MCS_VERIFY_FAILED;
-        }
     }
     store->valid[target] = 1;
     store->generation[target] = generation;
+    store->poisoned[target] = 0;
     return MCS_OK;
 }
 
@@ -236,13 +255,14 @@ mcs_status mcs_factory_reset(mcs_store *store)
         return st;
     }
     first = mcs_newest_slot(store) == 0 ? 1 : 0; /* older (or invalid) slot first */
-    st = erase_slot(f, f->slot_addr[first]);
+    st = erase_slot(f, f->slot_addr[first], 1);
     if (st == MCS_OK) {
         store->valid[first] = 0;
-        st = erase_slot(f, f->slot_addr[1 - first]);
+        st = erase_slot(f, f->slot_addr[1 - first], 1);
     }
     if (st == MCS_OK) {
         store->valid[1 - first] = 0;
+        store->poisoned[0] = store->poisoned[1] = 0;
     }
     return st;
 }

@@ -48,6 +48,8 @@ typedef struct {
     const mcs_flash *flash;
     uint8_t valid[2];
     uint32_t generation[2]; /* meaningful where valid */
+    uint8_t poisoned[2];    /* a refused commit's slot that could not be erased: ignored until
+                               the next good commit or factory reset (RAM only) */
 } mcs_store;
 
 typedef enum {
@@ -76,7 +78,9 @@ mcs_status mcs_load(mcs_store *store, uint8_t out[MCR_RECORD_LEN]);
 /* Index of the newest valid slot after the last scan, or -1. */
 int mcs_newest_slot(const mcs_store *store);
 
-/* Persists a 92-byte record (validated with mcr_unpack first) in the target slot. */
+/* Persists a 92-byte record (validated with mcr_unpack first) in the target slot. On any
+ * failure after the target's erase began (write, read-back or verify) the target is erased
+ * again, so a commit reported as failed never becomes the record in force later. */
 mcs_status mcs_commit(mcs_store *store, const uint8_t record[MCR_RECORD_LEN]);
 
 /* Erases both slots, the older one first so an interrupted reset never brings back an

@@ -152,3 +152,20 @@ def test_offset_board_with_eeprom_restores_the_registers_at_open():
     with rig.open() as board:
         assert _same(board.get_calibration(), A)
     assert chip.offsets() == tuple(round(v / 0.15) for v in (12.5, 7.25, -30.0))
+
+
+def test_factory_reset_cut_between_the_erases_never_brings_back_an_older_record():
+    """SPEC.md §11 "Factory reset": the slot not in force is erased first. A, B, C leave C (newest) in slot 0."""
+    for budget in (50, 100, 150):  # inside the first erase, right after it, inside the second
+        rig = fake_board("mpu9250")
+        with rig.open() as board:
+            for rec in (A, B, C):
+                board.set_calibration(rec)
+                board.commit()
+            rig.eeprom.cut_power_after(budget)
+            with pytest.raises(DeviceError):
+                board.factory_reset()
+        rig.eeprom.power_on()
+        with rig.open(eeprom=0x50) as board:  # a half-erased pair no longer looks like ours
+            got = board.get_calibration("stored")
+            assert got is None or _same(got, C), f"power cut after {budget} bytes brought back {got}"

@@ -369,3 +369,51 @@ def test_stdio_mode_and_bad_recording(emulator, tmp_path):
     bad.write_text("t,ax,ay,az,gx,gy,gz,mx,my,mz\n0,0,0,0,0,0,0,1,,\n")
     result = subprocess.run([str(emulator), "--stdio", "--recording", str(bad)], capture_output=True, text=True, timeout=10)
     assert result.returncode == 2 and "line 2: mx, my, mz must be empty together" in result.stderr
+
+
+def cpu_seconds(pid):
+    """utime + stime of a process from /proc (Linux), in seconds."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to read a process's CPU time")
+def test_waiting_for_a_host_costs_no_cpu(emulator):
+    """Until a host opens the pty, the master reports POLLHUP at once; the emulator must sleep, not spin."""
+    proc = subprocess.Popen([str(emulator), "--pty"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        select.select([proc.stdout], [], [], 10)
+        assert proc.stdout.readline().decode().startswith("/dev/")
+        start_cpu, start = cpu_seconds(proc.pid), time.monotonic()
+        time.sleep(1.0)
+        used = (cpu_seconds(proc.pid) - start_cpu) / (time.monotonic() - start)
+        assert used < 0.05, f"the emulator used {used:.0%} of a CPU while no host had the port open"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+@pytest.mark.parametrize("step", [1, 2])
+def test_power_cut_during_factory_reset_never_brings_back_an_older_record(emulator, boards, tmp_path, step):
+    """--die-in-reset N cuts power in the N-th flash step of the next factory reset (SPEC.md §11 "Factory
+    reset"). Three commits leave the newest record in slot 0 and an older one in slot 1."""
+    flash = tmp_path / "flash.bin"
+    board = start(boards, emulator, "--flash", flash)
+    for record in (record_a(), record_b(), record_a()):
+        assert isinstance(board.request(m.SetCal(record)), m.Ack)
+        assert isinstance(board.request(m.Commit()), m.Ack)
+    assert board.close() == 0
+    assert stored_in_flash(flash)[1:] == (0, 3)
+
+    board = start(boards, emulator, "--flash", flash, "--die-in-reset", step)
+    board.send_raw(m.encode_message(m.FactoryReset(), board.seq))
+    assert board.proc.wait(timeout=5) == 99
+    board.port.close()
+    record, _slot, _gen = stored_in_flash(flash)
+    assert record is None or record.pack() == record_a().pack(), f"step {step} brought back {record}"
+    board = start(boards, emulator, "--flash", flash)
+    active = board.request(m.GetCal(m.CalWhich.ACTIVE)).record
+    assert active.pack() in (record_a().pack(), CalibrationRecord.identity().pack())
+    assert board.close() == 0

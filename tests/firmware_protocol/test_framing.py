@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from firmware_protocol import cobs_codec
 from firmware_protocol.crc import crc16
 from firmware_protocol.errors import FrameError, ProtocolError
-from firmware_protocol.framing import (MAX_ENCODED, MAX_PAYLOAD, Frame, FrameDecoder, encode_frame)
+from firmware_protocol.framing import (MAX_ENCODED, MAX_PAYLOAD, MAX_WIRE_FRAME, Frame, FrameDecoder, encode_frame)
 
 COUNTERS = ("crc_errors", "framing_errors", "oversize", "seq_gaps")
 
@@ -93,7 +93,7 @@ def test_truncated_chunk_counts_only_when_its_delimiter_arrives():
     assert decoder.buffered == 0
 
 
-def test_oversize_is_counted_when_the_253rd_byte_arrives_and_never_buffered():
+def test_oversize_is_counted_when_the_252nd_byte_arrives_and_never_buffered():
     decoder = FrameDecoder()
     decoder.feed(b"\x41" * MAX_ENCODED)
     assert (decoder.oversize, decoder.buffered) == (0, MAX_ENCODED)
@@ -149,13 +149,18 @@ def test_feed_accepts_bytearray_and_memoryview():
     assert decoder.feed(memoryview(frame[3:])) == [Frame(1, 0x03, 2, b"")]
 
 
-def test_body_of_251_bytes_from_a_252_byte_chunk_is_delivered():
-    # The longest chunk the decoder accepts decodes to 251 bytes: payload 246, one more than a sender may send.
+def test_the_longest_frame_a_sender_makes_is_the_longest_a_decoder_takes():
+    """SPEC.md §2.1/§3: payload 0..245, body <= 250, chunk <= 251, frame <= 252 on the wire; the decoder's
+    limit is exactly the longest chunk, so it never delivers a payload no sender may send (246 bytes)."""
+    assert (MAX_PAYLOAD, MAX_ENCODED, MAX_WIRE_FRAME) == (245, 251, 252)
+    longest = encode_frame(0x90, 0, b"\x01" * MAX_PAYLOAD)
+    assert len(longest) == MAX_WIRE_FRAME
+    decoder = FrameDecoder()
+    assert decoder.feed(longest) == [Frame(1, 0x90, 0, b"\x01" * MAX_PAYLOAD)]
     head = bytes((1, 0x90, 0)) + b"\x01" * 246
     chunk = cobs_codec.encode(head + crc16(head).to_bytes(2, "little"))
-    assert len(chunk) == MAX_ENCODED
-    decoder = FrameDecoder()
-    assert decoder.feed(chunk + b"\x00") == [Frame(1, 0x90, 0, b"\x01" * 246)]
+    assert len(chunk) == MAX_ENCODED + 1
+    assert decoder.feed(chunk + b"\x00") == [] and decoder.oversize == 1
 
 
 # --- property tests ---------------------------------------------------------------------------------------

@@ -62,13 +62,19 @@ def test_list_inputs_become_tuples():
 
 
 @pytest.mark.parametrize("changes, words", [
-    (dict(hard_iron_uT=(0.0, 1000.5, 0.0)), "hard-iron"),
+    (dict(hard_iron_uT=(0.0, 180.5, 0.0)), "hard-iron"),
+    (dict(hard_iron_uT=(900.0, -900.0, 900.0)), "hard-iron"),
+    (dict(hard_iron_uT=(1e30, 0.0, 0.0)), "hard-iron"),
+    (dict(soft_iron=(5.0, 0, 0, 0, 0.25, 0, 0, 0, 0.25)), "condition number"),
+    (dict(soft_iron=(0.5, 0.9, 0, 0.9, 0.5, 0, 0, 0, 1)), "mirror image"),
     (dict(soft_iron=(0.1, 0, 0, 0, 1, 0, 0, 0, 1)), "diagonal"),
     (dict(soft_iron=(1, 0, 0, 0, 1, 0, 0, 0, 5.5)), "diagonal"),
     (dict(soft_iron=(1, 0, 0, 0, 1, -1.0, 0, 0, 1)), "off-diagonal"),
     (dict(deviation_deg=(0, 0, 0, 46.0, 0)), "deviation"),
     (dict(field_uT=-1.0), "field strength"),
-    (dict(field_uT=1001.0), "field strength"),
+    (dict(field_uT=95.5), "field strength"),
+    (dict(field_uT=14.9), "field strength"),
+    (dict(field_uT=1e-3), "field strength"),
     (dict(dip_deg=-91.0), "dip"),
     (dict(quality_deg=-0.1), "quality"),
     (dict(format_version=2), "format version 2"),
@@ -107,3 +113,33 @@ def test_pack_refuses_values_that_do_not_fit():
         CalibrationRecord(timestamp=-1).pack()
     with pytest.raises(RecordError, match="wire type"):
         CalibrationRecord(method=256).pack()
+
+
+def test_physical_bounds_are_ardupilots():
+    """ArduPilot libraries/AP_Compass: COMPASS_OFFS_MAX 1800 mGauss per axis, CompassCalibrator.cpp field radius
+    150..950 mGauss, diagonals 0.2..5, off-diagonals below 1 (1 mGauss = 0.1 µT)."""
+    from firmware_protocol import record as r
+    assert r.HARD_IRON_MAX_UT == 1800 * 0.1
+    assert r.FIELD_RANGE_UT == (150 * 0.1, 950 * 0.1)
+    assert r.SOFT_IRON_DIAGONAL == (0.2, 5.0) and r.SOFT_IRON_OFF_DIAGONAL_MAX == 1.0
+
+
+def test_soft_iron_condition_matches_numpy():
+    import numpy as np
+
+    from firmware_protocol.record import soft_iron_acceptable, soft_iron_condition
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        matrix = np.eye(3) + rng.normal(scale=0.4, size=(3, 3))
+        cond = soft_iron_condition(matrix.ravel())
+        assert math.isclose(cond, np.linalg.cond(matrix, "fro"), rel_tol=1e-9)
+        assert cond >= np.linalg.cond(matrix) * (1 - 1e-12)  # never below the 2-norm condition number
+        assert soft_iron_acceptable(matrix.ravel()) == (np.linalg.det(matrix) > 0 and cond <= 15.0)
+    # every matrix with 2-norm condition number 10 passes, whatever its middle singular value
+    for middle in (0.45, 1.0, 4.5):
+        assert soft_iron_acceptable(np.diag([4.5, middle, 0.45]).ravel())
+
+
+def test_field_zero_means_unknown():
+    assert CalibrationRecord(field_uT=0.0).validate() and CalibrationRecord(field_uT=-0.0).validate()
+    assert CalibrationRecord(field_uT=15.0).validate() and CalibrationRecord(field_uT=95.0).validate()

@@ -100,7 +100,7 @@ static void on_frame(void *ctx, const mcp_frame *f)
     int seen = 0;
     (void)ctx;
     add(&g_got, f->version, f->type, f->seq, f->payload, f->len);
-    if (f->len > MCP_MAX_PAYLOAD) return; /* a 252-byte chunk can carry 246: legal to receive */
+    if (f->len > MCP_MAX_PAYLOAD) abort(); /* a 251-byte chunk carries at most 245 */
     n = mcp_encode_frame_v(f->version, f->type, f->seq, f->payload, f->len, wire, sizeof wire);
     if (n == 0) abort();
     mcp_decoder_init(&again);

@@ -36,6 +36,7 @@ static int fake_read(void *ctx, uint32_t addr, uint8_t *buf, size_t len)
 {
     fake_flash *f = ctx;
     if (!f->powered || addr + len > FAKE_FLASH_SIZE) return -1;
+    if (++f->reads == f->fail_read_at) return -1;
     memcpy(buf, &f->mem[addr], len);
     return 0;
 }
@@ -77,6 +78,7 @@ static int fake_erase(void *ctx, uint32_t addr, uint32_t len)
     uint32_t i;
     if (!f->powered || addr % SECTOR != 0 || len != SECTOR || addr + len > FAKE_FLASH_SIZE)
         return -1;
+    if (++f->erases >= f->fail_erase_from && f->fail_erase_from != 0) return -1;
     if (step_is_cut(f)) {
         for (i = 0; i < len; i++) {
             if (f->tear == TEAR_GARBAGE) f->mem[addr + i] = next_random(f);

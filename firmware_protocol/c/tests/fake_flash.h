@@ -22,6 +22,10 @@ typedef struct {
     tear_mode tear;
     uint32_t rng;
     int fail_writes;      /* every write returns an error (a dead chip) */
+    unsigned long erases; /* erase calls so far */
+    unsigned long fail_erase_from; /* this erase (1-based) and every later one fail; 0 = never */
+    unsigned long reads;  /* read calls so far */
+    unsigned long fail_read_at; /* this read (1-based) fails although the memory is fine; 0 = never */
     int stuck_bit_addr;   /* >= 0: bit 0 of this byte never programs (verify must catch it) */
     uint16_t write_size;
     unsigned long misaligned; /* writes not of write_size / not aligned: must stay 0 */

@@ -214,7 +214,7 @@ static void test_frame_encoder(void)
           "245 zero bytes fit (%u on wire)", (unsigned)n);
     memset(payload, 0xAB, sizeof payload);
     n = mcp_encode_frame(MCP_T_LOG, 7, payload, 245, out, sizeof out);
-    check(n == MCP_MAX_FRAME_ON_WIRE - 1, "245 non-zero bytes: 251 + delimiter, got %u", (unsigned)n);
+    check(n == MCP_MAX_FRAME_ON_WIRE, "245 non-zero bytes: 251 + delimiter, got %u", (unsigned)n);
     check(mcp_encode_frame(MCP_T_LOG, 7, payload, 246, out, sizeof out) == 0, "246 refused");
     check(mcp_encode_frame(MCP_T_LOG, 7, payload, 10, out, 12) == 0, "too small out refused");
     check(mcp_encode_frame(MCP_T_STREAM_STOP, 0, NULL, 0, out, sizeof out) == 7,
@@ -258,15 +258,16 @@ static void test_decoder_edges(void)
     size_t i;
     mcp_feed_result r = MCP_FEED_NONE;
 
-    begin("decoder 252/253 byte boundary");
+    begin("decoder 251/252 byte boundary");
+    check(MCP_MAX_ENCODED == 251 && MCP_MAX_FRAME_ON_WIRE == 252, "SPEC 2.1 sizes");
     memset(chunk, 0x01, sizeof chunk); /* 0x01 codes: valid COBS of zeros, but bad CRC */
     mcp_decoder_init(&dec);
-    for (i = 0; i < 252; i++) check(mcp_decoder_feed(&dec, chunk[i], NULL) == MCP_FEED_NONE, "buffered");
+    for (i = 0; i < 251; i++) check(mcp_decoder_feed(&dec, chunk[i], NULL) == MCP_FEED_NONE, "buffered");
     r = mcp_decoder_feed(&dec, 0, NULL);
     check(r == MCP_FEED_CRC_ERROR && dec.oversize == 0 && dec.crc_errors == 1,
-          "252 bytes is a normal chunk (result %d)", (int)r);
-    for (i = 0; i < 253; i++) r = mcp_decoder_feed(&dec, chunk[i], NULL);
-    check(r == MCP_FEED_OVERSIZE && dec.oversize == 1, "253rd byte: oversize");
+          "251 bytes is a normal chunk (result %d)", (int)r);
+    for (i = 0; i < 252; i++) r = mcp_decoder_feed(&dec, chunk[i], NULL);
+    check(r == MCP_FEED_OVERSIZE && dec.oversize == 1, "252nd byte: oversize");
     for (i = 0; i < 500; i++) check(mcp_decoder_feed(&dec, 0x42, NULL) == MCP_FEED_NONE, "discarding");
     check(mcp_decoder_feed(&dec, 0, NULL) == MCP_FEED_NONE, "delimiter ends discard silently");
     check(dec.oversize == 1 && dec.framing_errors == 0 && dec.crc_errors == 1, "counted once");
@@ -401,7 +402,7 @@ static void make_record(int k, uint8_t out[MCR_RECORD_LEN])
     r.method = MCR_METHOD_ELLIPSOID;
     r.hard_iron[0] = 0.5f * (float)k;
     r.hard_iron[1] = -3.25f;
-    r.hard_iron[2] = 40.0f + (float)k;
+    r.hard_iron[2] = 40.0f + 0.25f * (float)k;
     r.soft_iron[0] = 1.02f;
     r.soft_iron[1] = 0.001f * (float)k;
     r.soft_iron[4] = 0.97f;
@@ -422,7 +423,7 @@ static void test_record_rules(void)
         float *field;
         float value;
         mcr_status want;
-    } cases[16];
+    } cases[24];
     int i, nc = 0;
 
     begin("record range rules");
@@ -435,8 +436,10 @@ static void test_record_rules(void)
     check(mcr_unpack(b, MCR_RECORD_LEN, &r) == MCR_BAD_CRC, "flipped bit -> bad_crc");
 
 #define CASE(w, f, v, s) do { cases[nc].what = w; cases[nc].field = &r.f; cases[nc].value = v; cases[nc].want = s; nc++; } while (0)
-    CASE("hard iron 1000", hard_iron[1], 1000.0f, MCR_OK);
-    CASE("hard iron -1000.1", hard_iron[2], -1000.1f, MCR_OUT_OF_RANGE);
+    CASE("hard iron 180", hard_iron[1], 180.0f, MCR_OK);
+    CASE("hard iron -180.1", hard_iron[2], -180.1f, MCR_OUT_OF_RANGE);
+    CASE("hard iron 900", hard_iron[0], 900.0f, MCR_OUT_OF_RANGE);
+    CASE("hard iron 1e30", hard_iron[0], 1e30f, MCR_OUT_OF_RANGE);
     CASE("soft diag 0.2", soft_iron[0], 0.2f, MCR_OK);
     CASE("soft diag 0.19", soft_iron[4], 0.19f, MCR_OUT_OF_RANGE);
     CASE("soft diag 5.0", soft_iron[8], 5.0f, MCR_OK);
@@ -446,7 +449,10 @@ static void test_record_rules(void)
     CASE("deviation 45", deviation[0], 45.0f, MCR_OK);
     CASE("deviation -45.5", deviation[4], -45.5f, MCR_OUT_OF_RANGE);
     CASE("field -0.1", field_uT, -0.1f, MCR_OUT_OF_RANGE);
-    CASE("field 1000.5", field_uT, 1000.5f, MCR_OUT_OF_RANGE);
+    CASE("field 95.5", field_uT, 95.5f, MCR_OUT_OF_RANGE);
+    CASE("field 14.9", field_uT, 14.9f, MCR_OUT_OF_RANGE);
+    CASE("field 15", field_uT, 15.0f, MCR_OK);
+    CASE("field 95", field_uT, 95.0f, MCR_OK);
     CASE("dip -90", dip_deg, -90.0f, MCR_OK);
     CASE("dip 90.5", dip_deg, 90.5f, MCR_OUT_OF_RANGE);
     CASE("quality -0.01", quality, -0.01f, MCR_OUT_OF_RANGE);
@@ -464,6 +470,20 @@ static void test_record_rules(void)
     r.hard_iron[0] = mcp_f32_from_bits(0xFF800000UL); /* -inf */
     mcr_pack(&r, b);
     check(mcr_unpack(b, MCR_RECORD_LEN, NULL) == MCR_OUT_OF_RANGE, "-inf hard iron");
+    r = base; /* diag(5, 0.25, 0.25): every element allowed, Frobenius condition 28 */
+    r.soft_iron[0] = 5.0f;
+    r.soft_iron[4] = r.soft_iron[8] = 0.25f;
+    mcr_pack(&r, b);
+    check(mcr_unpack(b, MCR_RECORD_LEN, NULL) == MCR_OUT_OF_RANGE, "soft iron condition 28");
+    r.soft_iron[0] = 4.5f; /* diag(4.5, 0.45, 0.45): 2-norm condition 10 passes */
+    r.soft_iron[4] = r.soft_iron[8] = 0.45f;
+    mcr_pack(&r, b);
+    check(mcr_unpack(b, MCR_RECORD_LEN, NULL) == MCR_OK, "soft iron 2-norm condition 10");
+    r = base; /* rows (0.5 0.9 0) (0.9 0.5 0) (0 0 1): a mirror image, det < 0 */
+    r.soft_iron[0] = r.soft_iron[4] = 0.5f;
+    r.soft_iron[1] = r.soft_iron[3] = 0.9f;
+    mcr_pack(&r, b);
+    check(mcr_unpack(b, MCR_RECORD_LEN, NULL) == MCR_OUT_OF_RANGE, "soft iron mirror image");
     r = base;
     r.format_version = 2;
     mcr_pack(&r, b);
@@ -501,6 +521,7 @@ static const geometry k_geometries[] = {
     {"nor flash, word writes", 1, 4},
     {"nor flash, 8-byte writes", 1, 8},
     {"eeprom, byte writes", 0, 1},
+    {"eeprom, 2-byte writes", 0, 2},
     {"eeprom, 8-byte pages", 0, 8},
 };
 
@@ -668,6 +689,42 @@ static void test_storage_basics(void)
     check(boot_into(&f, got) == MCS_OK && memcmp(got, r1, MCR_RECORD_LEN) == 0, "old record stays");
     end();
 
+    /* SPEC section 11 step 5: a commit reported as failed never becomes active later, even
+     * when its bytes landed intact and only the read-back failed. */
+    begin("storage: a refused commit never comes back");
+    {
+        int nor;
+        for (nor = 0; nor <= 1; nor++) {
+            fake_flash_init(&f, nor, nor ? 4 : 8);
+            make_record(1, r1);
+            make_record(2, r2);
+            mcs_boot(&s, &f.iface, got);
+            check(mcs_commit(&s, r1) == MCS_OK, "first commit");
+            f.fail_read_at = f.reads + 3; /* scan reads both slots; the third read is the check */
+            check(mcs_commit(&s, r2) == MCS_IO_ERROR, "read-back error -> commit fails (%s)",
+                  nor ? "nor" : "eeprom");
+            check(mcs_load(&s, got) == MCS_OK && memcmp(got, r1, MCR_RECORD_LEN) == 0,
+                  "after the failed commit the stored record is still the old one");
+            check(boot_into(&f, got) == MCS_OK && memcmp(got, r1, MCR_RECORD_LEN) == 0,
+                  "after a reboot too");
+        }
+        /* The read-back fails and so does the erase that should take the slot back: the slot
+         * stays out of every scan until the next good commit. */
+        fake_flash_init(&f, 1, 4);
+        mcs_boot(&s, &f.iface, got);
+        check(mcs_commit(&s, r1) == MCS_OK, "first commit");
+        f.fail_read_at = f.reads + 3;
+        f.fail_erase_from = f.erases + 2;
+        check(mcs_commit(&s, r2) == MCS_IO_ERROR, "read-back and roll-back both fail");
+        check(mcs_load(&s, got) == MCS_OK && memcmp(got, r1, MCR_RECORD_LEN) == 0,
+              "the unerasable slot is ignored");
+        f.fail_erase_from = 0;
+        check(mcs_commit(&s, r2) == MCS_OK && mcs_load(&s, got) == MCS_OK &&
+                  memcmp(got, r2, MCR_RECORD_LEN) == 0,
+              "the next commit succeeds and wins");
+    }
+    end();
+
     begin("storage generation exhaustion");
     fake_flash_init(&f, 1, 4);
     make_record(1, r1);
@@ -675,6 +732,90 @@ static void test_storage_basics(void)
     memcpy(f.mem, slot, MCS_SLOT_LEN);
     check(mcs_boot(&s, &f.iface, got) == MCS_OK && memcmp(got, r1, MCR_RECORD_LEN) == 0, "boots");
     check(mcs_commit(&s, r1) == MCS_EXHAUSTED, "generation would become 0xFFFFFFFF");
+    end();
+}
+
+/* Steps (write or erase calls) one commit takes after `history` earlier commits. */
+static unsigned long commit_steps(int nor, uint16_t write_size, int history)
+{
+    fake_flash f;
+    mcs_store s;
+    uint8_t rec[MCR_RECORD_LEN];
+    unsigned long before;
+    int k;
+    fake_flash_init(&f, nor, write_size);
+    mcs_boot(&s, &f.iface, rec);
+    for (k = 1; k <= history; k++) {
+        make_record(k, rec);
+        mcs_commit(&s, rec);
+    }
+    make_record(50, rec);
+    before = f.steps;
+    check(mcs_commit(&s, rec) == MCS_OK, "commit");
+    return f.steps - before;
+}
+
+/* SPEC section 11 step 3 and section 7: an EEPROM "erase" overwrites the first unit only, so
+ * a 24C02 with 8-byte pages needs 1 + 13 write cycles per commit (about 70 ms at 5 ms each),
+ * inside the 100 ms a COMMIT should take. Byte writes need 1 + 100 (about 0.5 s): too slow. */
+static void test_storage_write_cycles(void)
+{
+    int history;
+    begin("storage: write cycles per commit");
+    for (history = 0; history <= 2; history++) {
+        unsigned long pages = commit_steps(0, 8, history);
+        unsigned long bytes = commit_steps(0, 1, history);
+        unsigned long nor = commit_steps(1, 4, history);
+        check(pages == 14 && pages * 5 <= 100, "24C02 8-byte pages: %lu cycles", pages);
+        check(bytes == 101, "EEPROM byte writes: %lu cycles", bytes);
+        check(nor == 1 + 25, "NOR flash, word writes: %lu steps (one sector erase)", nor);
+    }
+    end();
+}
+
+/* SPEC section 11 step 4: with write units of 4 bytes or more the generation of a torn slot
+ * reads 0xFFFFFFFF until the final write; with 1- and 2-byte units it does not (it reads
+ * e.g. 0x000000FF or 0x0000FFFF), and the slot CRC-32 is what rejects such a slot. */
+static void test_storage_torn_generation(void)
+{
+    static const struct { int nor; uint16_t ws; } cases[] = {{0, 1}, {0, 2}, {0, 4}, {0, 8},
+                                                              {1, 1}, {1, 4}, {1, 8}};
+    size_t c;
+    begin("storage: what a torn slot's generation reads");
+    for (c = 0; c < sizeof cases / sizeof cases[0]; c++) {
+        fake_flash base, f;
+        mcs_store s;
+        uint8_t rec[MCR_RECORD_LEN], got[MCR_RECORD_LEN];
+        unsigned long total, cut;
+        int k, target, partial = 0;
+        fake_flash_init(&base, cases[c].nor, cases[c].ws);
+        mcs_boot(&s, &base.iface, got);
+        for (k = 1; k <= 2; k++) {
+            make_record(k, rec);
+            mcs_commit(&s, rec);
+        }
+        target = mcs_newest_slot(&s) == 0 ? 1 : 0;
+        total = commit_steps(cases[c].nor, cases[c].ws, 2);
+        make_record(3, rec);
+        for (cut = 2; cut < total; cut++) { /* after the erase, before the final write */
+            uint32_t gen;
+            copy_flash(&f, &base);
+            mcs_boot(&s, &f.iface, got);
+            f.cut_at = f.steps + cut;
+            mcs_commit(&s, rec);
+            gen = mcp_get_u32le(&f.mem[f.iface.slot_addr[target]]);
+            check(!mcs_slot_valid(&f.mem[f.iface.slot_addr[target]], NULL),
+                  "ws %u cut %lu: torn slot valid", (unsigned)cases[c].ws, cut);
+            if (gen != MCS_GENERATION_ERASED) partial++;
+        }
+        if (cases[c].ws >= 4) {
+            check(partial == 0, "ws %u: the generation read other than erased in %d torn states",
+                  (unsigned)cases[c].ws, partial);
+        } else {
+            check(partial > 0, "ws %u: expected torn states with a partly written generation",
+                  (unsigned)cases[c].ws);
+        }
+    }
     end();
 }
 
@@ -702,7 +843,7 @@ typedef struct {
     uint8_t host_seq;
     owned_frame reply;
     int replies;
-    int events[3];
+    int events[4];
 } rig;
 
 static void on_event(void *ctx, mcb_board *b, mcb_event e)
@@ -993,6 +1134,113 @@ static void test_board(void)
     end();
 }
 
+/* Board edge cases: SPEC sections 4 (FACTORY_RESET, REVERT), 6 (capabilities), 11 step 5. */
+static void test_board_edges(void)
+{
+    static rig r;
+    uint8_t identity[MCR_RECORD_LEN], r1[MCR_RECORD_LEN], r2[MCR_RECORD_LEN];
+    const uint8_t rate[2] = {0, 0};
+    uint8_t which = 0;
+    mcr_record id;
+
+    mcr_identity(&id);
+    mcr_pack(&id, identity);
+    make_record(1, r1);
+    make_record(2, r2);
+
+    begin("board: FACTORY_RESET while busy is refused and erases nothing");
+    memset(&r, 0, sizeof r);
+    fake_flash_init(&r.flash, 1, 4);
+    rig_boot(&r);
+    request(&r, MCP_T_SET_CAL, r1, 92);
+    request(&r, MCP_T_COMMIT, NULL, 0);
+    check(is_ack(&r, MCP_T_COMMIT), "commit");
+    r.board.busy = 1;
+    request(&r, MCP_T_FACTORY_RESET, NULL, 0);
+    check(is_nak(&r, MCP_T_FACTORY_RESET, MCP_E_BUSY), "busy -> BUSY");
+    r.board.busy = 0;
+    which = 2;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 2, r1), "the stored record is still there");
+    end();
+
+    begin("board: REVERT during a flash read error NAKs and keeps the active record");
+    request(&r, MCP_T_SET_CAL, r2, 92);
+    r.flash.fail_read_at = r.flash.reads + 1;
+    request(&r, MCP_T_REVERT, NULL, 0);
+    check(is_nak(&r, MCP_T_REVERT, MCP_E_STORAGE_FAILURE), "read error -> STORAGE_FAILURE");
+    which = 0;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 0, r1), "active is still the committed record, not identity");
+    which = 1;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 1, r2), "a refused REVERT keeps staging too");
+    request(&r, MCP_T_REVERT, NULL, 0);
+    check(is_ack(&r, MCP_T_REVERT), "REVERT once the flash reads again");
+    end();
+
+    begin("board: a NAK'd COMMIT never becomes active (REVERT, reboot)");
+    request(&r, MCP_T_SET_CAL, r2, 92);
+    r.flash.fail_read_at = r.flash.reads + 3; /* the read-back after a complete write */
+    request(&r, MCP_T_COMMIT, NULL, 0);
+    check(is_nak(&r, MCP_T_COMMIT, MCP_E_STORAGE_FAILURE), "read-back error -> STORAGE_FAILURE");
+    request(&r, MCP_T_REVERT, NULL, 0);
+    which = 0;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 0, r1), "REVERT after the refused commit: the old record");
+    rig_boot(&r);
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 0, r1), "reboot after the refused commit: the old record");
+    end();
+
+    /* SPEC 2.1: a 252-byte transmit buffer holds every frame; a smaller one is refused loudly. */
+    begin("board: replies at the SPEC's minimum transmit buffer, refuses loudly below it");
+    {
+        uint8_t wire[40], tx[MCB_TX_BUFFER_MIN];
+        size_t n = mcp_encode_frame(MCP_T_IDENTIFY, r.host_seq++, (const uint8_t *)"\x01\x01", 2, wire,
+                                    sizeof wire);
+        size_t i, m = 0;
+        mcp_frame f;
+        check(MCB_TX_BUFFER_MIN == 252, "minimum buffer 252");
+        for (i = 0; i < n; i++) {
+            if (mcp_decoder_feed(&r.to_board, wire[i], &f) == MCP_FEED_FRAME) {
+                m = mcb_handle_frame(&r.board, &f, tx, 252);
+                check(m > 0, "reply in a 252-byte buffer");
+                check(mcb_handle_frame(&r.board, &f, tx, 251) == 0 && r.board.tx_too_small == 1 &&
+                          r.events[MCB_EVENT_TX_TOO_SMALL] == 1,
+                      "251 bytes: no reply, counted, hook told");
+            }
+        }
+        check(m > 0, "request decoded");
+    }
+    end();
+
+    begin("board: requests for capabilities it does not announce are refused");
+    r.board.identity.capabilities = 0;
+    request(&r, MCP_T_STREAM_START, rate, 2);
+    check(is_nak(&r, MCP_T_STREAM_START, MCP_E_UNKNOWN_TYPE) && !r.board.streaming,
+          "STREAM_START without CAN_STREAM");
+    request(&r, MCP_T_STREAM_STOP, NULL, 0);
+    check(is_ack(&r, MCP_T_STREAM_STOP), "STREAM_STOP is always safe");
+    request(&r, MCP_T_FACTORY_RESET, NULL, 0);
+    check(is_nak(&r, MCP_T_FACTORY_RESET, MCP_E_UNKNOWN_TYPE), "FACTORY_RESET without the bit");
+    request(&r, MCP_T_SET_CAL, r2, 92);
+    request(&r, MCP_T_COMMIT, NULL, 0);
+    check(is_nak(&r, MCP_T_COMMIT, MCP_E_STORAGE_FAILURE), "COMMIT without CAN_STORE");
+    which = 2;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_nak(&r, MCP_T_GET_CAL, MCP_E_STORAGE_FAILURE), "GET_CAL stored without CAN_STORE");
+    r.board.identity.capabilities = MCP_CAP_FACTORY_RESET; /* reset without storage: ACK */
+    request(&r, MCP_T_FACTORY_RESET, NULL, 0);
+    check(is_ack(&r, MCP_T_FACTORY_RESET), "FACTORY_RESET with the bit but no storage");
+    which = 0;
+    request(&r, MCP_T_GET_CAL, &which, 1);
+    check(is_cal(&r, 0, identity), "identity active");
+    check(mcs_slot_valid(r.flash.mem, NULL) || mcs_slot_valid(&r.flash.mem[256], NULL),
+          "storage the board does not announce is left alone");
+    end();
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 3) {
@@ -1009,7 +1257,10 @@ int main(int argc, char **argv)
     test_record_vectors(argv[2]);
     test_storage_basics();
     test_storage_power_cuts();
+    test_storage_write_cycles();
+    test_storage_torn_generation();
     test_board();
+    test_board_edges();
     printf("%d passed, %d failed\n", g_passed, g_failed);
     return g_failed == 0 ? 0 : 1;
 }
