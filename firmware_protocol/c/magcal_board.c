@@ -311,10 +311,14 @@ size_t mcb_encode_sample(mcb_board *b, const mcb_sample *s, uint8_t *out, size_t
     /* The fields take 25 bytes; the design's 27-byte payload ends in a reserved u16, sent 0. */
     mcp_put_u16le(&p[25], 0);
     n = send(b, MCP_T_SAMPLE, p, sizeof p, out, cap);
-    if (n > 0) {
-        b->sample_counter = (uint16_t)(b->sample_counter + 1u);
-    }
+    /* SPEC section 8: the counter counts samples taken, so the host sees the ones not sent. */
+    mcb_skip_sample(b);
     return n;
+}
+
+void mcb_skip_sample(mcb_board *b)
+{
+    b->sample_counter = (uint16_t)(b->sample_counter + 1u);
 }
 
 size_t mcb_encode_log(mcb_board *b, uint8_t level, const char *text, size_t len, uint8_t *out,

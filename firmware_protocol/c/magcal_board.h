@@ -97,9 +97,15 @@ mcs_status mcb_init(mcb_board *board, const mcb_identity *identity, const mcs_fl
 size_t mcb_handle_frame(mcb_board *board, const mcp_frame *request, uint8_t *out,
                         size_t out_cap);
 
-/* Encodes a SAMPLE frame; the board numbers samples itself (sample_counter). */
+/* Encodes a SAMPLE frame; the board numbers samples itself (sample_counter). The counter
+ * advances for every sample taken (SPEC section 8), also when out_cap is too small (0 is
+ * returned then). */
 size_t mcb_encode_sample(mcb_board *board, const mcb_sample *sample, uint8_t *out,
                          size_t out_cap);
+
+/* Counts a sample the firmware took but will not send (e.g. its UART queue is full), so the
+ * host sees the gap in sample_counter. */
+void mcb_skip_sample(mcb_board *board);
 
 /* Encodes a LOG frame (level 0 debug .. 3 error); text is cut at 244 bytes. */
 size_t mcb_encode_log(mcb_board *board, uint8_t level, const char *text, size_t len,

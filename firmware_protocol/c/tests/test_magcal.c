@@ -1110,6 +1110,15 @@ static void test_board(void)
                       mcp_get_u16le(&r.reply.payload[25]) == 0,
                   "sample fields %d (counter wraps)", i);
         }
+        /* SPEC section 8: samples taken, sent or not. */
+        n = mcb_encode_sample(&r.board, &s, tx, 10);
+        check(n == 0 && r.board.sample_counter == 2, "a sample that does not fit still counts");
+        mcb_skip_sample(&r.board);
+        n = mcb_encode_sample(&r.board, &s, tx, sizeof tx);
+        r.replies = 0;
+        mcp_decoder_feed_span(&r.to_host, tx, n, keep_reply, &r);
+        check(r.replies == 1 && mcp_get_u16le(&r.reply.payload[4]) == 3,
+              "after one unsent and one skipped sample the counter reads 3 (gap of 2)");
         {
             char text[300];
             memset(text, 'x', sizeof text);
