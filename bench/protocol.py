@@ -2,9 +2,13 @@
 
     python bench/protocol.py [--frames 1000000] [--runs 5] [--chunk 4096]
 
-Measures, as medians of several runs on one core:
-  * FrameDecoder.feed() alone, and feed() + decode_samples() (the drivers' path: frames to sample columns),
-    with the stream cut into --chunk byte reads, so resync and counters are exercised as in real use;
+Measures, as medians of several runs on one core, side by side in one run (the runs take turns, so a busy
+machine slows all of them alike):
+  * the baseline: a plain loop over the same frames, already split at their delimiters, doing
+    cobs.decode + binascii.crc_hqx + struct.unpack per frame (what a hand-written reader would do);
+  * FrameDecoder.feed() alone, and the drivers' path (FrameDecoder.feed_bodies() + split_samples(): bytes
+    to sample columns, what ProtocolBoard does per read), with the stream cut into --chunk byte reads, so
+    resync and counters are exercised as in real use; each as a ratio to the baseline;
   * how many times over that covers a 12 Mbit/s USB full-speed link packed with SAMPLE frames;
   * the `cobs` package against the pure-Python COBS, side by side: raw decode/encode of SAMPLE bodies and
     the whole decoder with each backend.
@@ -14,8 +18,10 @@ Last line: `protocol_decode: <N> frames/s` (feed + decode_samples).
 import argparse
 import random
 import statistics
+import struct
 import sys
 import time
+from binascii import crc_hqx
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -23,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from firmware_protocol import cobs_codec, framing  # noqa: E402
 from firmware_protocol.framing import FrameDecoder  # noqa: E402
 from firmware_protocol.messages import Sample, encode_message  # noqa: E402
-from firmware_protocol.samples import decode_samples  # noqa: E402
+from firmware_protocol.samples import decode_samples, split_samples  # noqa: E402
 
 USB_FULL_SPEED_BYTES_PER_S = 12e6 / 8
 
@@ -50,6 +56,47 @@ def median_rate(func, items, runs):
         times.append(time.perf_counter() - start)
     seconds = statistics.median(times)
     return items / seconds, seconds
+
+
+def side_by_side(funcs, items, runs):
+    """{name: (median items/s, median s)}; the functions take turns in every round."""
+    times = {name: [] for name in funcs}
+    for _ in range(runs):
+        for name, func in funcs.items():
+            start = time.perf_counter()
+            func()
+            times[name].append(time.perf_counter() - start)
+    return {name: (items / statistics.median(t), statistics.median(t)) for name, t in times.items()}
+
+
+def baseline_run(chunks, count):
+    """The plain per-frame loop the decoder is judged against: COBS, CRC-16 and struct on every chunk."""
+    layout = struct.Struct("<BBBIHB9hH")
+
+    def run():
+        decode, crc, unpack = cobs_codec.decode_raw, crc_hqx, layout.unpack_from  # locals: the tightest loop
+        out = []
+        append = out.append
+        for chunk in chunks:
+            body = decode(chunk)
+            if crc(body[:-2], 0xFFFF) == body[-2] | body[-1] << 8:
+                append(unpack(body))
+        if len(out) != count:
+            raise SystemExit(f"baseline lost frames: {len(out)} of {count}")
+    return run
+
+
+def driver_run(pieces, count):
+    """What ProtocolBoard does per transport read: feed_bodies, then split_samples into columns."""
+    def run():
+        decoder = FrameDecoder()
+        total = 0
+        for piece in pieces:
+            block, _others = split_samples(decoder.feed_bodies(piece))
+            total += len(block)
+        if total != count or decoder.crc_errors or decoder.framing_errors or decoder.seq_gaps:
+            raise SystemExit(f"driver path lost frames: {total} of {count}, counters {decoder.counters()}")
+    return run
 
 
 def decode_run(pieces, count, with_samples):
@@ -94,12 +141,25 @@ def main(argv=None):
           f"fed in {args.chunk}-byte pieces; COBS backend: {cobs_codec.BACKEND}")
     print(f"USB full speed (12 Mbit/s) packed with SAMPLE frames: {usb_frames:,.0f} frames/s")
 
-    feed_rate, feed_s = median_rate(decode_run(pieces, args.frames, False), args.frames, args.runs)
-    full_rate, full_s = median_rate(decode_run(pieces, args.frames, True), args.frames, args.runs)
-    print(f"FrameDecoder.feed:                  {feed_rate:12,.0f} frames/s  {len(stream) / feed_s / 1e6:6.1f} MB/s  "
-          f"{feed_rate / usb_frames:5.1f}x USB full speed")
-    print(f"feed + decode_samples (driver path): {full_rate:12,.0f} frames/s  {len(stream) / full_s / 1e6:6.1f} MB/s  "
-          f"{full_rate / usb_frames:5.1f}x USB full speed")
+    chunks = [f[:-1] for f in frames]
+    rates = side_by_side({
+        "baseline": baseline_run(chunks, args.frames),
+        "feed": decode_run(pieces, args.frames, False),
+        "feed_decode_samples": decode_run(pieces, args.frames, True),
+        "driver": driver_run(pieces, args.frames),
+    }, args.frames, args.runs)
+    base = rates["baseline"][0]
+    labels = {
+        "baseline": "baseline: cobs + crc_hqx + struct loop",
+        "feed": "FrameDecoder.feed",
+        "feed_decode_samples": "feed + decode_samples (Frame objects)",
+        "driver": "drivers' path: feed_bodies + split",
+    }
+    print(f"side by side, median of {args.runs} rounds:")
+    for name, (rate, seconds) in rates.items():
+        print(f"  {labels[name]:40s} {rate:12,.0f} frames/s  {len(stream) / seconds / 1e6:6.1f} MB/s  "
+              f"{rate / base:5.2f}x baseline  {rate / usb_frames:5.1f}x USB full speed")
+    full_rate = rates["driver"][0]
 
     # COBS: package vs pure Python, same run, same data (a slice keeps the pure-Python side quick).
     count = min(args.frames, 200_000)

@@ -1,13 +1,18 @@
 """Frames on the wire: COBS(version, type, seq, payload, CRC-16 LE) followed by one 0x00 delimiter.
 
 `FrameDecoder` is the one decoder every transport and driver uses. It works on whole chunks: each feed()
-splits its bytes on the delimiter and hands complete chunks to C-backed COBS and CRC, so its cost is a few
-C calls per frame instead of a Python step per byte. Only the unfinished tail is kept between calls, and
-that tail never exceeds MAX_ENCODED bytes.
+splits its bytes on the delimiter and hands complete chunks to C-backed COBS and CRC. A batch of good,
+consecutive frames (a healthy link) is checked with map/join/compare over the whole batch, so no Python
+bytecode runs per frame; anything else is judged frame by frame. Only the unfinished tail is kept between
+calls, and that tail never exceeds MAX_ENCODED bytes.
 """
 
+import sys
+from array import array
 from binascii import crc_hqx
 from collections import namedtuple
+from itertools import repeat
+from operator import itemgetter
 
 from .cobs_codec import DECODE_ERRORS, decode_raw, encode_raw
 from .errors import FrameError
@@ -26,6 +31,20 @@ Frame = namedtuple("Frame", "version type seq payload")
 Frame.__doc__ = "One decoded frame with a good CRC: header fields as ints, payload as bytes."
 
 _make_frame = tuple.__new__  # skips namedtuple's argument parsing on the hot path
+
+# Bulk path helpers: C-level callables, so checking a batch of frames runs no Python bytecode per frame.
+_HEAD = itemgetter(slice(None, -2))  # body without its CRC
+_CRC_BYTES = itemgetter(slice(-2, None))
+_PAYLOAD = itemgetter(slice(3, -2))
+_VERSION, _TYPE, _SEQ = itemgetter(0), itemgetter(1), itemgetter(2)
+_SEQ_CYCLE = bytes(range(256)) * 2
+_BIG_ENDIAN = sys.byteorder == "big"
+
+
+def _consecutive(start, count):
+    """The sequence numbers start, start+1, ... (mod 256) of `count` frames in a row, as bytes."""
+    laps = _SEQ_CYCLE[start:start + 256] * (count // 256 + 1)
+    return laps[:count]
 
 
 def encode_frame(msg_type, seq, payload=b"", version=VERSION):
@@ -80,6 +99,18 @@ class FrameDecoder:
 
     def feed(self, data):
         """Take the next bytes of the stream; return the list of frames they complete, in order."""
+        bodies = self.feed_bodies(data)
+        if not bodies:
+            return []
+        count = len(bodies)
+        return list(map(_make_frame, repeat(Frame, count),
+                        zip(bytes(map(_VERSION, bodies)), bytes(map(_TYPE, bodies)), bytes(map(_SEQ, bodies)),
+                            map(_PAYLOAD, bodies))))
+
+    def feed_bodies(self, data):
+        """As feed(), but each good frame comes back as its whole decoded body (version, type, seq, payload,
+        CRC) instead of a Frame: for bulk readers (firmware_protocol.samples.split_samples) that slice many
+        bodies at once and would only take the Frames apart again. Counters are kept exactly as by feed()."""
         if not data:
             return []
         if type(data) is not bytes:
@@ -102,14 +133,11 @@ class FrameDecoder:
             self._pending = tail
         if not chunks:
             return []
-        return self._decode_chunks(chunks)
-
-    def _decode_chunks(self, chunks):
         if b"" in chunks:  # idle fill between delimiters is not an error
             chunks = [chunk for chunk in chunks if chunk]
             if not chunks:
                 return []
-        # Fast path: one C call per chunk. Any oversize or invalid chunk sends the batch down the careful path.
+        # One C call per chunk. Any oversize or invalid chunk sends the batch down the careful path.
         if max(map(len, chunks)) > MAX_ENCODED:
             bodies = self._decode_carefully(chunks)
         else:
@@ -117,8 +145,34 @@ class FrameDecoder:
                 bodies = list(map(decode_raw, chunks))
             except DECODE_ERRORS:
                 bodies = self._decode_carefully(chunks)
-        frames = []
-        append = frames.append
+        if self._all_good(bodies):
+            return bodies
+        return self._judge_each(bodies)
+
+    def _all_good(self, bodies):
+        """True (and counted) when every body is long enough, has a good CRC and follows its predecessor's
+        sequence number: the common case of a healthy link, checked with C-level map/join/compare over the
+        whole batch instead of a Python step per frame (bench/protocol.py measures it against such a loop)."""
+        count = len(bodies)
+        if not count or min(map(len, bodies)) < MIN_BODY:
+            return False
+        stored = array("H", b"".join(map(_CRC_BYTES, bodies)))
+        if _BIG_ENDIAN:  # pragma: no cover - the wire is little-endian
+            stored.byteswap()
+        if list(map(crc_hqx, map(_HEAD, bodies), repeat(0xFFFF, count))) != stored.tolist():
+            return False
+        seqs = bytes(map(_SEQ, bodies))
+        last = self._last_seq
+        if seqs != _consecutive(seqs[0] if last is None else (last + 1) & 0xFF, count):
+            return False
+        self._last_seq = seqs[-1]
+        self.frames += count
+        return True
+
+    def _judge_each(self, bodies):
+        """The good bodies, judging them one by one and counting every short, corrupt or missing frame."""
+        good = []
+        append = good.append
         last = self._last_seq
         gaps = short = bad_crc = 0
         for body in bodies:
@@ -131,13 +185,13 @@ class FrameDecoder:
                 if last is not None:
                     gaps += (seq - last - 1) & 0xFF
                 last = seq
-                append(_make_frame(Frame, (body[0], body[1], seq, body[3:-2])))
+                append(body)
         self._last_seq = last
         self.seq_gaps += gaps
         self.framing_errors += short
         self.crc_errors += bad_crc
-        self.frames += len(frames)
-        return frames
+        self.frames += len(good)
+        return good
 
     def _decode_carefully(self, chunks):
         """COBS-decode chunk by chunk, counting oversize and invalid COBS; returns the decoded bodies."""

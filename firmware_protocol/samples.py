@@ -1,15 +1,18 @@
 """Bulk path for SAMPLE frames: unpack many payloads at once into flat arrays (stdlib `array`, no numpy).
 
-`decode_samples(frames)` costs about a third of a microsecond per sample, against several for building
-a `Sample` object per frame. Columns are arrays so a driver can hand them to numpy without a copy
-(`numpy.frombuffer(block.counts, dtype="<i2").reshape(-1, 9)`).
+`split_samples(decoder.feed_bodies(data))` is the drivers' path: a batch of SAMPLE bodies straight to
+columns with strided slices, no object per sample (bench/protocol.py: about 1.4x a plain per-frame
+cobs/crc_hqx/struct loop). `decode_samples(frames)` does the same from Frame objects. Columns are arrays
+so a driver can hand them to numpy without a copy (`numpy.frombuffer(block.counts, dtype="<i2")`).
 """
 
 import sys
 from array import array
 from dataclasses import dataclass
+from itertools import repeat
+from operator import itemgetter
 
-from .framing import VERSION
+from .framing import HEADER_SIZE, MIN_BODY, VERSION, Frame
 from .messages import Sample
 
 SAMPLE_TYPE = Sample.TYPE
@@ -25,6 +28,9 @@ def _typecode(size):
 
 
 _U32 = _typecode(4)
+_SAMPLE_BODY = MIN_BODY + 27  # 32: header, the 27-byte payload of every sender, CRC
+_PAYLOAD = itemgetter(slice(HEADER_SIZE, -2))
+_VERSION, _TYPE, _SEQ = itemgetter(0), itemgetter(1), itemgetter(2)
 
 
 @dataclass
@@ -47,20 +53,100 @@ class SampleBlock:
                       tuple(c[0:3]), tuple(c[3:6]), tuple(c[6:9]))
 
 
+_FRAME_PAYLOAD = itemgetter(3)
+_FIELD_TIMESTAMP, _FIELD_COUNTER = itemgetter(slice(0, 4)), itemgetter(slice(4, 6))
+_FIELD_FLAGS, _FIELD_COUNTS = itemgetter(6), itemgetter(slice(7, _FIELDS_SIZE))
+
+
 def decode_samples(frames):
     """Unpack every SAMPLE frame in `frames` (other types are skipped) into one SampleBlock, in order."""
-    payloads = [f[3] for f in frames if f[1] == SAMPLE_TYPE and f[0] == VERSION]
-    wanted = sum(1 for f in frames if f[1] == SAMPLE_TYPE)
-    if any(len(p) < _FIELDS_SIZE for p in payloads):
+    count = len(frames)
+    types = bytes(map(_TYPE, frames))
+    wanted = types.count(SAMPLE_TYPE)
+    if wanted == count and bytes(map(_VERSION, frames)).count(VERSION) == count:
+        payloads = list(map(_FRAME_PAYLOAD, frames))
+    else:
+        payloads = [f[3] for f in frames if f[1] == SAMPLE_TYPE and f[0] == VERSION]
+    if payloads and min(map(len, payloads)) < _FIELDS_SIZE:
         payloads = [p for p in payloads if len(p) >= _FIELDS_SIZE]
-    timestamps = array(_U32, b"".join([p[0:4] for p in payloads]))
-    counters = array("H", b"".join([p[4:6] for p in payloads]))
-    flags = bytes([p[6] for p in payloads])
-    counts = array("h", b"".join([p[7:25] for p in payloads]))
+    # map() over C-level itemgetters: one pass per column without a Python step per sample.
+    timestamps = array(_U32, b"".join(map(_FIELD_TIMESTAMP, payloads)))
+    counters = array("H", b"".join(map(_FIELD_COUNTER, payloads)))
+    flags = bytes(map(_FIELD_FLAGS, payloads))
+    counts = array("h", b"".join(map(_FIELD_COUNTS, payloads)))
     if sys.byteorder == "big":  # pragma: no cover - the wire is little-endian
         for column in (timestamps, counters, counts):
             column.byteswap()
     return SampleBlock(timestamps, counters, flags, counts, rejected=wanted - len(payloads))
+
+
+def concatenate(blocks):
+    """One SampleBlock holding the samples of `blocks` in order."""
+    if len(blocks) == 1:
+        return blocks[0]
+    timestamps, counters, counts = array(_U32), array("H"), array("h")
+    flags = []
+    rejected = 0
+    for block in blocks:
+        timestamps += block.timestamp_us
+        counters += block.sample_counter
+        counts += block.counts
+        flags.append(block.flags)
+        rejected += block.rejected
+    return SampleBlock(timestamps, counters, b"".join(flags), counts, rejected=rejected)
+
+
+def split_samples(bodies):
+    """(SampleBlock of the SAMPLE frames, [Frame] of every other frame) from FrameDecoder.feed_bodies() output.
+
+    A stream of samples is a batch of equal 32-byte bodies: their fields are then cut out of one joined
+    buffer with strided slices (C loops over the whole batch, no Python step or object per sample), which is
+    what lets the drivers' path keep up with a plain per-frame cobs/crc/struct loop (bench/protocol.py).
+    Anything else (other types, other lengths, another version) takes the general path, with equal results.
+    """
+    count = len(bodies)
+    if not count:
+        return _empty_block(), []
+    if set(map(len, bodies)) == {_SAMPLE_BODY}:
+        joined = b"".join(bodies)
+        if (joined[0::_SAMPLE_BODY] == bytes((VERSION,)) * count
+                and joined[1::_SAMPLE_BODY] == bytes((SAMPLE_TYPE,)) * count):
+            return _block_from_sample_bodies(joined, count), []
+    types = bytes(map(_TYPE, bodies))
+    frames = list(map(tuple.__new__, repeat(Frame, count),
+                      zip(bytes(map(_VERSION, bodies)), types, bytes(map(_SEQ, bodies)), map(_PAYLOAD, bodies))))
+    if SAMPLE_TYPE not in types:
+        return _empty_block(), frames
+    others = [f for f in frames if f[1] != SAMPLE_TYPE]
+    return decode_samples(frames), others
+
+
+def _empty_block():
+    return SampleBlock(array(_U32), array("H"), b"", array("h"))
+
+
+def _interleave(joined, offset, width, count):
+    """The `width`-byte field at `offset` of every 32-byte body in `joined`, packed back to back."""
+    out = bytearray(width * count)
+    for k in range(width):
+        out[k::width] = joined[offset + k::_SAMPLE_BODY]
+    return out
+
+
+def _block_from_sample_bodies(joined, count):
+    """SampleBlock from `count` joined 32-byte SAMPLE bodies (header 3 bytes, payload 27, CRC 2)."""
+    timestamps = array(_U32, _interleave(joined, 3, 4, count))
+    counters = array("H", _interleave(joined, 7, 2, count))
+    flags = joined[9::_SAMPLE_BODY]
+    # The nine counts start at body offset 10, an even offset: int16 words 5..13 of each 16-word body.
+    words = array("h", joined)
+    counts = array("h", bytes(18 * count))
+    for k in range(9):
+        counts[k::9] = words[5 + k::_SAMPLE_BODY // 2]
+    if sys.byteorder == "big":  # pragma: no cover - the wire is little-endian
+        for column in (timestamps, counters, counts):
+            column.byteswap()
+    return SampleBlock(timestamps, counters, flags, counts)
 
 
 def counter_gaps(counters, previous=None):

@@ -18,7 +18,7 @@ import numpy as np
 from firmware_protocol import messages as m
 from firmware_protocol.errors import ErrorCode, ProtocolError
 from firmware_protocol.framing import VERSION, FrameDecoder
-from firmware_protocol.samples import SAMPLE_TYPE, decode_samples
+from firmware_protocol.samples import concatenate, split_samples
 
 from devices.board import Board, BoardInfo, Sample
 from devices.drivers.pending import PendingReader
@@ -149,10 +149,12 @@ class ProtocolBoard(PendingReader, Board):
         data = self.transport.read(timeout)
         if not data:
             return False
-        for frame in self.decoder.feed(data):
-            if frame.type == SAMPLE_TYPE:
-                self._pending.append(frame)
-            elif frame.type == m.Log.TYPE:
+        # Samples stay in bulk (a SampleBlock per read) from the decoder to numpy: no object per sample.
+        block, others = split_samples(self.decoder.feed_bodies(data))
+        if len(block) or block.rejected:
+            self._pending.append(block)
+        for frame in others:
+            if frame.type == m.Log.TYPE:
                 self._log(frame)
             else:
                 self._replies.append(frame)
@@ -248,11 +250,11 @@ class ProtocolBoard(PendingReader, Board):
         self._streaming = False
 
     def read_samples(self, timeout: float = 0.5) -> list[Sample]:
-        frames = self._take_pending(timeout)
-        return self._to_samples(frames) if frames else []
+        blocks = self._take_pending(timeout)
+        return self._to_samples(blocks) if blocks else []
 
-    def _to_samples(self, frames) -> list[Sample]:
-        block = decode_samples(frames)
+    def _to_samples(self, blocks) -> list[Sample]:
+        block = concatenate(blocks)
         self._rejected += block.rejected
         if not len(block):
             return []
