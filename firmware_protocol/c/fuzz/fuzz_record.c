@@ -19,15 +19,42 @@ static double f32(const uint8_t *p)
     return (double)f;
 }
 
-/* 1 when the record's fields obey the design's rules. */
+/* Frobenius condition number |S| |S^-1| through an explicit inverse (not the library's
+ * squared form), or -1 when S is singular or a mirror image (det <= 0). */
+static double condition(const uint8_t *r)
+{
+    double m[9], inv[9], det, n2 = 0.0, i2 = 0.0;
+    int i;
+    for (i = 0; i < 9; i++) m[i] = f32(&r[16 + 4 * i]);
+    inv[0] = m[4] * m[8] - m[5] * m[7];
+    inv[3] = m[5] * m[6] - m[3] * m[8];
+    inv[6] = m[3] * m[7] - m[4] * m[6];
+    det = m[0] * inv[0] + m[1] * inv[3] + m[2] * inv[6];
+    if (!(det > 0.0)) return -1.0;
+    inv[1] = m[2] * m[7] - m[1] * m[8];
+    inv[4] = m[0] * m[8] - m[2] * m[6];
+    inv[7] = m[1] * m[6] - m[0] * m[7];
+    inv[2] = m[1] * m[5] - m[2] * m[4];
+    inv[5] = m[2] * m[3] - m[0] * m[5];
+    inv[8] = m[0] * m[4] - m[1] * m[3];
+    for (i = 0; i < 9; i++) {
+        n2 += m[i] * m[i];
+        i2 += (inv[i] / det) * (inv[i] / det);
+    }
+    return sqrt(n2) * sqrt(i2);
+}
+
+/* 1 when the record's fields obey SPEC.md section 9, 0 when not, -1 when the soft-iron
+ * condition number is too close to its limit for an independent computation to judge. */
 static int ranges_ok(const uint8_t *r)
 {
     int i;
+    double cond, field;
     if (r[0] != 1) return 0;
     for (i = 0; i < 20; i++) {
         if (!isfinite(f32(&r[4 + 4 * i]))) return 0;
     }
-    for (i = 0; i < 3; i++) if (fabs(f32(&r[4 + 4 * i])) > 1000.0) return 0;
+    for (i = 0; i < 3; i++) if (fabs(f32(&r[4 + 4 * i])) > 180.0) return 0;
     for (i = 0; i < 9; i++) {
         double v = f32(&r[16 + 4 * i]);
         if (i == 0 || i == 4 || i == 8) {
@@ -36,11 +63,14 @@ static int ranges_ok(const uint8_t *r)
             return 0;
         }
     }
+    cond = condition(r);
+    if (cond < 0.0 || cond > 15.0 * (1.0 + 1e-9)) return 0;
     for (i = 0; i < 5; i++) if (fabs(f32(&r[52 + 4 * i])) > 45.0) return 0;
-    if (f32(&r[72]) < 0.0 || f32(&r[72]) > 1000.0) return 0;
+    field = f32(&r[72]);
+    if (field != 0.0 && (field < 15.0 || field > 95.0)) return 0;
     if (f32(&r[76]) < -90.0 || f32(&r[76]) > 90.0) return 0;
     if (f32(&r[80]) < 0.0) return 0;
-    return 1;
+    return cond > 15.0 * (1.0 - 1e-9) ? -1 : 1;
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
@@ -67,7 +97,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         if (st != MCR_BAD_CRC) abort();
         return 0;
     }
-    if ((st == MCR_OK) != ranges_ok(buf)) abort();
+    if (ranges_ok(buf) >= 0 && (st == MCR_OK) != ranges_ok(buf)) abort();
     if (st != MCR_OK && st != MCR_OUT_OF_RANGE) abort();
     if (st == MCR_OK) {
         uint8_t again[MCR_RECORD_LEN];
