@@ -299,17 +299,23 @@ class I2CBoard(Board):
                                 code=ErrorCode.NOTHING_STAGED)  # fmt: skip
         record = self._staged
         with self._lock:
+            slot = None
             if self.store is not None:
                 try:
-                    self.store.commit(record)
+                    slot = self.store.commit(record)
                 except (EepromError, I2CError) as exc:
                     raise BoardRejected(
                         f"Storing the calibration failed ({exc}); the previously stored calibration stays in force.",
                         code=ErrorCode.STORAGE_FAILURE,
                     ) from None
             if self._offsets is not None:
-                self._offsets.write_offsets(self._chip_offsets(record), self._field_for_chip(record))
-                self._check_offsets_read_back(record)
+                try:
+                    self._offsets.write_offsets(self._chip_offsets(record), self._field_for_chip(record))
+                    self._check_offsets_read_back(record)
+                except BoardRejected:
+                    if slot is not None:  # SPEC.md §11 step 5: a refused commit must not come back at the next boot
+                        self.store.invalidate(slot)
+                    raise
         # In force is what the chip and the EEPROM hold: the record's floats as binary32.
         self._active = CalibrationRecord.unpack(record.pack(), validate=False)
         self._committed_here = True

@@ -169,3 +169,20 @@ def test_factory_reset_cut_between_the_erases_never_brings_back_an_older_record(
         with rig.open(eeprom=0x50) as board:  # a half-erased pair no longer looks like ours
             got = board.get_calibration("stored")
             assert got is None or _same(got, C), f"power cut after {budget} bytes brought back {got}"
+
+
+def test_a_commit_refused_after_the_eeprom_write_never_comes_back(monkeypatch):
+    """SPEC.md §11 step 5: when the offset registers do not take the calibration, COMMIT is refused, and the
+    EEPROM slot already written for it is invalidated so the next boot keeps the previous record."""
+    rig = fake_board("lsm6dsox+lis2mdl")
+    with rig.open() as board:
+        board.set_calibration(CalibrationRecord(method=1, hard_iron_uT=(1.0, 2.0, 3.0), field_uT=48.0))
+        board.commit()
+        before = board.get_calibration("stored")
+        monkeypatch.setattr(board._offsets, "read_offsets", lambda: ((0.0, 0.0, 0.0), None))
+        board.set_calibration(CalibrationRecord(method=1, hard_iron_uT=(9.0, 8.0, 7.0), field_uT=48.0))
+        with pytest.raises(BoardRejected) as err:
+            board.commit()
+        assert err.value.code == ErrorCode.STORAGE_FAILURE
+    with rig.open() as board:
+        assert _same(board.get_calibration("stored"), before)
