@@ -417,3 +417,17 @@ def test_power_cut_during_factory_reset_never_brings_back_an_older_record(emulat
     active = board.request(m.GetCal(m.CalWhich.ACTIVE)).record
     assert active.pack() in (record_a().pack(), CalibrationRecord.identity().pack())
     assert board.close() == 0
+
+
+def test_the_board_refuses_calibrations_no_board_can_have(emulator, boards):
+    """SPEC.md §9 physical bounds, enforced by the C library's check behind SET_CAL: nothing reaches COMMIT."""
+    board = start(boards, emulator)
+    for bad in (CalibrationRecord(method=4, hard_iron_uT=(900.0, -900.0, 900.0), field_uT=48.0),
+                CalibrationRecord(method=4, hard_iron_uT=(1e30, 0.0, 0.0), field_uT=48.0),
+                CalibrationRecord(method=4, soft_iron=(5.0, 0, 0, 0, 0.25, 0, 0, 0, 0.25), field_uT=48.0),
+                CalibrationRecord(method=4, field_uT=300.0)):
+        nak = board.request(m.SetCal(bad))
+        assert isinstance(nak, m.Nak) and nak.error_code == ErrorCode.OUT_OF_RANGE, bad
+    nak = board.request(m.Commit())
+    assert isinstance(nak, m.Nak) and nak.error_code == ErrorCode.NOTHING_STAGED
+    assert board.close() == 0
