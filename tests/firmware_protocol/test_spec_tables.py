@@ -104,3 +104,21 @@ def test_a_25_byte_sample_is_valid_and_24_is_not():
     assert len(block) == 1 and block.rejected == 1 and block.sample(0) == example(m.Sample)
     with pytest.raises(BadLengthError):
         m.decode_message(frames[1])
+
+
+def test_physical_bounds_agree_in_spec_python_and_c():
+    """SPEC.md §9, firmware_protocol/record.py and magcal_record.c state the same numbers."""
+    from firmware_protocol import record
+    spec = SPEC.read_text(encoding="utf-8")
+    assert f"any |hard_iron| component > {record.HARD_IRON_MAX_UT:g} µT" in spec
+    assert f"‖S‖_F·‖S⁻¹‖_F, is above {record.SOFT_IRON_CONDITION_MAX:g}" in spec
+    low, high = record.FIELD_RANGE_UT
+    assert f"nor within [{low:g}, {high:g}]" in spec
+    c_source = (SPEC.parent / "c" / "magcal_record.c").read_text()
+    defines = dict(re.findall(r"#define (\w+) ([0-9.]+)f?", c_source))
+    assert float(defines["HARD_IRON_MAX_UT"]) == record.HARD_IRON_MAX_UT
+    assert float(defines["SOFT_CONDITION_MAX"]) == record.SOFT_IRON_CONDITION_MAX
+    assert (float(defines["FIELD_MIN_UT"]), float(defines["FIELD_MAX_UT"])) == record.FIELD_RANGE_UT
+    assert (float(defines["SOFT_DIAG_MIN"]), float(defines["SOFT_DIAG_MAX"])) == record.SOFT_IRON_DIAGONAL
+    assert float(defines["SOFT_OFFDIAG_LIMIT"]) == record.SOFT_IRON_OFF_DIAGONAL_MAX
+    assert float(defines["DEVIATION_MAX_DEG"]) == record.DEVIATION_MAX_DEG
