@@ -152,3 +152,37 @@ def test_offset_board_with_eeprom_restores_the_registers_at_open():
     with rig.open() as board:
         assert _same(board.get_calibration(), A)
     assert chip.offsets() == tuple(round(v / 0.15) for v in (12.5, 7.25, -30.0))
+
+
+def test_factory_reset_cut_between_the_erases_never_brings_back_an_older_record():
+    """SPEC.md §11 "Factory reset": the slot not in force is erased first. A, B, C leave C (newest) in slot 0."""
+    for budget in (50, 100, 150):  # inside the first erase, right after it, inside the second
+        rig = fake_board("mpu9250")
+        with rig.open() as board:
+            for rec in (A, B, C):
+                board.set_calibration(rec)
+                board.commit()
+            rig.eeprom.cut_power_after(budget)
+            with pytest.raises(DeviceError):
+                board.factory_reset()
+        rig.eeprom.power_on()
+        with rig.open(eeprom=0x50) as board:  # a half-erased pair no longer looks like ours
+            got = board.get_calibration("stored")
+            assert got is None or _same(got, C), f"power cut after {budget} bytes brought back {got}"
+
+
+def test_a_commit_refused_after_the_eeprom_write_never_comes_back(monkeypatch):
+    """SPEC.md §11 step 5: when the offset registers do not take the calibration, COMMIT is refused, and the
+    EEPROM slot already written for it is invalidated so the next boot keeps the previous record."""
+    rig = fake_board("lsm6dsox+lis2mdl")
+    with rig.open() as board:
+        board.set_calibration(CalibrationRecord(method=1, hard_iron_uT=(1.0, 2.0, 3.0), field_uT=48.0))
+        board.commit()
+        before = board.get_calibration("stored")
+        monkeypatch.setattr(board._offsets, "read_offsets", lambda: ((0.0, 0.0, 0.0), None))
+        board.set_calibration(CalibrationRecord(method=1, hard_iron_uT=(9.0, 8.0, 7.0), field_uT=48.0))
+        with pytest.raises(BoardRejected) as err:
+            board.commit()
+        assert err.value.code == ErrorCode.STORAGE_FAILURE
+    with rig.open() as board:
+        assert _same(board.get_calibration("stored"), before)
