@@ -4,6 +4,11 @@ Same method names and return types as hidapi (the `hidapi` package's Cython modu
 serial_number=None), open_path(path), write(buf) -> bytes written (buf starts with the report-ID byte 0x00),
 read(max_length, timeout_ms=0) -> list of ints (empty on timeout), set_nonblocking(), close(), and the
 get_*_string() calls. `FakeHidModule` stands in for the module itself (enumerate() and device()).
+
+read() waits as cython-hidapi's does (hid.pyx; hidapi.h hid_read / hid_read_timeout): timeout_ms > 0 waits at
+most that long; timeout_ms <= 0 calls the blocking hid_read, which returns at once only after set_nonblocking(1)
+and otherwise waits for the next report however long that takes. A blocking read that the board would never
+answer raises HidReadBlocked here, where the real call would hang the program.
 """
 
 from __future__ import annotations
@@ -11,6 +16,12 @@ from __future__ import annotations
 import collections
 
 from firmware_protocol.hid import REPORT_SIZE, ReportReassembler, to_reports
+
+BLOCKING_WAIT_S = 30.0   # board time a blocking read waits for the firmware before the fake calls it a hang
+
+
+class HidReadBlocked(RuntimeError):
+    """A blocking hid_read() with no report coming: on a real device the call would never return."""
 
 
 class FakeHidDevice:
@@ -54,10 +65,14 @@ class FakeHidDevice:
 
     def read(self, max_length, timeout_ms=0):
         self._check_open()
+        blocking = not timeout_ms > 0 and not self.nonblocking
         if not self._queue and self.firmware is not None:
-            wait = 1.0 if timeout_ms is None or timeout_ms < 0 else timeout_ms / 1000.0
-            self._queue.extend(to_reports(self.firmware.transmit(0.0 if self.nonblocking else wait)))
+            wait = timeout_ms / 1000.0 if timeout_ms > 0 else (BLOCKING_WAIT_S if blocking else 0.0)
+            self._queue.extend(to_reports(self.firmware.transmit(wait)))
         if not self._queue:
+            if blocking:
+                raise HidReadBlocked("hid_read() without set_nonblocking(1) and nothing to read: a real device "
+                                     "would block here forever")
             return []
         return list(self._queue.popleft()[:max_length])
 

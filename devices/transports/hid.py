@@ -55,6 +55,12 @@ class HidTransport(Transport):
         self.name = name
         self.reassembler = ReportReassembler()
         self._closed = False
+        # cython-hidapi's read(n, 0) is hidapi's hid_read, which blocks until a report comes unless the device is
+        # non-blocking (hid.pyx; hidapi.h). Draining what is queued needs it to return at once; waits with a
+        # timeout use hid_read_timeout, which waits whatever this flag says.
+        set_nonblocking = getattr(device, "set_nonblocking", None)
+        if set_nonblocking is not None:
+            set_nonblocking(1)
 
     @classmethod
     def open(cls, vid: int, pid: int, serial: str | None = None, hid_module=None) -> "HidTransport":

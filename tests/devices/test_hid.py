@@ -71,3 +71,20 @@ def test_discovery_lists_hid_and_serial_with_known_boards():
     assert serial["/dev/ttyACM0"].vid_pid == "16c0:0483" and "Teensy" in serial["/dev/ttyACM0"].known_board
     assert found["hid"][0].address == "hid://1209:4d43?serial=SIM0001" and "magcal" in found["hid"][0].known_board
     assert found["i2c"][0].address == "i2c://1" and found["i2c"][0].details == ["0x68 mpu9250", "0x0c"]
+
+
+def test_draining_queued_reports_never_calls_the_blocking_hid_read():
+    """cython-hidapi hid.pyx: read(n, 0) is hidapi's blocking hid_read unless set_nonblocking(1) was called
+    (hidapi.h). After a reply nothing more is queued: the drain must return at once, not hang."""
+    from devices.transports.hid import HidTransport
+
+    firmware, _ = firmware_with_ramp()
+    device = FakeHidDevice(firmware)
+    device.open(0x1209, 0x4D43)
+    transport = HidTransport(device, "fake")
+    assert device.nonblocking
+    from firmware_protocol import messages as m
+
+    transport.write(m.encode_message(m.Identify(1, 1), 1))
+    assert transport.read(1.0)          # the reply, then a drain that finds nothing queued
+    assert transport.read(0.0) == b""   # a zero wait is a non-blocking look, not a hang
