@@ -1,8 +1,10 @@
 """Bosch BNO055 (0x28 / 0x29, CHIP_ID 0x00 = 0xA0), read as a raw 9-axis sensor in AMG mode.
 
 Datasheet BST-BNO055-DS000-14: page 0/1 via PAGE_ID 0x07. Data (page 0, little-endian int16): ACC_DATA 0x08,
-MAG_DATA 0x0E, GYR_DATA 0x14; UNIT_SEL 0x3B (bit0 accel 0 = m/s² at 100 LSB per m/s², bit1 gyro 1 = rad/s at
-900 LSB per rad/s); mag 16 LSB per µT. OPR_MODE 0x3D: CONFIG 0x00 (power-up mode, outputs zero, the only mode in
+MAG_DATA 0x0E, GYR_DATA 0x14; UNIT_SEL 0x3B (bit0 accel 0 = m/s² at 100 LSB per m/s², bit1 gyro 1 = rad/s);
+mag 16 LSB per µT. The gyro's 900 LSB per rad/s holds in fusion modes only: in AMG the scale is the range of
+GYR_CONFIG_0 (page 1, 0x0A, bits 2..0; 0 = 2000 dps at power-up) over 2^15, 938.7 LSB per rad/s at 2000 dps
+(Linux drivers/iio/imu/bno055/bno055.c, bno055_gyr_scale). OPR_MODE 0x3D: CONFIG 0x00 (power-up mode, outputs zero, the only mode in
 which the other registers can be written), AMG 0x07 (non-fusion: data are *uncompensated*), fusion modes such as
 NDOF 0x0C (offset-compensated). Switching takes 7 ms from CONFIG and 19 ms into CONFIG.
 MAG_OFFSET_X..Z 0x5B..0x60 (1/16 µT per LSB, range ±6400; taken when MAG_OFFSET_Z_MSB is written) and
@@ -12,6 +14,8 @@ so the driver reads on a timer and treats an unchanged magnetometer triple as "n
 
 from __future__ import annotations
 
+import math
+
 from devices.errors import DeviceError
 
 from .registers import RegisterDevice, ROVector, RWVector, UnaryStruct
@@ -19,7 +23,7 @@ from .registers import RegisterDevice, ROVector, RWVector, UnaryStruct
 CONFIG, AMG, NDOF = 0x00, 0x07, 0x0C
 UNIT_SEL_SI = 0x02                       # m/s², rad/s, degrees, Celsius, Windows orientation
 ACCEL_LSB_PER_MS2 = 100.0
-GYRO_LSB_PER_RADS = 900.0
+GYRO_RANGES_DPS = (2000.0, 1000.0, 500.0, 250.0, 125.0)   # GYR_CONFIG_0 range codes 0..4
 MAG_LSB_PER_UT = 16.0
 TO_CONFIG_S, FROM_CONFIG_S = 0.019, 0.007
 PAGE_ID = 0x07
@@ -44,6 +48,7 @@ class BNO055(RegisterDevice):
     pwr_mode = UnaryStruct(0x3E, "B")
     mag_offsets = RWVector(0x5B, "<3h")
     mag_radius = UnaryStruct(0x69, "<h")
+    gyr_config_0 = UnaryStruct(0x0A, "B", bank=1)
 
     def __init__(self, bus, address, sleep=None):
         super().__init__(bus, address, sleep)
@@ -53,6 +58,7 @@ class BNO055(RegisterDevice):
         self._polls_since_mag = 0
         self.overruns = 0
         self.overflows = 0
+        self.gyro_lsb_per_rads = self._amg_gyro_scale(0)
 
     def select_bank(self, bank):
         if bank != self._page:
@@ -78,7 +84,13 @@ class BNO055(RegisterDevice):
         self.pwr_mode = 0x00             # normal power
         self.unit_sel = UNIT_SEL_SI
 
+    @staticmethod
+    def _amg_gyro_scale(range_code):
+        dps = GYRO_RANGES_DPS[range_code] if range_code < len(GYRO_RANGES_DPS) else GYRO_RANGES_DPS[0]
+        return 32768.0 / math.radians(dps)
+
     def configure(self, rate_hz=None):
+        self.gyro_lsb_per_rads = self._amg_gyro_scale(self.gyr_config_0 & 0x07)
         self.set_mode(AMG)
         return self.NATIVE_RATE_HZ
 
@@ -91,14 +103,15 @@ class BNO055(RegisterDevice):
         mag = (mx, my, mz)
         self._polls_since_mag += 1
         if not any(mag):
+            w = 1.0 / self.gyro_lsb_per_rads
             return (ax / ACCEL_LSB_PER_MS2, ay / ACCEL_LSB_PER_MS2, az / ACCEL_LSB_PER_MS2), \
-                (gx / GYRO_LSB_PER_RADS, gy / GYRO_LSB_PER_RADS, gz / GYRO_LSB_PER_RADS)  # no magnetometer value yet
+                (gx * w, gy * w, gz * w)  # no magnetometer value yet
         # No data-ready flag: a changed triple is new; so is an unchanged one once a magnetometer period has passed.
         if mag != self._last_mag or self._polls_since_mag >= round(self.NATIVE_RATE_HZ / self.MAG_RATE_HZ):
             self._last_mag = mag
             self._polls_since_mag = 0
             self._new_mag = tuple(v / MAG_LSB_PER_UT for v in mag)
-        a, w = 1.0 / ACCEL_LSB_PER_MS2, 1.0 / GYRO_LSB_PER_RADS
+        a, w = 1.0 / ACCEL_LSB_PER_MS2, 1.0 / self.gyro_lsb_per_rads
         return (ax * a, ay * a, az * a), (gx * w, gy * w, gz * w)
 
     def read_mag(self):

@@ -823,6 +823,7 @@ class FakeBNO055(RegisterChip):
     ANY_MODE_WRITABLE = {(0, 0x07), (1, 0x07), (0, 0x3D), (1, 0x0F), (1, 0x10)}   # PAGE_ID, OPR_MODE, INT_MSK, INT_EN
     CONFIG = 0x00
     FUSION_MODES = range(0x08, 0x0D)
+    GYRO_RANGES_DPS = (2000.0, 1000.0, 500.0, 250.0, 125.0, 2000.0, 2000.0, 2000.0)
 
     def __init__(self, scene=None, chip_from_body=IDENTITY, address=None, mag_rate_hz=10.0):
         self.imu_ticker, self.mag_ticker = Ticker(), Ticker()
@@ -886,7 +887,12 @@ class FakeBNO055(RegisterChip):
         if t is not None:
             accel, gyro = self.measure(t, "accel"), self.measure(t, "gyro")
             a_lsb = G * 1e-3 if unit & 0x01 else 0.01         # 1 LSB = 1 mg, or 100 LSB per m/s²
-            g_lsb = 1.0 / 900.0 if unit & 0x02 else DEG / 16.0   # 900 LSB per rad/s, or 16 LSB per dps
+            if self.mode in self.FUSION_MODES:
+                g_lsb = 1.0 / 900.0 if unit & 0x02 else DEG / 16.0   # 900 LSB per rad/s, or 16 LSB per dps
+            else:
+                # Outside fusion the gyro range sets the scale: range / 2^15 (Linux drivers/iio/imu/bno055/bno055.c,
+                # bno055_gyr_scale; GYR_CONFIG_0 bits 2..0: 0 = 2000, 1 = 1000, 2 = 500, 3 = 250, 4 = 125 dps).
+                g_lsb = self.GYRO_RANGES_DPS[self.reg(0x0A, 1) & 0x07] * DEG / 32768.0
             self.put(0x08, _pack16(counts(v, a_lsb) for v in accel), bank=0)
             self.put(0x14, _pack16(counts(v, g_lsb) for v in gyro), bank=0)
         t, _ = self.mag_ticker.due(now)

@@ -291,6 +291,23 @@ def test_bno055_writes_only_in_config_mode_and_latches_offsets():
     assert bno.read_offsets()[0] == (10.0, -20.5, 3.0625)
 
 
+@pytest.mark.parametrize("range_code, dps", [(0, 2000), (2, 500), (4, 125)])
+def test_bno055_gyro_scale_in_amg_is_the_range_over_2_to_the_15(range_code, dps):
+    """Linux drivers/iio/imu/bno055/bno055.c: outside fusion the gyro scale follows GYR_CONFIG_0's range,
+    range / 2^15 (938.7 LSB per rad/s at the default 2000 dps), not the fusion modes' 900 LSB per rad/s."""
+    chip = FakeBNO055(constant_scene(ACCEL, (0.3, -0.2, 0.1) if dps < 250 else GYRO, MAG))
+    clock, _, bus = _setup(chip)
+    bno = BNO055(bus, 0x28, clock.sleep)
+    bno.setup()
+    chip.regs[1][0x0A] = (chip.regs[1][0x0A] & ~0x07) | range_code
+    bno.configure()
+    clock.sleep(0.1)
+    _, gyro = bno.read_imu()
+    want = (0.3, -0.2, 0.1) if dps < 250 else GYRO
+    assert _close(gyro, want, dps * math.pi / 180 / 32768)
+    assert bno.gyro_lsb_per_rads == pytest.approx(32768 / (dps * math.pi / 180))
+
+
 def test_bno055_amg_is_raw_and_fusion_output_is_compensated():
     chip = FakeBNO055(SCENE)
     clock, fake_bus, bus = _setup(chip)
@@ -301,7 +318,7 @@ def test_bno055_amg_is_raw_and_fusion_output_is_compensated():
     bno.configure()
     clock.sleep(0.1)
     accel, gyro = bno.read_imu()
-    assert _close(accel, ACCEL, 0.01) and _close(gyro, GYRO, 1 / 900)
+    assert _close(accel, ACCEL, 0.01) and _close(gyro, GYRO, 2000 * math.pi / 180 / 32768)
     assert _close(bno.read_mag(), MAG, 1 / 16)                # uncompensated in AMG
     bno.set_mode(0x0C)                                        # NDOF: the chip subtracts its offsets
     clock.sleep(0.1)
