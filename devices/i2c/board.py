@@ -74,7 +74,7 @@ class I2CBoard(Board):
     # --- identity ---
 
     def _make_info(self):
-        names = self.imu.NAME if self.mag is self.imu else f"{self.imu.NAME} + {self.mag.NAME}"
+        names = self.imu.part_name if self.mag is self.imu else f"{self.imu.part_name} + {self.mag.NAME}"
         capabilities = ["stream"]
         if self._offsets is not None:
             capabilities.append("offset_registers")
@@ -384,7 +384,9 @@ def _find_imu(bus, imu_key, address, sleep):
     for cls in classes:
         for addr in [address] if address is not None else cls.ADDRESSES:
             if addr not in taken and cls.is_present(bus, addr, sleep):
-                found.append(cls(bus, addr, sleep))
+                chip = cls(bus, addr, sleep)
+                chip.check_identity()  # a read: records which compatible part answered
+                found.append(chip)
                 taken.add(addr)
     if not found:
         names = ", ".join(cls.NAME for cls in classes)

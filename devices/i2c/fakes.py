@@ -430,6 +430,13 @@ class FakeMPU9250(RegisterChip):
             self.set_reg(0x3A, self.reg(0x3A) | 0x01)
 
 
+class FakeMPU9255(FakeMPU9250):
+    """MPU-9255: the MPU-9250's registers and AK8963, WHO_AM_I 0x73 (Linux inv_mpu_iio.h)."""
+
+    NAME = "MPU-9255"
+    POWER_ON = {0x6B: 0x01, 0x75: 0x73}
+
+
 class FakeAK8963(RegisterChip):
     """AK8963 behind its host's bypass. Fuse ROM ASA readable in fuse mode only; 14/16-bit output (BIT)."""
 
@@ -692,6 +699,13 @@ class FakeLSM6DSOX(RegisterChip):
 class FakeLSM6DS33(FakeLSM6DSOX):
     NAME = "LSM6DS33"
     WHO_AM_I = 0x69
+
+
+class FakeLSM6DS3TRC(FakeLSM6DSOX):
+    """LSM6DS3TR-C (Feather Sense): WHO_AM_I 0x6A, the LSM6DS3 register layout used here."""
+
+    NAME = "LSM6DS3TR-C"
+    WHO_AM_I = 0x6A
 
 
 # --- ST LIS3MDL ---
@@ -1017,7 +1031,7 @@ def fake_board(chip="mpu9250", scene=None, *, clock=None, profile=None, eeprom=T
     elif imu_key == "bno055":
         chips["bno055"] = FakeBNO055(scene, imu_frame, imu_address)
     else:
-        imu_class = FakeLSM6DSOX if imu_key == "lsm6dsox" else FakeLSM6DS33
+        imu_class = {"lsm6dsox": FakeLSM6DSOX, "lsm6ds33": FakeLSM6DS33, "lsm6ds3trc": FakeLSM6DS3TRC}[imu_key]
         chips[imu_key] = imu_class(scene, imu_frame, imu_address)
         mag_class = FakeLIS3MDL if mag_key == "lis3mdl" else FakeLIS2MDL
         chips[mag_key] = mag_class(scene, mag_frame, mag_address)

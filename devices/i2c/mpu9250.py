@@ -20,6 +20,9 @@ class MPU9250(RegisterDevice):
     KEY = "mpu9250"
     ADDRESSES = (0x68, 0x69)
     WHO_AM_I = (0x75, 0x71)
+    # The MPU-9255 has the same register map and the same AK8963, and is often sold as an MPU-9250
+    # (Linux drivers/iio/imu/inv_mpu6050/inv_mpu_iio.h: INV_MPU9250_WHOAMI_VALUE 0x71, INV_MPU9255_WHOAMI_VALUE 0x73).
+    COMPATIBLE_IDS = {0x73: "MPU-9255"}
     ACCEL_LSB_PER_G = (16384.0, 8192.0, 4096.0, 2048.0)   # ACCEL_FS_SEL 0..3: ±2, 4, 8, 16 g
     GYRO_LSB_PER_DPS = (131.0, 65.5, 32.8, 16.4)         # GYRO_FS_SEL 0..3: ±250, 500, 1000, 2000 dps
     ACCEL_RANGE, GYRO_RANGE = 1, 1                       # ±4 g and ±500 dps: enough for a hand-held turn

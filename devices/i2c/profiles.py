@@ -20,10 +20,10 @@ from .bno055 import BNO055
 from .icm20948 import ICM20948
 from .lis2mdl import LIS2MDL
 from .lis3mdl import LIS3MDL
-from .lsm6 import LSM6DS33, LSM6DSOX
+from .lsm6 import LSM6DS3TRC, LSM6DS33, LSM6DSOX
 from .mpu9250 import MPU9250
 
-IMU_CHIPS = {cls.KEY: cls for cls in (MPU9250, ICM20948, BNO055, LSM6DSOX, LSM6DS33)}
+IMU_CHIPS = {cls.KEY: cls for cls in (MPU9250, ICM20948, BNO055, LSM6DSOX, LSM6DS33, LSM6DS3TRC)}
 MAG_CHIPS = {cls.KEY: cls for cls in (AK8963, AK09916, LIS3MDL, LIS2MDL)}
 # IMU key -> (built-in magnetometer key, magnetometer axes in the IMU chip's axes)
 BUILT_IN_MAG = {

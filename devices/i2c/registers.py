@@ -150,6 +150,18 @@ class RegisterDevice:
         flag = self.MULTI_READ_FLAG if len(data) > 1 else 0
         self.bus.write(self.address, register | flag, data)
 
+    # Identity values of register-compatible parts sold under this chip's name: value -> the part's name.
+    COMPATIBLE_IDS: dict = {}
+
+    @classmethod
+    def identity_matches(cls, value):
+        return value == cls.WHO_AM_I[1] or value in cls.COMPATIBLE_IDS
+
+    @property
+    def part_name(self):
+        """The part that answered (e.g. MPU-9255 for an MPU-9250 driver), known after check_identity()."""
+        return getattr(self, "_part_name", self.NAME)
+
     def read_identity(self):
         register, _ = self.WHO_AM_I
         return self.read_registers(register, 1, bank=self.WHO_AM_I_BANK)[0]
@@ -158,7 +170,8 @@ class RegisterDevice:
         """Raise ChipMismatch naming the chip, the address, the expected and the read value."""
         register, expected = self.WHO_AM_I
         value = self.read_identity()
-        if value != expected:
+        self._part_name = self.COMPATIBLE_IDS.get(value, self.NAME)
+        if not self.identity_matches(value):
             raise ChipMismatch(
                 f"The chip at I2C address 0x{self.address:02X} does not identify as {self.NAME}: its identity "
                 f"register 0x{register:02X} reads 0x{value:02X} where {self.NAME} reads 0x{expected:02X}; "
@@ -169,6 +182,6 @@ class RegisterDevice:
     def is_present(cls, bus, address, sleep=None):
         """True when the chip at `address` answers with this chip's identity (no writes)."""
         try:
-            return cls(bus, address, sleep).read_identity() == cls.WHO_AM_I[1]
+            return cls.identity_matches(cls(bus, address, sleep).read_identity())
         except DeviceError:
             return False
