@@ -66,11 +66,14 @@ class BNO055(RegisterDevice):
             self._page = bank
 
     def read_identity(self):
-        value = self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]
-        if value != self.WHO_AM_I[1] and self.bus.read(self.address, PAGE_ID, 1)[0] == 1:
-            self._page = None
-            value = self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
-        return value
+        return self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]  # a read only: detection never writes
+
+    def recover_identity(self):
+        # Left on page 1 by a previous program: PAGE_ID reads 1 on both pages; switch back only then.
+        if self.bus.read(self.address, PAGE_ID, 1)[0] != 1:
+            return self.read_identity()
+        self._page = None
+        return self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
 
     def set_mode(self, mode):
         current = self.opr_mode & 0x0F

@@ -369,7 +369,7 @@ def _find_imu(bus, imu_key, address, sleep):
         for addr in addresses:
             chip = cls(bus, addr, sleep)
             try:
-                chip.check_identity()
+                chip.check_identity(named=True)
                 return chip
             except ChipMismatch as exc:
                 first_mismatch = first_mismatch or exc
@@ -494,11 +494,13 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
         raise
 
 
-def scan(bus, probe_bypass=True):
-    """[(address, chip key)] of the supported chips answering on the bus, sorted by address.
+def scan(bus, probe_bypass=False):
+    """[(address, chip key)] of the supported chips answering on the bus, sorted by address. Only reads.
 
-    With probe_bypass, the I2C bypass of an MPU-9250 / ICM-20948 is switched on for a moment to look for the
-    magnetometer inside, then restored. EEPROM candidates (0x50-0x57) are listed as "24cxx".
+    The magnetometer inside an MPU-9250 / ICM-20948 is listed when it answers (its host's I2C bypass is on).
+    With probe_bypass, an identified MPU-9250 / ICM-20948 gets its bypass switched on for a moment to look, then
+    restored: a write, so never by default. Something answering at 0x50-0x57 is listed as "eeprom?": no read can
+    tell an EEPROM (or its size) from another chip there.
     """
     smbus, owned = open_bus(bus)
     i2c = I2CBus(smbus, name=_bus_name(bus))
@@ -519,7 +521,7 @@ def scan(bus, probe_bypass=True):
             found[0x0C] = ak
         for addr in range(0x50, 0x58):
             if addr not in found and i2c.answers(addr):
-                found[addr] = "24cxx"
+                found[addr] = "eeprom?"
         return sorted(found.items())
     finally:
         if owned:

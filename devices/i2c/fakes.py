@@ -917,6 +917,35 @@ class FakeBNO055(RegisterChip):
             self.put(0x0E, _pack16(raw), bank=0)
 
 
+# --- a chip that is none of ours ---
+
+
+class FakeDS3231(RegisterChip):
+    """A DS3231 real-time clock at 0x68 (where an MPU-9250 / ICM-20948 would be), as on many Raspberry Pi hats.
+
+    Maxim DS3231 datasheet: timekeeping and control registers 0x00..0x12, pointer wraps after 0x12. Any data byte
+    written to it is logged in `data_writes`: a detector that writes here may stop or reset the user's clock.
+    """
+
+    NAME = "DS3231"
+    ADDRESS = 0x68
+    POWER_ON = {0x00: 0x25, 0x01: 0x59, 0x02: 0x23, 0x03: 0x01, 0x04: 0x14, 0x05: 0x12, 0x06: 0x26, 0x0E: 0x1C}
+
+    def __init__(self, address=None):
+        self.data_writes = []
+        super().__init__(None, IDENTITY, address)
+
+    def split_pointer(self, byte):
+        return byte % 0x13, True
+
+    def next_register(self, register):
+        return (register + 1) % 0x13
+
+    def write_register(self, register, value):
+        self.data_writes.append((register, value))
+        super().write_register(register, value)
+
+
 # --- 24Cxx EEPROM ---
 
 

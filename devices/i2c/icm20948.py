@@ -46,13 +46,18 @@ class ICM20948(RegisterDevice):
         self._bank = None  # unknown until written once
 
     def read_identity(self):
-        # Read WHO_AM_I without writing first (detection must not write to a chip that may be something else);
-        # only if that fails, select bank 0 (a previous program may have left another bank selected) and retry.
-        value = self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]
-        if value != self.WHO_AM_I[1]:
-            self._bank = None
-            value = self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
-        return value
+        # Bank 0's WHO_AM_I by a read alone: selecting a bank is a write, and detection must not write to whatever
+        # answers at 0x68 / 0x69 (often a DS1307 / DS3231 real-time clock).
+        return self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]
+
+    def recover_identity(self):
+        # A previous program may have left another bank selected. REG_BANK_SEL reads back in every bank; select
+        # bank 0 only when it looks like one naming another bank (bits 5..4 set, nothing else).
+        bank_sel = self.bus.read(self.address, REG_BANK_SEL, 1)[0]
+        if bank_sel & ~0x30 or not bank_sel & 0x30:
+            return self.read_identity()
+        self._bank = None
+        return self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
 
     def select_bank(self, bank):
         if bank != self._bank:

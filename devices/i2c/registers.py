@@ -163,13 +163,23 @@ class RegisterDevice:
         return getattr(self, "_part_name", self.NAME)
 
     def read_identity(self):
+        """The identity register, by reads only: whatever answers may be another chip (an RTC at 0x68 on a Pi)."""
         register, _ = self.WHO_AM_I
         return self.read_registers(register, 1, bank=self.WHO_AM_I_BANK)[0]
 
-    def check_identity(self):
-        """Raise ChipMismatch naming the chip, the address, the expected and the read value."""
+    def recover_identity(self):
+        """Banked chips left in another bank select the identity's bank (a write) and read again; only called for
+        a chip the user named, never while detecting."""
+        return self.read_identity()
+
+    def check_identity(self, named=False):
+        """Raise ChipMismatch naming the chip, the address, the expected and the read value.
+
+        named: the user said this chip is here, so a banked chip may be switched to its identity bank."""
         register, expected = self.WHO_AM_I
         value = self.read_identity()
+        if named and not self.identity_matches(value):
+            value = self.recover_identity()
         self._part_name = self.COMPATIBLE_IDS.get(value, self.NAME)
         if not self.identity_matches(value):
             raise ChipMismatch(

@@ -151,11 +151,11 @@ def test_mpu9250_without_its_magnetometer_is_explained():
 @pytest.mark.parametrize(
     "chip, expected",
     [
-        ("mpu9250", [(0x0C, "ak8963"), (0x50, "24cxx"), (0x68, "mpu9250")]),
-        ("icm20948", [(0x0C, "ak09916"), (0x50, "24cxx"), (0x68, "icm20948")]),
-        ("bno055", [(0x28, "bno055"), (0x50, "24cxx")]),
-        ("lsm6dsox+lis3mdl", [(0x1C, "lis3mdl"), (0x50, "24cxx"), (0x6A, "lsm6dsox")]),
-        ("lsm6ds33+lis2mdl", [(0x1E, "lis2mdl"), (0x50, "24cxx"), (0x6A, "lsm6ds33")]),
+        ("mpu9250", [(0x50, "eeprom?"), (0x68, "mpu9250")]),       # the AK8963 hides behind the bypass
+        ("icm20948", [(0x50, "eeprom?"), (0x68, "icm20948")]),
+        ("bno055", [(0x28, "bno055"), (0x50, "eeprom?")]),
+        ("lsm6dsox+lis3mdl", [(0x1C, "lis3mdl"), (0x50, "eeprom?"), (0x6A, "lsm6dsox")]),
+        ("lsm6ds33+lis2mdl", [(0x1E, "lis2mdl"), (0x50, "eeprom?"), (0x6A, "lsm6ds33")]),
     ],
 )
 def test_scan_finds_the_chips(chip, expected):
@@ -167,9 +167,9 @@ def test_scan_restores_the_bypass_setting():
     rig = fake_board("mpu9250", eeprom=False)
     mpu = rig.chips["mpu9250"]
     assert not mpu.bypass_active
-    assert scan(rig.bus) == [(0x0C, "ak8963"), (0x68, "mpu9250")]
+    assert scan(rig.bus, probe_bypass=True) == [(0x0C, "ak8963"), (0x68, "mpu9250")]
     assert not mpu.bypass_active and mpu.reg(0x37) == 0x00
-    assert scan(rig.bus, probe_bypass=False) == [(0x68, "mpu9250")]
+    assert scan(rig.bus) == [(0x68, "mpu9250")]
 
 
 def test_slow_reader_gets_the_latest_sample_and_the_gap_is_counted():

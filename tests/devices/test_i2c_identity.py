@@ -3,9 +3,11 @@ themselves (references named in each test)."""
 
 import pytest
 
-from devices.i2c import open_i2c_board
+from devices.errors import DeviceError
+from devices.i2c import ChipMismatch, open_i2c_board, scan
 from devices.i2c.fakes import (
-    FakeAK8963, FakeClock, FakeI2CBus, FakeLIS3MDL, FakeLSM6DS3TRC, FakeMPU9255, constant_scene,
+    FakeAK8963, FakeAK09916, FakeClock, FakeDS3231, FakeEeprom24C, FakeI2CBus, FakeICM20948, FakeLIS3MDL,
+    FakeLSM6DS3TRC, FakeMPU9255, constant_scene,
 )  # fmt: skip
 
 SCENE = constant_scene((0.0, 0.0, 9.80665), (0.0, 0.0, 0.0), (20.0, 0.0, 45.0))
@@ -41,3 +43,42 @@ def test_lsm6ds3trc_of_the_feather_sense_is_recognised():
         while not samples:
             samples = board.read_samples(timeout=1.0)
         assert samples[0].accel[2] == pytest.approx(-9.80665, abs=0.01)
+
+
+def _rtc_bus():
+    bus = FakeI2CBus(FakeClock())
+    rtc = bus.attach(FakeDS3231())
+    return bus, rtc
+
+
+def test_detection_and_scan_only_read_from_an_rtc_where_an_imu_could_be():
+    """A DS3231 / DS1307 clock at 0x68 is common on a Raspberry Pi: detection (open without chip=) and scan() must
+    not write to it (ICM-20948 REG_BANK_SEL, MPU bypass bits), as nothing has identified itself there."""
+    bus, rtc = _rtc_bus()
+    with pytest.raises(DeviceError, match="No supported IMU"):
+        open_i2c_board(bus, clock=bus.clock, eeprom=False)
+    assert scan(bus) == [] and scan(bus, probe_bypass=True) == []
+    assert rtc.data_writes == []
+    with pytest.raises(ChipMismatch, match="does not identify as ICM-20948"):
+        open_i2c_board(bus, chip="icm20948", clock=bus.clock, eeprom=False)
+    assert rtc.data_writes == []   # even when named, its REG_BANK_SEL did not look like one: left alone
+
+
+def test_a_named_icm20948_left_in_another_bank_is_switched_back():
+    """ICM-20948 datasheet DS-000189: REG_BANK_SEL (0x7F) reads back in every bank; WHO_AM_I is in bank 0."""
+    bus = FakeI2CBus(FakeClock())
+    icm = bus.attach(FakeICM20948(SCENE))
+    bus.attach(FakeAK09916(icm, SCENE))
+    icm.bank = 2
+    with pytest.raises(DeviceError, match="No supported IMU"):
+        open_i2c_board(bus, clock=bus.clock, eeprom=False)       # detection only reads: not found, not changed
+    assert icm.bank == 2
+    with open_i2c_board(bus, chip="icm20948", clock=bus.clock, eeprom=False) as board:
+        assert board.info.name.startswith("ICM-20948")
+
+
+def test_eeprom_addresses_are_not_called_an_eeprom():
+    """Linux drivers/misc/eeprom/at24.c: nothing on the bus tells an EEPROM or its size by a read."""
+    bus, _ = _rtc_bus()
+    bus.attach(FakeEeprom24C(address=0x57))
+    assert scan(bus) == [(0x57, "eeprom?")]
