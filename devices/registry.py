@@ -26,7 +26,7 @@ from devices.errors import AddressError, DeviceError
 FORMS = {
     "serial": "serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal (or just /dev/ttyACM0)",
     "hid": "hid://VID:PID[?serial=...] with hex ids, like hid://16c0:0486",
-    "i2c": "i2c://BUS[?chip=mpu9250&profile=...], like i2c://1",
+    "i2c": "i2c://BUS[?chip=mpu9250&profile=...&eeprom=24c02|24c32@0x51], like i2c://1",
     "sim": "sim://[?place=A|B|C&seed=N&rate=HZ&mag_rate=HZ&time=virtual|real&script=still:3,turn:360]",
     "replay": "replay://path/to/capture.jsonl[?timing=fast|real]",
 }
@@ -37,7 +37,7 @@ SCHEMES = {
                                                  "timeout": float}),
     "hid": ("devices.registry:open_hid", {"serial": str, "timeout": float}),
     "i2c": ("devices.registry:open_i2c", {"chip": str, "profile": str, "axes": str, "rate": float,
-                                           "address": lambda v: int(v, 0)}),
+                                           "address": lambda v: int(v, 0), "eeprom": str}),
     "sim": ("devices.simulated.board:open_sim_board", {"place": str, "seed": int, "rate": float, "mag_rate": float,
                                                         "time": str, "script": str, "distortion": float,
                                                         "heading": float, "drop_every": int, "t0_us": int}),

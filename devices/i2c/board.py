@@ -423,33 +423,50 @@ def _find_mag(bus, imu, mag_key, mag_address, sleep):
     raise DeviceError(f"No magnetometer ({names}) answers next to the {imu.NAME} on {bus.name}; check the wiring.")
 
 
+def parse_eeprom(eeprom):
+    """(kind, address) from eeprom= ("24c32", "24c32@0x51"); None for off. The type is required: from the 24C32 up
+    the parts take 2-byte word addresses, and a write with the wrong width lands elsewhere and "will overwrite
+    data" (Linux drivers/misc/eeprom/at24.c), and no read can tell the width."""
+    if eeprom is None or eeprom is False or (isinstance(eeprom, str) and eeprom.lower() in ("no", "off", "none")):
+        return None
+    if isinstance(eeprom, int):
+        address = 0x50 if isinstance(eeprom, bool) else eeprom
+        raise DeviceError(f"Name the EEPROM's type as well as its address (like eeprom=24c32@0x{address:02X}; known: "
+                          f"{', '.join(EEPROM_TYPES)}): a wrong address width overwrites data.")
+    kind, _, address = str(eeprom).lower().partition("@")
+    if kind not in EEPROM_TYPES:
+        raise DeviceError(f"Unknown EEPROM type {eeprom!r}; known: {', '.join(EEPROM_TYPES)} (optionally "
+                          "@0x50..0x57).")
+    try:
+        number = int(address, 0) if address else 0x50
+    except ValueError:
+        number = -1
+    if not 0x50 <= number <= 0x57:
+        raise DeviceError(f"An EEPROM address is 0x50..0x57, not {address!r} in eeprom={eeprom!r}.")
+    return kind, number
+
+
 def _open_store(bus, eeprom, clock):
-    """(EepromCalibrationStore or None, note explaining why none)."""
-    if eeprom is False or eeprom is None:
-        return None, " (EEPROM use was switched off)"
-    explicit = eeprom is not True
-    address, kind = 0x50, "24c02"
+    """(EepromCalibrationStore or None, note explaining why none).
+
+    eeprom=True (the default) only looks: something answering at 0x50 is mentioned, never written, because its
+    size (and so its address width) is unknown."""
+    if eeprom is True:
+        if bus.answers(0x50):
+            return None, (" (something answers at 0x50, maybe an EEPROM: name its type, like eeprom=24c02 or "
+                          "eeprom=24c32, to keep the calibration there)")
+        return None, ""
     if isinstance(eeprom, Eeprom24C):
         chip = eeprom
     else:
-        if isinstance(eeprom, int) and not isinstance(eeprom, bool):
-            address = eeprom
-        elif isinstance(eeprom, str):
-            kind = eeprom.lower()
-            if kind not in EEPROM_TYPES:
-                raise DeviceError(f"Unknown EEPROM type {eeprom!r}; known: {', '.join(EEPROM_TYPES)}.")
+        parsed = parse_eeprom(eeprom)
+        if parsed is None:
+            return None, " (EEPROM use was switched off)"
+        kind, address = parsed
         chip = Eeprom24C(bus, address, kind, clock=clock.monotonic, sleep=clock.sleep)
     if not bus.answers(chip.address):
-        if explicit:
-            raise DeviceError(f"No EEPROM answers at 0x{chip.address:02X} on {bus.name}.")
-        return None, ""
-    store = EepromCalibrationStore(chip)
-    if not explicit and not store.looks_like_ours():
-        return None, (
-            f" (the EEPROM at 0x{chip.address:02X} holds other data; pass eeprom=0x{chip.address:02X} to let magcal "
-            f"overwrite bytes 0-99 and 128-227)"
-        )
-    return store, ""
+        raise DeviceError(f"No EEPROM answers at 0x{chip.address:02X} on {bus.name}.")
+    return EepromCalibrationStore(chip), ""
 
 
 def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, axes=None, rate=None,
@@ -461,8 +478,9 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
     profile: None (chip face up, x forward), an axis map "x=-y,y=x,z=z" or 3x3 matrix for the IMU chip,
       a dict {"imu": ..., "mag": ...}, or a BoardProfile.
       As one string: "imu:x=-y,y=x,z=z;mag:x=x,y=y,z=z". axes: the same as an IMU axis map (address option).
-    eeprom: True (use a 24C02 at 0x50 if present and blank or magcal's), False, an address, a type name such as
-      "24c32", or an Eeprom24C.
+    eeprom: a type, optionally with its address ("24c02", "24c32@0x51"): magcal may then overwrite bytes 0-99 and
+      128-227 with its two record slots; True (the default) only mentions a chip at 0x50 and never writes it;
+      False or "no": none; or an Eeprom24C.
     rate: the sample rate start_stream() uses when called without one (None: the chip's native ~100 Hz).
     clock: an object with monotonic() and sleep(dt); background: poll in a thread (default: only with the real clock).
     """

@@ -113,12 +113,20 @@ class EepromCalibrationStore:
     def commit(self, record):
         index, slot = storage.plan_commit(*self.read_slots(), record)
         address = storage.EEPROM_SLOT_ADDRESSES[index]
+        before = self.eeprom.read(address, storage.SLOT_SIZE)
         # SPEC.md §11: the generation reads "erased" until the very last write, so a torn slot is never valid.
         self.eeprom.write(address, b"\xff" * 4)
         self.eeprom.write(address + 4, slot[4:])
         self.eeprom.write(address, slot[:4])
-        if self.eeprom.read(address, storage.SLOT_SIZE) != slot:
-            raise EepromError(f"{self} read back different bytes after writing slot {index}; the chip may be worn out.")
+        held = self.eeprom.read(address, storage.SLOT_SIZE)
+        if held != slot:
+            # A write-protected part acknowledges every byte but programs none (Microchip 24xx02 datasheet, WP pin):
+            # nothing changed is not the same fault as a few wrong bytes.
+            if held == before:
+                raise EepromError(f"{self} acknowledged the write but kept its old bytes: it is write-protected "
+                                  "(its WP pin is tied high on many boards) or not the type named.")
+            raise EepromError(f"{self} read back different bytes after writing slot {index}; the type named may be "
+                              "wrong (its address width) or the chip worn out.")
         return index
 
     def erase(self):

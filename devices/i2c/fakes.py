@@ -956,8 +956,11 @@ class FakeEeprom24C(FakeDevice):
     the rest of that page keeps its old bytes) and NAKs everything until power_on().
     """
 
-    def __init__(self, size=256, page_size=8, address_bytes=1, write_cycle_s=0.005, address=0x50):
+    def __init__(self, size=256, page_size=8, address_bytes=1, write_cycle_s=0.005, address=0x50,
+                 write_protected=False):
         super().__init__()
+        # WP pin high: every byte is acknowledged, none programmed, no write cycle (Microchip 24xx datasheets)
+        self.write_protected = write_protected
         self.address = address
         self.memory = bytearray(b"\xff" * size)
         self.size, self.page_size, self.address_bytes = size, page_size, address_bytes
@@ -1003,7 +1006,8 @@ class FakeEeprom24C(FakeDevice):
         return bytes(out)
 
     def end(self):
-        if not self._page_buffer:
+        if not self._page_buffer or self.write_protected:
+            self._page_buffer = {}
             return
         self.write_cycles += 1
         self.busy_until = self.now + self.write_cycle_s
@@ -1034,7 +1038,14 @@ class FakeRig:
         """open_i2c_board on this bus with the rig's clock (inline polling)."""
         from .board import open_i2c_board
 
+        if self.eeprom is not None and "eeprom" not in options:
+            options["eeprom"] = self.eeprom_type   # what a user of this board names
         return open_i2c_board(self.bus, clock=self.clock, **options)
+
+    @property
+    def eeprom_type(self):
+        sizes = {256: "24c02", 512: "24c04", 4096: "24c32", 8192: "24c64", 32768: "24c256"}
+        return f"{sizes[self.eeprom.size]}@0x{self.eeprom.address:02X}"
 
 
 def fake_board(chip="mpu9250", scene=None, *, clock=None, profile=None, eeprom=True, imu_address=None,

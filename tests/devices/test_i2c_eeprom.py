@@ -127,18 +127,48 @@ def test_factory_reset_erases_both_slots():
         assert board.get_calibration("stored") is None
 
 
-def test_eeprom_with_other_data_is_left_alone_unless_named():
-    rom = FakeEeprom24C()
-    rom.memory[0:16] = b"serial:ABC123\x00\x00\x00"
+def test_eeprom_is_used_only_when_its_type_is_named():
+    """Linux drivers/misc/eeprom/at24.c: 24C32 and up take 2-byte word addresses and a wrong width "will overwrite
+    data"; no read tells the width. A blank 24C32 must not be taken for a 24C02 and written with 1-byte
+    addresses: without eeprom=TYPE nothing is written."""
+    rom = FakeEeprom24C(size=4096, page_size=32, address_bytes=2)
+    rom.memory[0x234:0x240] = b"user's data!"
     rig = fake_board("mpu9250", eeprom=rom)
-    with rig.open() as board, pytest.raises(DeviceError, match="holds other data; pass eeprom=0x50"):
-        board.set_calibration(A)
-    with rig.open(eeprom=0x50) as board:
+    before = bytes(rom.memory)
+    with rig.open(eeprom=True) as board:
+        assert not board.info.can_store
+        with pytest.raises(DeviceError, match="name its type, like eeprom=24c02"):
+            board.set_calibration(A)
+    assert bytes(rom.memory) == before and rom.write_cycles == 0
+    with pytest.raises(DeviceError, match="Name the EEPROM's type as well as its address"):
+        rig.open(eeprom=0x50)
+    with rig.open(eeprom="24c32") as board:
         board.set_calibration(A)
         board.commit()
         assert _same(board.get_calibration("stored"), A)
+    assert bytes(rom.memory[0x234:0x240]) == b"user's data!"
     with pytest.raises(DeviceError, match="No EEPROM answers at 0x51"):
-        rig.open(eeprom=0x51)
+        rig.open(eeprom="24c32@0x51")
+    with pytest.raises(DeviceError, match="Unknown EEPROM type"):
+        rig.open(eeprom="24c99")
+
+
+def test_a_write_protected_eeprom_is_named_as_such():
+    """Microchip 24xx02 datasheet: with WP high the part acknowledges address and data but starts no write cycle."""
+    rom = FakeEeprom24C(write_protected=True)
+    rig = fake_board("mpu9250", eeprom=rom)
+    with rig.open() as board:
+        board.set_calibration(A)
+        with pytest.raises(BoardRejected, match="acknowledged the write but kept its old bytes: it is write-protected"):
+            board.commit()
+        assert board.get_calibration("stored") is None
+
+
+def test_the_i2c_address_takes_the_eeprom_type():
+    from devices.registry import parse_address, _convert
+
+    scheme, target, options = parse_address("i2c://1?chip=mpu9250&eeprom=24c32@0x51")
+    assert _convert(scheme, options) == {"chip": "mpu9250", "eeprom": "24c32@0x51"}
 
 
 def test_offset_board_with_eeprom_restores_the_registers_at_open():
