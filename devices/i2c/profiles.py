@@ -5,6 +5,9 @@ The latter is fixed by the package for 9-axis parts; for two separate chips it i
   MPU-9250: AK8963 x = accel y, y = accel x, z = -accel z (product specification, "orientation of axes").
   ICM-20948: AK09916 x = accel x, y = -accel y, z = -accel z (datasheet figure; InvenSense's DMP compass matrix).
   BNO055: all three sensors already share one frame.
+  LIS3MDL next to an LSM6DS: parallel axes (Adafruit's LSM6DS + LIS3MDL boards).
+  LIS2MDL next to an LSM6DS: x and z parallel, y reversed, a left-handed frame (ST st-mems-ispu
+  examples/ism330is_lsm6dso16is/sensor_fusion_9x: accelerometer and gyroscope "ENU", magnetometer "ESU").
 The default mount assumes the chip lies component side up with its x axis pointing forward.
 """
 
@@ -32,6 +35,8 @@ BUILT_IN_MAG = {
     "bno055": ("bno055", "x=x,y=y,z=z"),
 }
 SEPARATE_MAGS = ("lis3mdl", "lis2mdl")   # looked for next to an IMU without a built-in magnetometer
+# separate magnetometer key -> its axes in the IMU chip's axes (may mirror)
+SEPARATE_MAG_AXES = {"lis3mdl": "x=x,y=y,z=z", "lis2mdl": "x=x,y=-y,z=z"}
 
 
 @dataclass(frozen=True)
@@ -46,8 +51,10 @@ class BoardProfile:
         mount = parse_axis_map(CHIP_FACE_UP)
         if imu_key in BUILT_IN_MAG:
             relative = parse_axis_map(BUILT_IN_MAG[imu_key][1])
+        elif mag_key in SEPARATE_MAG_AXES:
+            relative = parse_axis_map(SEPARATE_MAG_AXES[mag_key], proper=False)
         else:
-            relative = IDENTITY  # separate chips: assume the board lays them out with parallel axes
+            relative = IDENTITY
         return cls(imu=mount, mag=matmul(mount, relative))
 
     @classmethod
@@ -71,7 +78,7 @@ class BoardProfile:
                 raise AxisMapError(f"Profile keys must be 'imu' and/or 'mag', got {sorted(unknown)}.")
             imu = parse_axis_map(override["imu"]) if "imu" in override else base.imu
             if "mag" in override:
-                return cls(imu=imu, mag=parse_axis_map(override["mag"]))
+                return cls(imu=imu, mag=parse_axis_map(override["mag"], proper=False))
             return cls(imu=imu, mag=matmul(imu, _relative(base)))
         mount = parse_axis_map(override)
         return cls(imu=mount, mag=matmul(mount, _relative(base)))

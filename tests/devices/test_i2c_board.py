@@ -240,7 +240,7 @@ def test_lis2mdl_offsets_hold_the_hard_iron_and_samples_stay_raw():
         active = board.get_calibration()
         assert _within(active.hard_iron_uT, HARD.hard_iron_uT, 0.15) and active.timestamp == 7
         chip = rig.chips["lis2mdl"]
-        chip_offset = [round(v / 0.15) for v in (12.5, 7.25, -30.0)]   # body -> chip: x=x, y=-y, z=-z
+        chip_offset = [round(v / 0.15) for v in (12.5, -7.25, -30.0)]  # body -> LIS2MDL chip: x=x, y=y, z=-z
         assert list(chip.offsets()) == chip_offset
         board.start_stream()
         mags = [s.mag for s in _collect(board, 10) if s.mag]

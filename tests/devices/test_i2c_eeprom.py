@@ -181,4 +181,4 @@ def test_offset_board_with_eeprom_restores_the_registers_at_open():
     assert chip.offsets() == (0, 0, 0)
     with rig.open() as board:
         assert _same(board.get_calibration(), A)
-    assert chip.offsets() == tuple(round(v / 0.15) for v in (12.5, 7.25, -30.0))
+    assert chip.offsets() == tuple(round(v / 0.15) for v in (12.5, -7.25, -30.0))
