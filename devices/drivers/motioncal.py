@@ -13,6 +13,13 @@ stores a packet the moment it arrives, so set_calibration writes and commit() ha
 reset, only a symmetric soft-iron matrix and no heading-deviation terms. revert() re-sends the calibration the board
 echoed before the last set_calibration (at the echo's 3- and 4-decimal precision). Samples carry no device clock:
 times are host arrival times, spread evenly over each batch; the link cannot tell dropped lines.
+
+The packet also carries the accelerometer and gyroscope offsets, which the echo prints with 3 decimals only
+(Adafruit stores gyro_zerorate in rad/s, so a rounded echo sent back moves the gyro bias by up to 0.03 °/s). So the
+driver sends back the offsets exactly when it knows them: measured ones given with set_imu_offsets(), or the
+float32 values of its own last confirmed packet; only offsets it has never known exactly go back as echoed.
+A never-calibrated PJRC Prop Shield echoes an all-zero soft-iron matrix (NXPMotionSense begin() clears the
+calibration and sets the field to 50 µT): that is "no calibration", so get_calibration() gives None for it.
 """
 
 from __future__ import annotations
@@ -47,6 +54,10 @@ def crc16_modbus(data: bytes, crc: int = 0xFFFF) -> int:
         for _ in range(8):
             crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
     return crc
+
+
+def _float32(values) -> tuple:
+    return tuple(float(v) for v in np.asarray(values, dtype=np.float32))
 
 
 def encode_packet(accel_offsets, gyro_offsets, hard_iron_uT, field_uT, soft_iron) -> bytes:
@@ -130,8 +141,8 @@ class ArrivalClock:
 
 
 def _chip_to_body_calibration(profile: MotionCalProfile, hard_iron_chip, soft_chip) -> tuple:
-    """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T."""
-    p = profile.matrix
+    """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T (P: the mag map)."""
+    p = profile.mag_matrix
     return p @ np.asarray(hard_iron_chip, float), p @ np.asarray(soft_chip, float).reshape(3, 3) @ p.T
 
 
@@ -155,8 +166,10 @@ class MotionCalBoard(PendingReader, Board):
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
         self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
+        self._exact = {"accel": None, "gyro": None}   # offsets (chip axes) known exactly, not from the echo
+        self.offsets_sent_from = {}                    # "accel"/"gyro" -> "measured", "last packet" or "echo"
         self._scales = self.profile.scales
-        self._axes = self.profile.matrix
+        self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
         if identify:
@@ -194,7 +207,7 @@ class MotionCalBoard(PendingReader, Board):
 
     def _add_samples(self, raws, arrival):
         si = np.asarray(raws, dtype=np.float64) * self._scales
-        body = np.concatenate([si[:, k:k + 3] @ self._axes.T for k in (0, 3, 6)], axis=1).tolist()
+        body = np.concatenate([si[:, k:k + 3] @ p.T for k, p in zip((0, 3, 6), self._axes)], axis=1).tolist()
         for t, row in zip(self._clock.times(len(body), arrival), body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
                                         (row[6], row[7], row[8])))
@@ -245,6 +258,8 @@ class MotionCalBoard(PendingReader, Board):
         if which not in ("active", "stored"):
             raise DeviceError(f"Calibration 'which' must be active, staged or stored, not {which!r}.")
         cal1, cal2 = self._echo()
+        if not any(cal2):
+            return None  # NXPMotionSense begin() with no stored calibration: nothing in force
         hard, soft = _chip_to_body_calibration(self.profile, cal1[6:9], cal2)
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(hard.tolist()),
                                  soft_iron=tuple(soft.ravel().tolist()), field_uT=float(cal1[9]))
@@ -258,12 +273,36 @@ class MotionCalBoard(PendingReader, Board):
         if any(abs(c) > 1e-9 for c in record.deviation_deg):
             raise DeviceError("A MotionCal sketch cannot store heading-deviation terms; write a calibration "
                               "without them (deviation all zero) to this board.")
-        p = self.profile.matrix
+        p = self.profile.mag_matrix
         hard_c = p.T @ np.asarray(record.hard_iron_uT, dtype=float)
         soft_c = p.T @ soft_b @ p
         cal1, cal2 = self._echo()  # keep the offsets the board has for its accelerometer and gyro
-        self._previous = (cal1, cal2)
-        self._send_and_confirm(cal1[0:3], cal1[3:6], hard_c, float(record.field_uT), soft_c)
+        self._previous = (cal1, cal2, dict(self._exact))
+        accel, gyro = self._offsets_to_send(cal1)
+        self._send_and_confirm(accel, gyro, hard_c, float(record.field_uT), soft_c)
+
+    def set_imu_offsets(self, accel=None, gyro=None) -> None:
+        """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame, for the next packet
+        (the sketch subtracts them from its readings); None keeps what the board holds."""
+        p = self.profile.matrix
+        for key, value in (("accel", accel), ("gyro", gyro)):
+            if value is not None:
+                chip = p.T @ np.asarray(value, dtype=float).reshape(3)
+                if not np.all(np.isfinite(chip)):
+                    raise DeviceError(f"The measured {key} offsets must be three finite numbers, not {value!r}.")
+                self._exact[key] = tuple(chip.tolist())
+                self.offsets_sent_from[key] = "measured"
+
+    def _offsets_to_send(self, cal1):
+        out = []
+        for key, echoed in (("accel", cal1[0:3]), ("gyro", cal1[3:6])):
+            if self._exact[key] is None:
+                self.offsets_sent_from[key] = "echo"  # never known better: the 3-decimal echo is all there is
+                out.append(tuple(echoed))
+            else:
+                self.offsets_sent_from.setdefault(key, "last packet")
+                out.append(self._exact[key])
+        return out
 
     def _send_and_confirm(self, accel, gyro, hard_c, field, soft_c):
         packet = encode_packet(accel, gyro, hard_c, field, soft_c)
@@ -284,6 +323,8 @@ class MotionCalBoard(PendingReader, Board):
                 ok1 = np.all(np.abs(np.array(cal1) - want1) <= tol1 + 1e-6 * np.abs(want1))
                 ok2 = np.all(np.abs(np.array(cal2) - want2) <= tol2 + 1e-6 * np.abs(want2))
                 if ok1 and ok2:
+                    # what the board holds now, exactly: the packet's float32 values
+                    self._exact = {"accel": _float32(accel), "gyro": _float32(gyro)}
                     return
                 self._cal1 = self._cal2 = None  # printed before the packet landed: wait for the next pair
         if seen is None:
@@ -299,8 +340,10 @@ class MotionCalBoard(PendingReader, Board):
         """Re-send what the board echoed before the last set_calibration (no-op when nothing was set)."""
         if self._previous is None:
             return
-        cal1, cal2 = self._previous
-        self._send_and_confirm(cal1[0:3], cal1[3:6], cal1[6:9], cal1[9], cal2)
+        cal1, cal2, exact = self._previous
+        accel = exact["accel"] if exact["accel"] is not None else cal1[0:3]
+        gyro = exact["gyro"] if exact["gyro"] is not None else cal1[3:6]
+        self._send_and_confirm(accel, gyro, cal1[6:9], cal1[9], cal2)
         self._previous = None
 
     def close(self) -> None:

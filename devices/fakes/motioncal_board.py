@@ -29,13 +29,16 @@ class FakeMotionCalBoard:
 
     def __init__(self, source, profile: MotionCalProfile | None = None, rate_hz: float = 200.0,
                  accel_offsets=(0.12, -0.05, 0.2), gyro_offsets=(0.004, -0.002, 0.001), echo_on_receipt=False,
-                 bytes_per_loop_limit: int | None = None):
+                 bytes_per_loop_limit: int | None = None, never_calibrated=False):
         self.source = source              # devices.simulated.board SimulatedSource / RecordingSource (FRD, SI)
         self.profile = profile or motioncal_profile("adafruit")
         self.rate_hz = float(rate_hz)
         self.echo_on_receipt = echo_on_receipt
         self.cal = {"accel": tuple(accel_offsets), "gyro": tuple(gyro_offsets), "hard_iron": (0.0, 0.0, 0.0),
                     "field": 50.0, "soft_iron": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}
+        if never_calibrated:  # PJRC NXPMotionSense begin() without a stored packet: everything 0, field 50 µT
+            self.cal = {"accel": (0.0,) * 3, "gyro": (0.0,) * 3, "hard_iron": (0.0,) * 3, "field": 50.0,
+                        "soft_iron": [[0.0] * 3 for _ in range(3)]}
         self.packets_received = 0
         self.bad_packets = 0
         self.lines_dropped = 0
@@ -92,9 +95,10 @@ class FakeMotionCalBoard:
 
     def _loop(self, t: float) -> None:
         _, accel, gyro, mag = self.source.read_until(t)
-        p_t = self.profile.matrix.T  # body -> chip
+        imu_t, mag_t = self.profile.matrix.T, self.profile.mag_matrix.T  # body -> chip, per sensor
         if len(accel):  # a source slower than the loop: print the latest reading again, as a sketch would
-            a, g, b = (np.asarray(v[-1], float) @ p_t.T for v in (accel, gyro, mag))
+            a, g, b = (imu_t @ np.asarray(accel[-1], float), imu_t @ np.asarray(gyro[-1], float),
+                       mag_t @ np.asarray(mag[-1], float))
             if not np.all(np.isfinite(b)):
                 b = self._last[2] if self._last else np.zeros(3)
             self._last = (a, g, b)
