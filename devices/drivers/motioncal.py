@@ -38,6 +38,11 @@ from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import BoardRejected, DeviceError, DeviceTimeout
 
 PACKET_SIZE = 68
+# The Adafruit sketch takes one byte per loop() (its receiveCalibration() returns after each stored byte), and an
+# AVR board's UART buffers 63 bytes (ArduinoCore-avr HardwareSerial.h), so 68 bytes in one write overflow it. The
+# packet goes out in chunks, each once the board has run as many loops (one Raw: line each) as the chunk has bytes.
+PACE_CHUNK = 8
+ECHO_LOOPS = 150  # Cal1 and Cal2 come every 100 loops: wait this many loops' time at the least for an echo
 SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factory_reset",
@@ -121,6 +126,11 @@ class ArrivalClock:
         self._last = None
         self._period = 1.0 / nominal_rate_hz
 
+    @property
+    def period(self) -> float:
+        """The running estimate of the time between samples (one sketch loop), s."""
+        return self._period
+
     def times(self, count: int, arrival: float) -> list[float]:
         if self._start is None:
             self._start = arrival - (count - 1) * self._period
@@ -157,6 +167,7 @@ class MotionCalBoard(PendingReader, Board):
         self.echo_timeout = echo_timeout
         self.retries = retries
         self.bad_lines = 0
+        self.raw_lines = 0       # Raw: lines seen: one per loop() of the sketch, which paces the packet
         self.text_lines = []
         self._lines = LineSplitter()
         self._pending = []
@@ -194,6 +205,7 @@ class MotionCalBoard(PendingReader, Board):
                 self.bad_lines += 1
                 continue
             if kind == "raw":
+                self.raw_lines += 1
                 raws.append(values)
             elif kind == "cal1":
                 self._cal1 = values
@@ -250,7 +262,20 @@ class MotionCalBoard(PendingReader, Board):
 
     def _write(self, data: bytes) -> None:
         self._cal1 = self._cal2 = None  # echoes before this write describe the old calibration
-        self.transport.write(data)
+        for start in range(0, len(data), PACE_CHUNK):
+            chunk = data[start:start + PACE_CHUNK]
+            seen = self.raw_lines
+            self.transport.write(chunk)
+            if start + PACE_CHUNK < len(data):
+                self._wait_loops(seen, len(chunk))
+
+    def _loop_period(self) -> float:
+        return min(0.1, max(0.001, self._clock.period))
+
+    def _wait_loops(self, seen: int, loops: int) -> None:
+        """Until the sketch has printed `loops` more Raw: lines since `seen` (it read one byte in each loop)."""
+        self._wait(lambda: self.raw_lines - seen >= loops, max(1.0, 20 * loops * self._loop_period()),
+                   "Raw: lines while taking the calibration packet")
 
     def get_calibration(self, which: str = "active"):
         if which == "staged":
@@ -312,7 +337,7 @@ class MotionCalBoard(PendingReader, Board):
         seen = None
         for _attempt in range(1 + self.retries):
             self._write(packet)
-            deadline = time.monotonic() + self.echo_timeout
+            deadline = time.monotonic() + max(self.echo_timeout, ECHO_LOOPS * self._loop_period())
             while time.monotonic() < deadline:
                 try:
                     cal1, cal2 = self._echo(max(0.0, deadline - time.monotonic()))

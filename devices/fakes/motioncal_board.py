@@ -6,6 +6,12 @@ g of 9.8 m/s², 16 per deg/s, 10 per µT, truncated toward zero as C's int() doe
 at loop 50 and `Cal2:` at loop 100, and takes 68-byte calibration packets (signature 117 84, CRC-16/MODBUS over the
 whole packet must leave 0), storing them at once. With `echo_on_receipt` it also prints Cal1/Cal2 right after a
 packet, as PJRC's CalibrateSensors does. Lines end with CR LF (Arduino println).
+
+How fast it takes bytes: `bytes_per_loop_limit=1` is the Adafruit sketch, whose receiveCalibration() returns after
+each byte it stores, so loop() takes one byte per pass (Adafruit_AHRS examples/calibration/calibration.ino);
+`rx_buffer_size=63` is an AVR board's UART ring buffer (ArduinoCore-avr HardwareSerial.h: SERIAL_RX_BUFFER_SIZE
+64, one slot kept free), filled as bytes arrive and dropping what does not fit (`rx_overruns`). Both None: a
+board with native USB that takes everything at once.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ class FakeMotionCalBoard:
 
     def __init__(self, source, profile: MotionCalProfile | None = None, rate_hz: float = 200.0,
                  accel_offsets=(0.12, -0.05, 0.2), gyro_offsets=(0.004, -0.002, 0.001), echo_on_receipt=False,
-                 bytes_per_loop_limit: int | None = None, never_calibrated=False):
+                 bytes_per_loop_limit: int | None = None, never_calibrated=False, rx_buffer_size: int | None = None):
         self.source = source              # devices.simulated.board SimulatedSource / RecordingSource (FRD, SI)
         self.profile = profile or motioncal_profile("adafruit")
         self.rate_hz = float(rate_hz)
@@ -42,6 +48,10 @@ class FakeMotionCalBoard:
         self.packets_received = 0
         self.bad_packets = 0
         self.lines_dropped = 0
+        self.bytes_per_loop_limit = bytes_per_loop_limit
+        self.rx_buffer_size = rx_buffer_size
+        self.rx_overruns = 0               # bytes lost because the UART buffer was full
+        self._uart = bytearray()           # received, not yet read by the sketch
         self._rx = bytearray()
         self._loopcount = 0
         self._last = None
@@ -114,6 +124,7 @@ class FakeMotionCalBoard:
                      + ",".join(f"{x:.2f}" for x in b))
         self._loopcount += 1
         self._receive()
+        self._consume()
         lines += self._cal_lines()
         self._send("".join(line + "\r\n" for line in lines))
 
@@ -141,11 +152,22 @@ class FakeMotionCalBoard:
     # --- receiving calibration ------------------------------------------------------------------------------
 
     def _receive(self) -> None:
+        """The UART's interrupt: move arrived bytes into the receive buffer, dropping what does not fit."""
         try:
             data = os.read(self._master, 4096)
         except (BlockingIOError, OSError):
             return
-        for byte in data:
+        room = len(data) if self.rx_buffer_size is None else max(0, self.rx_buffer_size - len(self._uart))
+        self._uart += data[:room]
+        self.rx_overruns += len(data) - min(room, len(data))
+        if self.bytes_per_loop_limit is None:
+            self._consume()
+
+    def _consume(self) -> None:
+        """The sketch's receiveCalibration() in one pass of loop()."""
+        n = len(self._uart) if self.bytes_per_loop_limit is None else self.bytes_per_loop_limit
+        taken, self._uart = self._uart[:n], self._uart[n:]
+        for byte in taken:
             self._take(byte)
 
     def _take(self, byte: int) -> None:

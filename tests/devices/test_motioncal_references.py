@@ -120,3 +120,23 @@ def test_written_packets_carry_the_exact_offsets_never_a_rounded_echo():
             assert np.array_equal(fake.cal["gyro"], np.float32(gyro_chip)) and tuple(fake.cal["accel"]) == held
         finally:
             board.close()
+
+
+def test_the_packet_is_paced_for_an_avr_board_that_takes_one_byte_per_loop():
+    """Adafruit_AHRS calibration.ino: receiveCalibration() stores one byte and returns, so loop() (10 ms delay)
+    takes one byte per pass; ArduinoCore-avr HardwareSerial.h: the UART ring buffer holds 63 bytes. A 68-byte
+    packet written at once loses bytes; paced, it arrives whole."""
+    import time
+
+    # the sketch loops at about 100 Hz; 200 Hz here keeps the test short, the pacing counts loops either way
+    with FakeMotionCalBoard(still_source(), rate_hz=200.0, bytes_per_loop_limit=1, rx_buffer_size=63) as fake:
+        board = MotionCalBoard(SerialTransport.open(fake.port), retries=0)
+        try:
+            start = time.monotonic()
+            board.set_calibration(RECORD)
+            took = time.monotonic() - start
+        finally:
+            board.close()
+    assert fake.packets_received == 1 and fake.bad_packets == 0 and fake.rx_overruns == 0
+    assert np.allclose(fake.cal["hard_iron"], (4.7, 3.3, -7.6), atol=1e-5)
+    assert took < 2.5   # 100 loops for the first echo, 68 loops to take the packet, up to 100 for the new echo
