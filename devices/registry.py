@@ -24,7 +24,7 @@ from firmware_protocol.framing import FrameDecoder
 from devices.errors import AddressError, DeviceError
 
 FORMS = {
-    "serial": "serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal (or just /dev/ttyACM0)",
+    "serial": "serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal&reset=no (or just /dev/ttyACM0)",
     "hid": "hid://VID:PID[?serial=...] with hex ids, like hid://16c0:0486",
     "i2c": "i2c://BUS[?chip=mpu9250&profile=...&eeprom=24c02|24c32@0x51], like i2c://1",
     "sim": "sim://[?place=A|B|C&seed=N&rate=HZ&mag_rate=HZ&time=virtual|real&script=still:3,turn:360]",
@@ -34,7 +34,7 @@ FORMS = {
 # Each scheme: opener ("module:function"), then its URL options with converters.
 SCHEMES = {
     "serial": ("devices.registry:open_serial", {"baud": int, "protocol": str, "profile": str, "axes": str,
-                                                 "timeout": float}),
+                                                 "timeout": float, "reset": str}),
     "hid": ("devices.registry:open_hid", {"serial": str, "timeout": float}),
     "i2c": ("devices.registry:open_i2c", {"chip": str, "profile": str, "axes": str, "rate": float,
                                            "address": lambda v: int(v, 0), "eeprom": str}),
@@ -152,37 +152,78 @@ def _attach_capture(board, path, transport_kind, extra=None):
 # --- serial -------------------------------------------------------------------------------------------------------
 
 
-def detect_protocol(transport, timeout: float = 1.5, tries: int = 3) -> str:
-    """'magcal' when the board answers IDENTIFY, 'motioncal' when it prints Raw: lines; bytes read are pushed back."""
+DETECT_TIMEOUT_S = 4.5   # a board reset by the open: bootloader (up to ~2 s on older AVR ones), banner, then the sketch
+IDENTIFY_EVERY_S = 0.4   # what the bootloader swallowed is asked again
+
+
+class TextLines:
+    """Splits plain text lines (a sketch's banner, an ESP32's boot log) off the byte stream while looking for frames.
+
+    A line counts as text when it starts at a frame boundary (the stream's start or after a 0x00 delimiter) and
+    holds only printable ASCII up to its LF; those bytes are kept out of the frame decoder, where they would spoil
+    the first frame after them. Everything else passes through unchanged."""
+
+    MAX_LINE = 512
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self._at_boundary = True
+        self._candidate = bytearray()
+
+    def feed(self, data: bytes) -> bytes:
+        out = bytearray()
+        for byte in data:
+            if self._at_boundary and (32 <= byte < 127 or byte in (9, 13)) and len(self._candidate) < self.MAX_LINE:
+                self._candidate.append(byte)
+                continue
+            if self._at_boundary and byte == 10:
+                text = self._candidate.decode("ascii").strip()
+                if text and len(self.lines) < 20:
+                    self.lines.append(text)
+                self._candidate.clear()
+                continue
+            out += self._candidate
+            self._candidate.clear()
+            out.append(byte)
+            self._at_boundary = byte == 0
+        return bytes(out)
+
+
+def detect_protocol(transport, timeout: float = DETECT_TIMEOUT_S, interval: float = IDENTIFY_EVERY_S) -> str:
+    """'magcal' when the board answers IDENTIFY, 'motioncal' when it prints Raw: lines; bytes read are pushed back.
+
+    IDENTIFY goes out every `interval` s through the whole `timeout`, because opening the port may have reset the
+    board: its bootloader swallows what comes in the first second or two, and the sketch prints a banner first."""
     decoder = FrameDecoder()
+    text = TextLines()
     seen = bytearray()
     found = None
     deadline = time.monotonic() + timeout
-    interval = timeout / tries
     next_try = 0.0
     seq = 0
     while found is None:
         now = time.monotonic()
         if now >= deadline:
             break
-        if seq < tries and now >= next_try:
-            transport.write(m.encode_message(m.Identify(1, 1), seq))
+        if now >= next_try:
+            transport.write(m.encode_message(m.Identify(1, 1), seq & 0xFFFF))
             seq += 1
             next_try = now + interval
-        data = transport.read(min(deadline, next_try if seq < tries else deadline) - time.monotonic())
+        data = transport.read(max(0.0, min(deadline, next_try) - time.monotonic()))
         if not data:
             continue
         seen += data
-        if any(frame.type == m.Identity.TYPE for frame in decoder.feed(data)):
+        if any(frame.type == m.Identity.TYPE for frame in decoder.feed(text.feed(data))):
             found = "magcal"
         elif b"Raw:" in seen and b"\r" in seen[seen.find(b"Raw:"):]:
             found = "motioncal"
     if seen:
         transport.unread(bytes(seen))
     if found is None:
+        printed = f" (it printed {text.lines[0]!r})" if text.lines else ""
         raise DeviceError(f"{transport.name} answers neither the magcal protocol (no reply to IDENTIFY) nor a "
-                          "MotionCal sketch (no Raw: lines) within {:g} s; check the baud rate and that the board "
-                          "runs one of them (or give ?protocol=).".format(timeout))
+                          f"MotionCal sketch (no Raw: lines) within {timeout:g} s{printed}; check the baud rate and "
+                          "that the board runs one of them (or give ?protocol=).")
     return found
 
 
@@ -193,7 +234,7 @@ def serial_board_on(transport, protocol: str | None = None, profile: str | None 
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORMS['serial']}.")
     try:
-        detected = protocol or detect_protocol(transport)
+        detected = protocol or detect_protocol(transport, timeout=DETECT_TIMEOUT_S)
         if detected == "magcal":
             transport.discard_pushed_back()  # only the detection's IDENTITY replies; the driver asks again
         if capture:  # start recording after detection, so a replay needs no detection
@@ -233,13 +274,18 @@ def serial_board_on(transport, protocol: str | None = None, profile: str | None 
 
 
 def open_serial(port: str, baud: int = 115200, protocol: str | None = None, profile: str | None = None,
-                axes: str | None = None, timeout: float | None = None, capture=None):
+                axes: str | None = None, timeout: float | None = None, capture=None, reset="yes"):
+    """reset=no opens with DTR and RTS low (devices.transports.serial), so boards that reset on DTR keep running."""
     from devices.transports.serial import SerialTransport
 
     if protocol is not None and protocol not in PROTOCOLS:
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORMS['serial']}.")
-    transport = SerialTransport.open(port, baud=baud)
+    if isinstance(reset, str):
+        if reset.lower() not in ("yes", "no"):
+            raise AddressError(f"serial:// reset must be yes or no, not {reset!r}; the form is {FORMS['serial']}.")
+        reset = reset.lower() == "yes"
+    transport = SerialTransport.open(port, baud=baud, reset=bool(reset))
     return serial_board_on(transport, protocol=protocol, profile=profile, axes=axes, timeout=timeout,
                            capture=capture)
 

@@ -35,13 +35,16 @@ from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 from devices.board import Board, BoardInfo, Sample
 from devices.drivers.pending import PendingReader
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
-from devices.errors import BoardRejected, DeviceError, DeviceTimeout
+from devices.errors import BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
 
 PACKET_SIZE = 68
 # The Adafruit sketch takes one byte per loop() (its receiveCalibration() returns after each stored byte), and an
 # AVR board's UART buffers 63 bytes (ArduinoCore-avr HardwareSerial.h), so 68 bytes in one write overflow it. The
-# packet goes out in chunks, each once the board has run as many loops (one Raw: line each) as the chunk has bytes.
+# packet goes out in chunks, each once the board has run twice as many loops (one Raw: line each) as the chunk has
+# bytes: the lines counted may have been printed before the chunk arrived (USB-serial bridges hold bytes for a few
+# ms, an FTDI up to its 16 ms latency timer), so half the wait is margin.
 PACE_CHUNK = 8
+PACE_LOOPS_PER_BYTE = 2
 ECHO_LOOPS = 150  # Cal1 and Cal2 come every 100 loops: wait this many loops' time at the least for an echo
 SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
@@ -264,10 +267,24 @@ class MotionCalBoard(PendingReader, Board):
         self._cal1 = self._cal2 = None  # echoes before this write describe the old calibration
         for start in range(0, len(data), PACE_CHUNK):
             chunk = data[start:start + PACE_CHUNK]
+            self._catch_up()  # lines queued while nobody read were printed long before this chunk: not a loop
             seen = self.raw_lines
             self.transport.write(chunk)
             if start + PACE_CHUNK < len(data):
-                self._wait_loops(seen, len(chunk))
+                self._wait_loops(seen, PACE_LOOPS_PER_BYTE * len(chunk))
+        self._cal1 = self._cal2 = None  # echoes read while the packet was still going out are old ones too
+
+    def _catch_up(self, limit_s: float = 2.0) -> None:
+        """Read what the port already holds (a host busy fitting leaves seconds of lines queued): until a read
+        brings no more than the couple of lines that arrive while it runs."""
+        deadline = time.monotonic() + limit_s
+        while time.monotonic() < deadline:
+            before = self.raw_lines
+            try:
+                if not self._pump(0.0) or self.raw_lines - before <= 2:
+                    return
+            except DeviceDisconnected:
+                return  # a lost link shows again at the next read, where the caller expects it (a replay's end)
 
     def _loop_period(self) -> float:
         return min(0.1, max(0.001, self._clock.period))

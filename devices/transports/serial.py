@@ -3,11 +3,19 @@
 
 Reads block in the kernel (pyserial's select) for at most `poll_s` at a time and then drain whatever is waiting, so
 a 1 kHz stream costs a few system calls per batch, not per byte, and never spins.
+
+Opening a port asserts DTR and RTS, which resets many boards (Uno, Nano and Mega through the 16U2, FTDI or CH340;
+most ESP32 boards): `reset=False` sets both low before the port opens, so pyserial opens with them low where the
+platform allows (Linux still raises DTR for a moment at open unless the port was set with `stty -hupcl`). A plain
+port is opened with pyserial's exclusive=True (POSIX), so ModemManager or a serial monitor cannot share it. Writes
+wait for the bytes to leave for at most FLUSH_TIMEOUT_S instead of pyserial's flush(), a tcdrain() that blocks for
+as long as a board does not read.
 """
 
 from __future__ import annotations
 
 import errno
+import os
 import time
 
 import serial
@@ -21,6 +29,7 @@ from devices.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.transports import Transport
 
 DEFAULT_BAUD = 115200
+FLUSH_TIMEOUT_S = 2.0
 
 
 def open_error(port: str, exc: Exception) -> DeviceError:
@@ -33,7 +42,7 @@ def open_error(port: str, exc: Exception) -> DeviceError:
         return DeviceError(f"Permission denied opening {port}; on Linux add yourself to the dialout group "
                            "(`sudo usermod -aG dialout $USER`, then log in again) or install a udev rule for the "
                            "board.")
-    if code == errno.EBUSY:
+    if code in (errno.EBUSY, errno.EAGAIN) or "exclusively lock" in str(exc):
         return DeviceError(f"{port} is busy; close the other program that has it open (a serial monitor?) and "
                            "try again.")
     return DeviceError(f"Cannot open serial port {port}: {exc}.")
@@ -50,12 +59,22 @@ class SerialTransport(Transport):
         self.name = name or getattr(port, "port", None) or "serial port"
         self._poll_s = poll_s
         self._closed = False
+        self._plain = "://" not in str(self.name) and hasattr(port, "fileno")
 
     @classmethod
-    def open(cls, url: str, baud: int = DEFAULT_BAUD, poll_s: float = 0.05) -> "SerialTransport":
-        """Open a port by path or pyserial URL; failures become one-sentence DeviceErrors."""
+    def open(cls, url: str, baud: int = DEFAULT_BAUD, poll_s: float = 0.05, reset: bool = True,
+             serial_module=serial) -> "SerialTransport":
+        """Open a port by path or pyserial URL; failures become one-sentence DeviceErrors.
+
+        reset=False: open with DTR and RTS low, so a board that resets on DTR keeps running."""
+        options = {"exclusive": True} if os.name == "posix" and "://" not in url else {}
         try:
-            port = serial.serial_for_url(url, baudrate=baud, timeout=poll_s, write_timeout=2.0)
+            port = serial_module.serial_for_url(url, baudrate=baud, timeout=poll_s, write_timeout=2.0,
+                                                do_not_open=True, **options)
+            if not reset:
+                port.dtr = False  # applied as the port opens (pyserial sets the lines right after open())
+                port.rts = False
+            port.open()
         except (serial.SerialException, OSError, _TermiosError) as exc:
             raise open_error(url, exc) from None
         except ValueError as exc:
@@ -91,13 +110,30 @@ class SerialTransport(Transport):
         data = bytes(data)
         try:
             self.port.write(data)
-            self.port.flush()
+            if self._plain:
+                self._drain()
+            else:
+                self.port.flush()  # a URL handler's own flush: no tcdrain behind it
         except serial.SerialTimeoutException:
             raise DeviceTimeout(f"{self.name} did not take the bytes written to it within 2 s; is the board "
                                 "reading its port?") from None
         except (serial.SerialException, OSError, _TermiosError) as exc:
             raise DeviceDisconnected(f"{self.name} went away while writing ({exc}); check the cable.") from None
         self._tap("out", data)
+
+    def _drain(self) -> None:
+        """Wait until the written bytes have left, for at most FLUSH_TIMEOUT_S (a bounded tcdrain)."""
+        deadline = time.monotonic() + FLUSH_TIMEOUT_S
+        while True:
+            try:
+                waiting = self.port.out_waiting
+            except (AttributeError, NotImplementedError, TypeError):
+                return  # a URL handler without an output queue: write() already handed the bytes over
+            if not waiting:
+                return
+            if time.monotonic() >= deadline:
+                raise serial.SerialTimeoutException("output did not drain")
+            time.sleep(0.002)
 
     def close(self) -> None:
         if not self._closed:

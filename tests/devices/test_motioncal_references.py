@@ -1,6 +1,8 @@
 """MotionCal-compatible sketches as their sources say they behave (Adafruit_AHRS examples/calibration
 calibration.ino and LSM9DS.h, PJRC NXPMotionSense), against the driver over a real pty."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -116,6 +118,10 @@ def test_written_packets_carry_the_exact_offsets_never_a_rounded_echo():
             # from then on the driver knows what the board holds exactly: a second write and a revert keep it
             board.set_calibration(RECORD)
             board.revert()
+            for _ in range(100):   # the same values as before: the echo may confirm before the sketch is done
+                if fake.packets_received == 3:
+                    break
+                time.sleep(0.01)
             assert fake.packets_received == 3
             assert np.array_equal(fake.cal["gyro"], np.float32(gyro_chip)) and tuple(fake.cal["accel"]) == held
         finally:

@@ -54,7 +54,10 @@ def test_permission_denied_says_how_to_fix_it():
     assert "dialout" in message and "udev rule" in message
 
 
-def test_silent_serial_port_is_neither_protocol():
+def test_silent_serial_port_is_neither_protocol(monkeypatch):
+    import devices.registry
+
+    monkeypatch.setattr(devices.registry, "DETECT_TIMEOUT_S", 1.0)   # the real boot window is 4.5 s
     with pytest.raises(DeviceError, match="answers neither the magcal protocol"):
         open_board("serial://loop://")  # loop:// echoes our IDENTIFY back: no IDENTITY, no Raw: lines
 

@@ -9,6 +9,7 @@ from click.testing import CliRunner
 
 from devices.fakes.emulator import EmulatorProcess, emulator_path
 from devices.fakes.motioncal_board import FakeMotionCalBoard
+from devices.fakes.reset_on_open import ResetOnOpen
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
 from devices.simulated.hand import Hand
@@ -92,14 +93,21 @@ def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
     # real time: a short recording (brisk but steady turn) and short still spells keep this test to ~15 s
     sim, columns = turn_recording(still_s=2.5, turn_s=11.0, hand=Hand(rate_variation=0.1))
     settings = SessionSettings(still_s=1.0, settle_s=0.5)
-    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True) as fake:
-        board = open_board(fake.port)
-        assert board.info.kind == "motioncal"
-        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
-                                                     settings=settings)).run()
-        board.close()
+    # an AVR board with the Adafruit sketch: reset by the open (boot window, banner), one byte per loop, 63-byte
+    # UART buffer, Cal1/Cal2 only every 100 loops
+    fake = FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, bytes_per_loop_limit=1, rx_buffer_size=63)
+    try:
+        with ResetOnOpen(fake.port, boot_s=1.0, on_boot=fake.start) as port:  # the sketch runs once booted
+            board = open_board(port.port)
+            assert board.info.kind == "motioncal"
+            result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                         settings=settings)).run()
+            board.close()
+    finally:
+        fake.stop()
     assert result.exit_code == 0, result.message
     assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
+    assert port.resets == 1 and fake.rx_overruns == 0
     cal = result.fit.calibration
     # the sketch holds the hard iron in its chip axes (x forward, y left, z up): body (x, -y, -z)
     assert np.allclose(fake.cal["hard_iron"], cal.hard_iron * (1, -1, -1), atol=2e-3)
