@@ -77,18 +77,25 @@ def hid_devices(hid_module=None) -> tuple[list[Found], str]:
         infos = hid_module.enumerate()
     except OSError as exc:
         return [], f"HID devices cannot be listed ({exc})."
-    found, seen = [], set()
-    for info in infos:
+    found = []
+    # One entry per interface, not per device: a Teensy in Raw HID mode has a RawHID and a serial-emulation
+    # interface under the same ids (PJRC teensy4/usb_desc.h), and only one of them speaks to a sketch's RawHID.
+    for info in sorted(infos, key=lambda i: (i.get("vendor_id") or 0, i.get("product_id") or 0,
+                                             i.get("serial_number") or "", i.get("interface_number") or 0)):
         vid, pid = info.get("vendor_id"), info.get("product_id")
         serial = info.get("serial_number") or ""
-        key = (vid, pid, serial)
-        if key in seen:  # one entry per device, not per interface
-            continue
-        seen.add(key)
-        address = f"hid://{vid:04x}:{pid:04x}" + (f"?serial={serial}" if serial else "")
+        page = info.get("usage_page") or 0
+        query = "&".join(filter(None, (f"serial={serial}" if serial else "", f"usage_page={page:04x}" if page else "")))
+        address = f"hid://{vid:04x}:{pid:04x}" + (f"?{query}" if query else "")
         product = " ".join(filter(None, (info.get("manufacturer_string"), info.get("product_string"))))
-        found.append(Found(kind="hid", address=address, description=product, vid_pid=f"{vid:04x}:{pid:04x}",
-                           serial_number=serial, known_board=known_board(vid, pid)))
+        where = f"interface {info.get('interface_number', 0)}" + (f", usage page 0x{page:04x}" if page else "")
+        board = known_board(vid, pid)
+        if page == 0xFFC9:
+            board = "Teensy serial emulation (Serial.print), not the RawHID interface"
+        elif page == 0xFFAB:
+            board = (board + ": " if board else "") + "RawHID interface"
+        found.append(Found(kind="hid", address=address, description=f"{product} ({where})".strip(),
+                           vid_pid=f"{vid:04x}:{pid:04x}", serial_number=serial, known_board=board))
     return found, ""
 
 

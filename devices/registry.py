@@ -3,7 +3,7 @@
     /dev/ttyACM0                                  a serial port; protocol detected (magcal IDENTIFY, else Raw: lines)
     serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal[&profile=adafruit|nxp&axes=x,-y,-z]
     serial://loop:// , serial://socket://host:port   any pyserial URL after serial://
-    hid://16c0:0486[?serial=ABC]                  USB-HID, magcal protocol in 64-byte reports
+    hid://16c0:0486[?serial=ABC&usage_page=ffab]  USB-HID, magcal protocol in 64-byte reports
     i2c://1[?chip=mpu9250&profile=...]            chips on an I2C bus (devices.i2c)
     sim://[?place=B&seed=3&rate=100&time=virtual|real&script=still:3,turn:360]
     replay://fixtures/serial/sim_A.jsonl[?timing=fast|real]
@@ -25,7 +25,7 @@ from devices.errors import AddressError, DeviceError
 
 FORMS = {
     "serial": "serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal&reset=no (or just /dev/ttyACM0)",
-    "hid": "hid://VID:PID[?serial=...] with hex ids, like hid://16c0:0486",
+    "hid": "hid://VID:PID[?serial=...&usage_page=ffab] with hex ids, like hid://16c0:0486",
     "i2c": "i2c://BUS[?chip=mpu9250&profile=...&eeprom=24c02|24c32@0x51], like i2c://1",
     "sim": "sim://[?place=A|B|C&seed=N&rate=HZ&mag_rate=HZ&time=virtual|real&script=still:3,turn:360]",
     "replay": "replay://path/to/capture.jsonl[?timing=fast|real]",
@@ -35,7 +35,7 @@ FORMS = {
 SCHEMES = {
     "serial": ("devices.registry:open_serial", {"baud": int, "protocol": str, "profile": str, "axes": str,
                                                  "timeout": float, "reset": str}),
-    "hid": ("devices.registry:open_hid", {"serial": str, "timeout": float}),
+    "hid": ("devices.registry:open_hid", {"serial": str, "timeout": float, "usage_page": lambda v: int(v, 16)}),
     "i2c": ("devices.registry:open_i2c", {"chip": str, "profile": str, "axes": str, "rate": float,
                                            "address": lambda v: int(v, 0), "eeprom": str}),
     "sim": ("devices.simulated.board:open_sim_board", {"place": str, "seed": int, "rate": float, "mag_rate": float,
@@ -293,12 +293,13 @@ def open_serial(port: str, baud: int = 115200, protocol: str | None = None, prof
 # --- HID and I2C ----------------------------------------------------------------------------------------------------
 
 
-def open_hid(target: str, serial: str | None = None, timeout: float | None = None, hid_module=None):
+def open_hid(target: str, serial: str | None = None, timeout: float | None = None, hid_module=None,
+             usage_page: int | None = None):
     from devices.drivers.protocol import ProtocolBoard
     from devices.transports.hid import HidTransport, parse_vid_pid
 
     vid, pid = parse_vid_pid(target)
-    transport = HidTransport.open(vid, pid, serial or None, hid_module=hid_module)
+    transport = HidTransport.open(vid, pid, serial or None, hid_module=hid_module, usage_page=usage_page)
     try:
         return ProtocolBoard(transport, **({"request_timeout": timeout} if timeout else {}))
     except BaseException:

@@ -107,7 +107,7 @@ def _sample_text(s) -> str:
 @click.command("devices")
 @click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")
 def devices_command(as_json):
-    """List serial ports, HID devices and I2C buses.
+    """List serial ports, HID interfaces and I2C buses.
 
     Shows each port's VID:PID and description, what answers on each I2C bus, and which known board each is.
     """
@@ -118,7 +118,7 @@ def devices_command(as_json):
         click.echo(json.dumps({k: ([f.as_dict() for f in v] if k != "notes" else v) for k, v in found.items()},
                               indent=2))
         return
-    titles = {"serial": "Serial ports", "hid": "HID devices", "i2c": "I2C buses"}
+    titles = {"serial": "Serial ports", "hid": "HID interfaces", "i2c": "I2C buses"}
     for kind, title in titles.items():
         click.echo(f"{title}:")
         if not found[kind]:

@@ -25,9 +25,13 @@ class HidReadBlocked(RuntimeError):
 
 
 class FakeHidDevice:
+    """One HID interface of a USB device (hidapi enumerates interfaces: a composite device is several of these)."""
+
     def __init__(self, firmware=None, vendor_id=0x1209, product_id=0x4D43, serial="SIM0001",
-                 product="magcal HID board", manufacturer="magcal"):
+                 product="magcal HID board", manufacturer="magcal", usage_page=0xFF00, usage=0x0001,
+                 interface_number=0):
         self.firmware = firmware          # board side: receive(bytes) / transmit(timeout) -> bytes
+        self.usage_page, self.usage, self.interface_number = usage_page, usage, interface_number
         self.vendor_id, self.product_id = vendor_id, product_id
         self.serial, self.product, self.manufacturer = serial, product, manufacturer
         self.reports_written = []         # every 64-byte report the host sent
@@ -45,7 +49,13 @@ class FakeHidDevice:
         self._open = True
 
     def open_path(self, path):
+        if bytes(path) != self.path:
+            raise OSError("open failed")
         self._open = True
+
+    @property
+    def path(self) -> bytes:
+        return f"fake:{self.vendor_id:04x}:{self.product_id:04x}:{self.interface_number}".encode()
 
     def set_nonblocking(self, value):
         self.nonblocking = bool(value)
@@ -99,12 +109,22 @@ class FakeHidDevice:
         """The dict hid.enumerate() gives for this device."""
         return {"vendor_id": self.vendor_id, "product_id": self.product_id, "serial_number": self.serial,
                 "product_string": self.product, "manufacturer_string": self.manufacturer,
-                "path": f"fake:{self.vendor_id:04x}:{self.product_id:04x}".encode(), "usage_page": 0xFF00,
-                "interface_number": 0}
+                "path": self.path, "usage_page": self.usage_page, "usage": self.usage,
+                "interface_number": self.interface_number}
+
+
+def teensy_rawhid(firmware, serial="1234560"):
+    """A Teensy in Raw HID mode (PJRC teensy4/usb_desc.h, USB_RAWHID: 16c0:0486): the serial-emulation interface
+    (usage page 0xFFC9, interface 1), listed first here as hidapi may list it, and the RawHID interface (0xFFAB,
+    usage 0x0200, interface 0) where the sketch's RawHID.recv()/send() talk."""
+    common = {"vendor_id": 0x16C0, "product_id": 0x0486, "serial": serial, "product": "Teensyduino RawHID",
+              "manufacturer": "Teensyduino"}
+    return [FakeHidDevice(None, usage_page=0xFFC9, usage=0x0004, interface_number=1, **common),
+            FakeHidDevice(firmware, usage_page=0xFFAB, usage=0x0200, interface_number=0, **common)]
 
 
 class FakeHidModule:
-    """Stands in for `import hid`: enumerate() lists the fake devices; device() hands them out in turn."""
+    """Stands in for `import hid`: enumerate() lists the fake interfaces; device() hands them out in turn."""
 
     def __init__(self, *devices: FakeHidDevice):
         self.devices = list(devices)
@@ -125,6 +145,7 @@ class _Proxy:
         self._dev = None
 
     def open(self, vendor_id=0, product_id=0, serial_number=None):
+        """hidapi's hid_open: the first enumerated interface that matches, whichever it is."""
         for dev in self._module.devices:
             try:
                 dev.open(vendor_id, product_id, serial_number)
@@ -132,6 +153,14 @@ class _Proxy:
                 continue
             self._dev = dev
             return
+        raise OSError("open failed")
+
+    def open_path(self, path):
+        for dev in self._module.devices:
+            if dev.path == bytes(path):
+                dev.open_path(path)
+                self._dev = dev
+                return
         raise OSError("open failed")
 
     def __getattr__(self, name):

@@ -12,6 +12,29 @@ from devices.errors import DeviceDisconnected, DeviceError
 from devices.transports import Transport
 
 MAX_REPORTS_PER_READ = 256  # drain at most this many queued reports per read() so a flood cannot starve the caller
+# A Teensy in Raw HID mode has two HID interfaces (PJRC teensy4/usb_desc.h, USB_RAWHID): RawHID (usage page 0xFFAB,
+# usage 0x0200, interface 0) and serial emulation for Serial.print (0xFFC9, interface 1). hidapi's open(vid, pid)
+# takes the first match, which may be the wrong one, so interfaces are chosen by usage page and opened by path.
+RAWHID_USAGE_PAGES = (0xFFAB,)
+SEREMU_USAGE_PAGE = 0xFFC9
+# The default hidapi wheel talks to libusb, not hidraw (cython-hidapi setup.py), so access needs a rule on the USB
+# device itself, not only on /dev/hidraw* (libusb/hidapi udev/69-hid.rules).
+UDEV_ADVICE = ('on Linux give yourself access with a udev rule such as SUBSYSTEM=="usb", ATTRS{{idVendor}}=="{vid:04x}", '
+               'ATTRS{{idProduct}}=="{pid:04x}", MODE="0660", TAG+="uaccess" (plus KERNEL=="hidraw*" for hidraw '
+               'builds of hidapi), then replug the board')
+
+
+def choose_interface(infos: list, usage_page: int | None = None):
+    """The enumerate() entry to open: the usage page asked for; else a Raw HID page; else a vendor-defined page
+    other than the serial emulation; else the lowest interface number (libusb builds may report no usage page)."""
+    if usage_page is not None:
+        return next((i for i in infos if i.get("usage_page") == usage_page), None)
+    pages = [i for i in infos if i.get("usage_page") != SEREMU_USAGE_PAGE]
+    for wanted in (lambda page: page in RAWHID_USAGE_PAGES, lambda page: 0xFF00 <= page <= 0xFFFF):
+        found = [i for i in pages if wanted(i.get("usage_page") or 0)]
+        if found:
+            return found[0]
+    return min(pages or infos, key=lambda i: i.get("interface_number", 0), default=None)
 
 
 def import_hid():
@@ -63,17 +86,34 @@ class HidTransport(Transport):
             set_nonblocking(1)
 
     @classmethod
-    def open(cls, vid: int, pid: int, serial: str | None = None, hid_module=None) -> "HidTransport":
-        """Open by vendor/product id (and serial number); `hid_module` replaces `import hid` (tests pass a fake)."""
+    def open(cls, vid: int, pid: int, serial: str | None = None, hid_module=None,
+             usage_page: int | None = None) -> "HidTransport":
+        """Open one HID interface of a device by vendor/product id (and serial number), chosen by usage page
+        (choose_interface) and opened by its path; `hid_module` replaces `import hid` (tests pass a fake)."""
         hid = hid_module or import_hid()
         name = f"hid://{vid:04x}:{pid:04x}" + (f"?serial={serial}" if serial else "")
+        try:
+            infos = [i for i in hid.enumerate(vid, pid) if serial in (None, i.get("serial_number"))]
+        except (OSError, IOError, ValueError) as exc:
+            raise DeviceError(f"HID devices cannot be listed ({exc}).") from None
+        if not infos:
+            raise DeviceError(f"Cannot open HID device {vid:04x}:{pid:04x}: it is not plugged in or not visible to "
+                              f"you; check the cable (`magcal devices` lists HID interfaces) and, "
+                              f"{UDEV_ADVICE.format(vid=vid, pid=pid)}.")
+        info = choose_interface(infos, usage_page)
+        if info is None:
+            pages = ", ".join(f"0x{i.get('usage_page') or 0:04x}" for i in infos)
+            raise DeviceError(f"HID device {vid:04x}:{pid:04x} has no interface with usage page 0x{usage_page:04x} "
+                              f"(it has {pages}); `magcal devices` lists its interfaces.")
         device = hid.device()
         try:
-            device.open(vid, pid, serial)
+            device.open_path(info["path"])
         except (OSError, IOError, ValueError) as exc:
-            raise DeviceError(f"Cannot open HID device {vid:04x}:{pid:04x} ({exc}); check that it is plugged in "
-                              "(`magcal devices` lists HID devices) and, on Linux, that a udev rule gives you "
-                              "access to its /dev/hidraw node.") from None
+            raise DeviceError(f"Cannot open HID device {vid:04x}:{pid:04x} ({exc}); "
+                              f"{UDEV_ADVICE.format(vid=vid, pid=pid)}.") from None
+        page = info.get("usage_page")
+        if page:
+            name += ("&" if serial else "?") + f"usage_page={page:04x}"
         return cls(device, name=name)
 
     @property

@@ -69,7 +69,8 @@ def test_discovery_lists_hid_and_serial_with_known_boards():
                      i2c_paths=["/dev/i2c-1"], i2c_scan=lambda bus: [(0x68, "mpu9250"), 0x0C])
     serial = {f.address: f for f in found["serial"]}
     assert serial["/dev/ttyACM0"].vid_pid == "16c0:0483" and "Teensy" in serial["/dev/ttyACM0"].known_board
-    assert found["hid"][0].address == "hid://1209:4d43?serial=SIM0001" and "magcal" in found["hid"][0].known_board
+    assert found["hid"][0].address == "hid://1209:4d43?serial=SIM0001&usage_page=ff00"
+    assert "magcal" in found["hid"][0].known_board
     assert found["i2c"][0].address == "i2c://1" and found["i2c"][0].details == ["0x68 mpu9250", "0x0c"]
 
 
@@ -88,3 +89,39 @@ def test_draining_queued_reports_never_calls_the_blocking_hid_read():
     transport.write(m.encode_message(m.Identify(1, 1), 1))
     assert transport.read(1.0)          # the reply, then a drain that finds nothing queued
     assert transport.read(0.0) == b""   # a zero wait is a non-blocking look, not a hang
+
+
+def test_a_teensy_in_raw_hid_mode_is_opened_on_its_rawhid_interface():
+    """PJRC teensy4/usb_desc.h (USB_RAWHID): RawHID on usage page 0xFFAB and serial emulation on 0xFFC9 under one
+    VID:PID. hidapi's open(vid, pid) takes the first matching interface (here the serial emulation, which never
+    answers the protocol); the transport enumerates, chooses the RawHID usage page and opens that path."""
+    from devices.fakes.hid_device import teensy_rawhid
+
+    firmware, _ = firmware_with_ramp()
+    seremu, rawhid = teensy_rawhid(firmware)
+    board = open_board("hid://16c0:0486?timeout=0.5", hid_module=FakeHidModule(seremu, rawhid))
+    try:
+        assert board.info.name == "magcal sim" and rawhid._open and not seremu._open
+        assert board.transport.name == "hid://16c0:0486?usage_page=ffab"
+    finally:
+        board.close()
+    with pytest.raises(DeviceError, match="has no interface with usage page 0x1234"):
+        open_board("hid://16c0:0486?usage_page=1234", hid_module=FakeHidModule(seremu, rawhid))
+
+
+def test_magcal_devices_lists_each_interface():
+    from devices.fakes.hid_device import teensy_rawhid
+
+    found = discover(list_ports=lambda: [], hid_module=FakeHidModule(*teensy_rawhid(None)), i2c_paths=[])
+    hid = {f.address: f for f in found["hid"]}
+    assert set(hid) == {"hid://16c0:0486?serial=1234560&usage_page=ffab",
+                        "hid://16c0:0486?serial=1234560&usage_page=ffc9"}
+    assert "serial emulation" in hid["hid://16c0:0486?serial=1234560&usage_page=ffc9"].known_board
+    assert "interface 0, usage page 0xffab" in hid["hid://16c0:0486?serial=1234560&usage_page=ffab"].description
+
+
+def test_a_missing_device_gets_the_udev_rule_libusb_needs():
+    """cython-hidapi setup.py: the default wheel uses libusb, so a rule on /dev/hidraw* is not enough; libusb/hidapi
+    udev/69-hid.rules gives the SUBSYSTEM=="usb" form."""
+    with pytest.raises(DeviceError, match='SUBSYSTEM=="usb", ATTRS{idVendor}=="16c0", ATTRS{idProduct}=="0486"'):
+        open_board("hid://16c0:0486", hid_module=FakeHidModule())

@@ -116,13 +116,15 @@ def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
 
 
 def test_calibrate_over_hid_reports(tmp_path):
-    """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it)."""
-    from devices.fakes.hid_device import FakeHidDevice, FakeHidModule
+    """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it): a Teensy
+    in Raw HID mode, whose serial-emulation interface hidapi lists first, read as cython-hidapi reads (a zero
+    timeout blocks unless the device is non-blocking)."""
+    from devices.fakes.hid_device import FakeHidModule, teensy_rawhid
     from devices.simulated.board import ProtocolFirmware, VirtualClock
 
     sim, columns = turn_recording()
     firmware = ProtocolFirmware(RecordingSource(columns), VirtualClock())
-    board = open_board("hid://1209:4d43", hid_module=FakeHidModule(FakeHidDevice(firmware)))
+    board = open_board("hid://16c0:0486", hid_module=FakeHidModule(*teensy_rawhid(firmware)))
     try:
         result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0)).run()
         assert result.exit_code == 0, result.to_json()

@@ -92,4 +92,4 @@ def test_devices_lists_sections(run):
     data = json.loads(result.stdout)
     assert set(data) == {"serial", "hid", "i2c", "notes"}
     text = run("devices")
-    assert "Serial ports:" in text.stdout and "HID devices:" in text.stdout and "I2C buses:" in text.stdout
+    assert "Serial ports:" in text.stdout and "HID interfaces:" in text.stdout and "I2C buses:" in text.stdout
