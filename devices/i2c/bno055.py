@@ -41,6 +41,10 @@ class BNO055(RegisterDevice):
     OFFSET_LIMIT_LSB = 6400
     RADIUS_LIMIT_LSB = 960
     BOOT_S = 0.85                        # power-on to first answer is about 650 ms
+    # The BNO055 stretches the I2C clock (its microcontroller answers late), which the Raspberry Pi's hardware I2C
+    # cannot follow: transfers then fail now and then (i2c-bus doc/raspberry-pi-software-i2c.md). Try them again.
+    STRETCHES_CLOCK = True
+    TRANSFER_TRIES = 4
 
     data = ROVector(0x08, "<9h")         # accel x, y, z, mag x, y, z, gyro x, y, z
     unit_sel = UnaryStruct(0x3B, "B")
@@ -62,15 +66,15 @@ class BNO055(RegisterDevice):
 
     def select_bank(self, bank):
         if bank != self._page:
-            self.bus.write(self.address, PAGE_ID, bytes([bank]))
+            self._transfer(lambda: self.bus.write(self.address, PAGE_ID, bytes([bank])))
             self._page = bank
 
     def read_identity(self):
-        return self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]  # a read only: detection never writes
+        return self._transfer(lambda: self.bus.read(self.address, self.WHO_AM_I[0], 1))[0]  # only reads
 
     def recover_identity(self):
         # Left on page 1 by a previous program: PAGE_ID reads 1 on both pages; switch back only then.
-        if self.bus.read(self.address, PAGE_ID, 1)[0] != 1:
+        if self._transfer(lambda: self.bus.read(self.address, PAGE_ID, 1))[0] != 1:
             return self.read_identity()
         self._page = None
         return self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]

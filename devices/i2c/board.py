@@ -20,7 +20,7 @@ from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
 from .axes import apply, transpose
-from .bus import I2CBus, I2CError, open_bus
+from .bus import PI_CLOCK_STRETCH_REMEDY, I2CBus, I2CError, adapter_name, open_bus
 from .eeprom import EEPROM_TYPES, Eeprom24C, EepromCalibrationStore, EepromError
 from .profiles import BUILT_IN_MAG, IMU_CHIPS, MAG_CHIPS, SEPARATE_MAGS, BoardProfile, parse_chip
 from .registers import ChipMismatch
@@ -365,7 +365,7 @@ def _find_imu(bus, imu_key, address, sleep):
     if imu_key:
         cls = classes[0]
         addresses = [address] if address is not None else list(cls.ADDRESSES)
-        first_mismatch = None
+        first_mismatch = stretch_error = None
         for addr in addresses:
             chip = cls(bus, addr, sleep)
             try:
@@ -373,10 +373,14 @@ def _find_imu(bus, imu_key, address, sleep):
                 return chip
             except ChipMismatch as exc:
                 first_mismatch = first_mismatch or exc
-            except I2CError:
+            except I2CError as exc:
+                if cls.STRETCHES_CLOCK and bus.cannot_stretch_clock:
+                    stretch_error = stretch_error or exc
                 continue
         if first_mismatch is not None:
             raise first_mismatch
+        if stretch_error is not None:
+            raise stretch_error
         where = " or ".join(f"0x{a:02X}" for a in addresses)
         raise DeviceError(f"No {cls.NAME} answers at {where} on {bus.name}; check the wiring and the address.")
     found = []
@@ -390,7 +394,11 @@ def _find_imu(bus, imu_key, address, sleep):
                 taken.add(addr)
     if not found:
         names = ", ".join(cls.NAME for cls in classes)
-        raise DeviceError(f"No supported IMU chip ({names}) answers on {bus.name}; check the wiring or pass chip=.")
+        hint = ""
+        if bus.cannot_stretch_clock:
+            hint = f"; if it is a BNO055, {PI_CLOCK_STRETCH_REMEDY.format(chip='BNO055')}"
+        raise DeviceError(f"No supported IMU chip ({names}) answers on {bus.name}; check the wiring or pass "
+                          f"chip={hint}.")
     if len(found) > 1:
         listed = ", ".join(repr(chip) for chip in found)
         raise DeviceError(f"Found several IMU chips on {bus.name} ({listed}); pass chip= and address= to pick one.")
@@ -490,7 +498,7 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
         raise DeviceError(f"Sample rate must be positive, got {rate}.")
     profile = axes if axes is not None else profile
     smbus, owned = open_bus(bus)
-    i2c = I2CBus(smbus, name=_bus_name(bus))
+    i2c = I2CBus(smbus, name=_bus_name(bus), adapter=adapter_name(bus))
     clock_ = clock or SystemClock()
     try:
         imu_key, mag_key = parse_chip(chip) if chip else (None, None)

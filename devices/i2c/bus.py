@@ -42,12 +42,40 @@ def open_bus(bus):
     return bus, False
 
 
+# The Raspberry Pi's hardware I2C (bcm2835, Pi 1-4) cannot follow a chip that stretches the clock: the kernel
+# marks the adapter I2C_AQ_NO_CLK_STRETCH (drivers/i2c/busses/i2c-bcm2835.c). Its sysfs name starts "bcm2835".
+NO_CLOCK_STRETCH_ADAPTERS = ("bcm2835",)
+PI_CLOCK_STRETCH_REMEDY = (
+    "the Raspberry Pi's hardware I2C cannot follow the clock stretching the {chip} does: use the software bus "
+    "(dtoverlay=i2c-gpio,bus=3 in /boot/config.txt gives /dev/i2c-3 with SDA on GPIO23 and SCL on GPIO24, then "
+    "i2c://3) or slow the hardware bus (dtparam=i2c_arm_baudrate=10000)")
+
+
+def adapter_name(bus, sysfs="/sys/bus/i2c/devices"):
+    """The kernel's name of I2C adapter `bus` (a number), or "" when unknown."""
+    if isinstance(bus, str) and bus.isdigit():
+        bus = int(bus)
+    if not isinstance(bus, int):
+        return ""
+    try:
+        with open(f"{sysfs}/i2c-{bus}/name") as f:
+            return f.read().strip()
+    except OSError:
+        return ""
+
+
 class I2CBus:
     """Register reads and writes on one bus, with OSError turned into I2CError naming the chip and register."""
 
-    def __init__(self, smbus, name="i2c"):
+    def __init__(self, smbus, name="i2c", adapter=""):
         self.smbus = smbus
         self.name = name
+        self.adapter = adapter or getattr(smbus, "adapter_name", "") or ""
+        self.retried = 0          # transfers that failed and were tried again (chips that stretch the clock)
+
+    @property
+    def cannot_stretch_clock(self):
+        return any(self.adapter.lower().startswith(a) for a in NO_CLOCK_STRETCH_ADAPTERS)
 
     def _fail(self, exc, address, what):
         reason = exc.strerror or str(exc)

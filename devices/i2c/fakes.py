@@ -110,11 +110,20 @@ def recording_scene(source):
 
 
 class FakeI2CBus:
-    """An smbus2.SMBus stand-in routing each message by address to an attached fake device."""
+    """An smbus2.SMBus stand-in routing each message by address to an attached fake device.
 
-    def __init__(self, clock=None, name="fake i2c bus"):
+    adapter_name="bcm2835 (i2c@7e804000)" with stretch_failures=(n, m): the Raspberry Pi's hardware I2C, which
+    cannot follow clock stretching (Linux i2c-bcm2835.c: I2C_AQ_NO_CLK_STRETCH; i2c-bus
+    doc/raspberry-pi-software-i2c.md names the BNO055): of every m transfers to a chip that stretches the clock,
+    n fail with EREMOTEIO (m = 0: all of them).
+    """
+
+    def __init__(self, clock=None, name="fake i2c bus", adapter_name="", stretch_failures=(0, 1)):
         self.clock = clock or FakeClock()
         self.name = name
+        self.adapter_name = adapter_name
+        self.stretch_failures = stretch_failures
+        self._stretched = 0
         self.devices = {}
         self.transfers = 0
         self.closed = False
@@ -146,6 +155,11 @@ class FakeI2CBus:
     def i2c_rdwr(self, *messages):
         """Messages joined by repeated starts, one STOP at the end (as the kernel's I2C_RDWR does)."""
         self.transfers += 1
+        if any(getattr(self.devices.get(m.addr), "STRETCHES_CLOCK", False) for m in messages):
+            failing, every = self.stretch_failures
+            self._stretched += 1
+            if failing and (every == 0 or self._stretched % every < failing):
+                raise _nak()  # SCL released before the chip was done: the transfer breaks
         touched = []
         try:
             for message in messages:
@@ -830,6 +844,7 @@ class FakeBNO055(RegisterChip):
     NAME = "BNO055"
     ADDRESS = 0x28
     BANKS = 2
+    STRETCHES_CLOCK = True
     POWER_ON = {(0, 0x00): 0xA0, (0, 0x01): 0xFB, (0, 0x02): 0x32, (0, 0x03): 0x0F, (0, 0x04): 0x11, (0, 0x05): 0x03,
                 (0, 0x06): 0x15, (0, 0x36): 0x0F, (0, 0x3B): 0x80, (0, 0x41): 0x24, (1, 0x08): 0x0D,
                 (1, 0x09): 0x6B, (1, 0x0A): 0x38}  # fmt: skip

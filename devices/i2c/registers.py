@@ -140,15 +140,37 @@ class RegisterDevice:
     def select_bank(self, bank):
         """Banked chips switch banks here; flat chips have only bank 0."""
 
+    STRETCHES_CLOCK = False  # the chip holds SCL low while busy (the BNO055): transfers may fail on some hosts
+    TRANSFER_TRIES = 1
+
     def read_registers(self, register, length, bank=0):
         self.select_bank(bank)
         flag = self.MULTI_READ_FLAG if length > 1 else 0
-        return self.bus.read(self.address, register | flag, length)
+        return self._transfer(lambda: self.bus.read(self.address, register | flag, length))
 
     def write_registers(self, register, data, bank=0):
         self.select_bank(bank)
         flag = self.MULTI_READ_FLAG if len(data) > 1 else 0
-        self.bus.write(self.address, register | flag, data)
+        self._transfer(lambda: self.bus.write(self.address, register | flag, data))
+
+    def _transfer(self, action):
+        """One register transfer, tried again (up to TRANSFER_TRIES) when it fails; a chip that stretches the
+        clock on a bus that cannot follow gets the remedy in the error."""
+        from .bus import PI_CLOCK_STRETCH_REMEDY, I2CError
+
+        for attempt in range(self.TRANSFER_TRIES):
+            try:
+                return action()
+            except I2CError as exc:
+                if attempt + 1 < self.TRANSFER_TRIES:
+                    self.bus.retried += 1
+                    self.sleep(0.001)
+                    continue
+                if self.STRETCHES_CLOCK and getattr(self.bus, "cannot_stretch_clock", False):
+                    raise I2CError(f"The {self.NAME} at 0x{self.address:02X} on {self.bus.name} keeps failing: "
+                                   f"{PI_CLOCK_STRETCH_REMEDY.format(chip=self.NAME)}.", address=self.address,
+                                   errno=exc.errno) from None
+                raise
 
     # Identity values of register-compatible parts sold under this chip's name: value -> the part's name.
     COMPATIBLE_IDS: dict = {}

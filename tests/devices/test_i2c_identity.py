@@ -82,3 +82,46 @@ def test_eeprom_addresses_are_not_called_an_eeprom():
     bus, _ = _rtc_bus()
     bus.attach(FakeEeprom24C(address=0x57))
     assert scan(bus) == [(0x57, "eeprom?")]
+
+
+PI_BUS = "bcm2835 (i2c@7e804000)"
+
+
+def _bno_on(adapter, failures):
+    from devices.i2c.fakes import FakeBNO055
+
+    bus = FakeI2CBus(FakeClock(), adapter_name=adapter, stretch_failures=failures)
+    bus.attach(FakeBNO055(SCENE))
+    return bus
+
+
+def test_a_bno055_on_the_pi_hardware_bus_is_read_through_its_failed_transfers():
+    """i2c-bus doc/raspberry-pi-software-i2c.md: the BNO055 stretches the clock and the Pi's hardware I2C cannot
+    follow (Linux i2c-bcm2835.c marks it I2C_AQ_NO_CLK_STRETCH): transfers fail now and then; they are retried."""
+    bus = _bno_on(PI_BUS, (1, 3))
+    with open_i2c_board(bus, clock=bus.clock, eeprom=False) as board:
+        board.start_stream()
+        samples = []
+        while len(samples) < 30:
+            samples += board.read_samples(timeout=1.0)
+        assert board.bus.retried > 10
+    assert samples[-1].accel == pytest.approx((0.0, 0.0, -9.80665), abs=0.02)
+
+
+def test_a_bno055_that_keeps_failing_on_the_pi_gets_the_documented_remedy():
+    bus = _bno_on(PI_BUS, (1, 0))
+    with pytest.raises(DeviceError, match=r"hardware I2C cannot follow the clock stretching the BNO055 does: use "
+                                          r"the software bus \(dtoverlay=i2c-gpio,bus=3.*i2c_arm_baudrate=10000"):
+        open_i2c_board(bus, chip="bno055", clock=bus.clock, eeprom=False)
+    bus = _bno_on("Synopsys DesignWare I2C adapter", (1, 0))   # a Pi 5's RP1 bus follows stretching: no such advice
+    with pytest.raises(DeviceError) as err:
+        open_i2c_board(bus, chip="bno055", clock=bus.clock, eeprom=False)
+    assert "dtoverlay" not in str(err.value)
+
+
+def test_the_adapter_name_comes_from_sysfs(tmp_path):
+    from devices.i2c.bus import adapter_name
+
+    (tmp_path / "i2c-1").mkdir()
+    (tmp_path / "i2c-1" / "name").write_text(PI_BUS + "\n")
+    assert adapter_name(1, sysfs=str(tmp_path)) == PI_BUS and adapter_name(7, sysfs=str(tmp_path)) == ""
