@@ -228,13 +228,22 @@ def detect_protocol(transport, timeout: float = DETECT_TIMEOUT_S, interval: floa
 
 
 def serial_board_on(transport, protocol: str | None = None, profile: str | None = None, axes: str | None = None,
-                    timeout: float | None = None, capture=None):
-    """The board driver for an open serial transport (detecting the protocol when not given)."""
+                    timeout: float | None = None, capture=None, wait_for_boot: bool = True):
+    """The board driver for an open serial transport (detecting the protocol when not given).
+
+    wait_for_boot=False trusts a given protocol at once (a replay, whose capture starts after detection)."""
     if protocol is not None and protocol not in PROTOCOLS:
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORMS['serial']}.")
     try:
-        detected = protocol or detect_protocol(transport, timeout=DETECT_TIMEOUT_S)
+        # Even with the protocol given, wait for the board: opening the port may have reset it (boot window).
+        if protocol and (protocol == "motioncal" or not wait_for_boot):
+            detected = protocol
+        else:
+            detected = detect_protocol(transport, timeout=DETECT_TIMEOUT_S)
+        if protocol == "magcal" and detected != "magcal":
+            raise DeviceError(f"{transport.name} prints MotionCal Raw: lines, not the magcal protocol asked for "
+                              "with protocol=magcal; use protocol=motioncal or leave it out.")
         if detected == "magcal":
             transport.discard_pushed_back()  # only the detection's IDENTITY replies; the driver asks again
         if capture:  # start recording after detection, so a replay needs no detection
@@ -254,8 +263,8 @@ def serial_board_on(transport, protocol: str | None = None, profile: str | None 
             from devices.drivers.motioncal import MotionCalBoard
             from devices.drivers.profiles import motioncal_profile
 
-            board = MotionCalBoard(transport, motioncal_profile(profile, axes),
-                                   **({"open_timeout": timeout} if timeout else {}))
+            board = MotionCalBoard(transport, motioncal_profile(profile, axes),  # Raw: lines come after any boot
+                                   open_timeout=timeout or (DETECT_TIMEOUT_S if wait_for_boot else 3.0))
     except BaseException:
         transport.close()
         raise

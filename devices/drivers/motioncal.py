@@ -182,6 +182,7 @@ class MotionCalBoard(PendingReader, Board):
         self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
         self._exact = {"accel": None, "gyro": None}   # offsets (chip axes) known exactly, not from the echo
         self.offsets_sent_from = {}                    # "accel"/"gyro" -> "measured", "last packet" or "echo"
+        self._measured = set()                         # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
         self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
@@ -333,7 +334,7 @@ class MotionCalBoard(PendingReader, Board):
                 if not np.all(np.isfinite(chip)):
                     raise DeviceError(f"The measured {key} offsets must be three finite numbers, not {value!r}.")
                 self._exact[key] = tuple(chip.tolist())
-                self.offsets_sent_from[key] = "measured"
+                self._measured.add(key)
 
     def _offsets_to_send(self, cal1):
         out = []
@@ -342,8 +343,9 @@ class MotionCalBoard(PendingReader, Board):
                 self.offsets_sent_from[key] = "echo"  # never known better: the 3-decimal echo is all there is
                 out.append(tuple(echoed))
             else:
-                self.offsets_sent_from.setdefault(key, "last packet")
+                self.offsets_sent_from[key] = "measured" if key in self._measured else "last packet"
                 out.append(self._exact[key])
+        self._measured.clear()  # once sent, they are what the board holds
         return out
 
     def _send_and_confirm(self, accel, gyro, hard_c, field, soft_c):

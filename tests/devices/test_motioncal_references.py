@@ -117,6 +117,7 @@ def test_written_packets_carry_the_exact_offsets_never_a_rounded_echo():
             held = tuple(fake.cal["accel"])
             # from then on the driver knows what the board holds exactly: a second write and a revert keep it
             board.set_calibration(RECORD)
+            assert board.offsets_sent_from == {"accel": "last packet", "gyro": "last packet"}
             board.revert()
             for _ in range(100):   # the same values as before: the echo may confirm before the sketch is done
                 if fake.packets_received == 3:

@@ -174,3 +174,9 @@ def test_text_lines_before_a_frame_do_not_spoil_it():
     out = text.feed(b"ets Jun  8 2016 00:22:57\r\n") + text.feed(b"Booting v1\r\n" + frame)
     assert out == frame and text.lines == ["ets Jun  8 2016 00:22:57", "Booting v1"]
     assert len(FrameDecoder().feed(out)) == 1
+
+
+def test_protocol_magcal_on_a_motioncal_sketch_says_so():
+    with FakeMotionCalBoard(still_source(), rate_hz=100.0) as fake:
+        with pytest.raises(DeviceError, match="prints MotionCal Raw: lines, not the magcal protocol"):
+            open_board(f"serial://{fake.port}?protocol=magcal")

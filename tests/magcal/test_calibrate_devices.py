@@ -53,9 +53,12 @@ def test_calibrate_the_c_emulator_over_a_pty_and_the_flash_keeps_it(emulator, tm
     csv = tmp_path / "turn.csv"
     write_recording(csv, Recording.from_columns(columns))
     flash = tmp_path / "flash.bin"
-    with EmulatorProcess(emulator, recording=csv, flash=flash, fast=True) as emu:
-        result = CliRunner().invoke(COMMAND, [f"serial://{emu.port}?protocol=magcal", "--yes", "--json", "--out",
+    # a board that resets when the port opens (DTR): its bootloader eats the first requests, then a banner
+    with EmulatorProcess(emulator, recording=csv, flash=flash, fast=True) as emu, \
+            ResetOnOpen(emu.port, boot_s=1.5) as port:
+        result = CliRunner().invoke(COMMAND, [f"serial://{port.port}?protocol=magcal", "--yes", "--json", "--out",
                                               str(tmp_path / "out"), "--verify-time", "2"])
+        assert port.resets == 1 and port.bytes_eaten > 0
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
     assert out["written"] and out["write"]["committed"] and out["board"]["kind"] == "magcal-protocol"
