@@ -20,7 +20,7 @@ from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
 from .axes import apply, transpose
-from .bus import I2CBus, I2CError, open_bus
+from .bus import PI_CLOCK_STRETCH_REMEDY, I2CBus, I2CError, adapter_name, open_bus
 from .eeprom import EEPROM_TYPES, Eeprom24C, EepromCalibrationStore, EepromError
 from .profiles import BUILT_IN_MAG, IMU_CHIPS, MAG_CHIPS, SEPARATE_MAGS, BoardProfile, parse_chip
 from .registers import ChipMismatch
@@ -74,7 +74,7 @@ class I2CBoard(Board):
     # --- identity ---
 
     def _make_info(self):
-        names = self.imu.NAME if self.mag is self.imu else f"{self.imu.NAME} + {self.mag.NAME}"
+        names = self.imu.part_name if self.mag is self.imu else f"{self.imu.part_name} + {self.mag.NAME}"
         capabilities = ["stream"]
         if self._offsets is not None:
             capabilities.append("offset_registers")
@@ -371,18 +371,22 @@ def _find_imu(bus, imu_key, address, sleep):
     if imu_key:
         cls = classes[0]
         addresses = [address] if address is not None else list(cls.ADDRESSES)
-        first_mismatch = None
+        first_mismatch = stretch_error = None
         for addr in addresses:
             chip = cls(bus, addr, sleep)
             try:
-                chip.check_identity()
+                chip.check_identity(named=True)
                 return chip
             except ChipMismatch as exc:
                 first_mismatch = first_mismatch or exc
-            except I2CError:
+            except I2CError as exc:
+                if cls.STRETCHES_CLOCK and bus.cannot_stretch_clock:
+                    stretch_error = stretch_error or exc
                 continue
         if first_mismatch is not None:
             raise first_mismatch
+        if stretch_error is not None:
+            raise stretch_error
         where = " or ".join(f"0x{a:02X}" for a in addresses)
         raise DeviceError(f"No {cls.NAME} answers at {where} on {bus.name}; check the wiring and the address.")
     found = []
@@ -390,11 +394,17 @@ def _find_imu(bus, imu_key, address, sleep):
     for cls in classes:
         for addr in [address] if address is not None else cls.ADDRESSES:
             if addr not in taken and cls.is_present(bus, addr, sleep):
-                found.append(cls(bus, addr, sleep))
+                chip = cls(bus, addr, sleep)
+                chip.check_identity()  # a read: records which compatible part answered
+                found.append(chip)
                 taken.add(addr)
     if not found:
         names = ", ".join(cls.NAME for cls in classes)
-        raise DeviceError(f"No supported IMU chip ({names}) answers on {bus.name}; check the wiring or pass chip=.")
+        hint = ""
+        if bus.cannot_stretch_clock:
+            hint = f"; if it is a BNO055, {PI_CLOCK_STRETCH_REMEDY.format(chip='BNO055')}"
+        raise DeviceError(f"No supported IMU chip ({names}) answers on {bus.name}; check the wiring or pass "
+                          f"chip={hint}.")
     if len(found) > 1:
         listed = ", ".join(repr(chip) for chip in found)
         raise DeviceError(f"Found several IMU chips on {bus.name} ({listed}); pass chip= and address= to pick one.")
@@ -427,33 +437,50 @@ def _find_mag(bus, imu, mag_key, mag_address, sleep):
     raise DeviceError(f"No magnetometer ({names}) answers next to the {imu.NAME} on {bus.name}; check the wiring.")
 
 
+def parse_eeprom(eeprom):
+    """(kind, address) from eeprom= ("24c32", "24c32@0x51"); None for off. The type is required: from the 24C32 up
+    the parts take 2-byte word addresses, and a write with the wrong width lands elsewhere and "will overwrite
+    data" (Linux drivers/misc/eeprom/at24.c), and no read can tell the width."""
+    if eeprom is None or eeprom is False or (isinstance(eeprom, str) and eeprom.lower() in ("no", "off", "none")):
+        return None
+    if isinstance(eeprom, int):
+        address = 0x50 if isinstance(eeprom, bool) else eeprom
+        raise DeviceError(f"Name the EEPROM's type as well as its address (like eeprom=24c32@0x{address:02X}; known: "
+                          f"{', '.join(EEPROM_TYPES)}): a wrong address width overwrites data.")
+    kind, _, address = str(eeprom).lower().partition("@")
+    if kind not in EEPROM_TYPES:
+        raise DeviceError(f"Unknown EEPROM type {eeprom!r}; known: {', '.join(EEPROM_TYPES)} (optionally "
+                          "@0x50..0x57).")
+    try:
+        number = int(address, 0) if address else 0x50
+    except ValueError:
+        number = -1
+    if not 0x50 <= number <= 0x57:
+        raise DeviceError(f"An EEPROM address is 0x50..0x57, not {address!r} in eeprom={eeprom!r}.")
+    return kind, number
+
+
 def _open_store(bus, eeprom, clock):
-    """(EepromCalibrationStore or None, note explaining why none)."""
-    if eeprom is False or eeprom is None:
-        return None, " (EEPROM use was switched off)"
-    explicit = eeprom is not True
-    address, kind = 0x50, "24c02"
+    """(EepromCalibrationStore or None, note explaining why none).
+
+    eeprom=True (the default) only looks: something answering at 0x50 is mentioned, never written, because its
+    size (and so its address width) is unknown."""
+    if eeprom is True:
+        if bus.answers(0x50):
+            return None, (" (something answers at 0x50, maybe an EEPROM: name its type, like eeprom=24c02 or "
+                          "eeprom=24c32, to keep the calibration there)")
+        return None, ""
     if isinstance(eeprom, Eeprom24C):
         chip = eeprom
     else:
-        if isinstance(eeprom, int) and not isinstance(eeprom, bool):
-            address = eeprom
-        elif isinstance(eeprom, str):
-            kind = eeprom.lower()
-            if kind not in EEPROM_TYPES:
-                raise DeviceError(f"Unknown EEPROM type {eeprom!r}; known: {', '.join(EEPROM_TYPES)}.")
+        parsed = parse_eeprom(eeprom)
+        if parsed is None:
+            return None, " (EEPROM use was switched off)"
+        kind, address = parsed
         chip = Eeprom24C(bus, address, kind, clock=clock.monotonic, sleep=clock.sleep)
     if not bus.answers(chip.address):
-        if explicit:
-            raise DeviceError(f"No EEPROM answers at 0x{chip.address:02X} on {bus.name}.")
-        return None, ""
-    store = EepromCalibrationStore(chip)
-    if not explicit and not store.looks_like_ours():
-        return None, (
-            f" (the EEPROM at 0x{chip.address:02X} holds other data; pass eeprom=0x{chip.address:02X} to let magcal "
-            f"overwrite bytes 0-99 and 128-227)"
-        )
-    return store, ""
+        raise DeviceError(f"No EEPROM answers at 0x{chip.address:02X} on {bus.name}.")
+    return EepromCalibrationStore(chip), ""
 
 
 def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, axes=None, rate=None,
@@ -465,8 +492,9 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
     profile: None (chip face up, x forward), an axis map "x=-y,y=x,z=z" or 3x3 matrix for the IMU chip,
       a dict {"imu": ..., "mag": ...}, or a BoardProfile.
       As one string: "imu:x=-y,y=x,z=z;mag:x=x,y=y,z=z". axes: the same as an IMU axis map (address option).
-    eeprom: True (use a 24C02 at 0x50 if present and blank or magcal's), False, an address, a type name such as
-      "24c32", or an Eeprom24C.
+    eeprom: a type, optionally with its address ("24c02", "24c32@0x51"): magcal may then overwrite bytes 0-99 and
+      128-227 with its two record slots; True (the default) only mentions a chip at 0x50 and never writes it;
+      False or "no": none; or an Eeprom24C.
     rate: the sample rate start_stream() uses when called without one (None: the chip's native ~100 Hz).
     clock: an object with monotonic() and sleep(dt); background: poll in a thread (default: only with the real clock).
     """
@@ -476,7 +504,7 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
         raise DeviceError(f"Sample rate must be positive, got {rate}.")
     profile = axes if axes is not None else profile
     smbus, owned = open_bus(bus)
-    i2c = I2CBus(smbus, name=_bus_name(bus))
+    i2c = I2CBus(smbus, name=_bus_name(bus), adapter=adapter_name(bus))
     clock_ = clock or SystemClock()
     try:
         imu_key, mag_key = parse_chip(chip) if chip else (None, None)
@@ -498,11 +526,13 @@ def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, a
         raise
 
 
-def scan(bus, probe_bypass=True):
-    """[(address, chip key)] of the supported chips answering on the bus, sorted by address.
+def scan(bus, probe_bypass=False):
+    """[(address, chip key)] of the supported chips answering on the bus, sorted by address. Only reads.
 
-    With probe_bypass, the I2C bypass of an MPU-9250 / ICM-20948 is switched on for a moment to look for the
-    magnetometer inside, then restored. EEPROM candidates (0x50-0x57) are listed as "24cxx".
+    The magnetometer inside an MPU-9250 / ICM-20948 is listed when it answers (its host's I2C bypass is on).
+    With probe_bypass, an identified MPU-9250 / ICM-20948 gets its bypass switched on for a moment to look, then
+    restored: a write, so never by default. Something answering at 0x50-0x57 is listed as "eeprom?": no read can
+    tell an EEPROM (or its size) from another chip there.
     """
     smbus, owned = open_bus(bus)
     i2c = I2CBus(smbus, name=_bus_name(bus))
@@ -523,7 +553,7 @@ def scan(bus, probe_bypass=True):
             found[0x0C] = ak
         for addr in range(0x50, 0x58):
             if addr not in found and i2c.answers(addr):
-                found[addr] = "24cxx"
+                found[addr] = "eeprom?"
         return sorted(found.items())
     finally:
         if owned:

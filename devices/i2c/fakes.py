@@ -110,11 +110,20 @@ def recording_scene(source):
 
 
 class FakeI2CBus:
-    """An smbus2.SMBus stand-in routing each message by address to an attached fake device."""
+    """An smbus2.SMBus stand-in routing each message by address to an attached fake device.
 
-    def __init__(self, clock=None, name="fake i2c bus"):
+    adapter_name="bcm2835 (i2c@7e804000)" with stretch_failures=(n, m): the Raspberry Pi's hardware I2C, which
+    cannot follow clock stretching (Linux i2c-bcm2835.c: I2C_AQ_NO_CLK_STRETCH; i2c-bus
+    doc/raspberry-pi-software-i2c.md names the BNO055): of every m transfers to a chip that stretches the clock,
+    n fail with EREMOTEIO (m = 0: all of them).
+    """
+
+    def __init__(self, clock=None, name="fake i2c bus", adapter_name="", stretch_failures=(0, 1)):
         self.clock = clock or FakeClock()
         self.name = name
+        self.adapter_name = adapter_name
+        self.stretch_failures = stretch_failures
+        self._stretched = 0
         self.devices = {}
         self.transfers = 0
         self.closed = False
@@ -146,6 +155,11 @@ class FakeI2CBus:
     def i2c_rdwr(self, *messages):
         """Messages joined by repeated starts, one STOP at the end (as the kernel's I2C_RDWR does)."""
         self.transfers += 1
+        if any(getattr(self.devices.get(m.addr), "STRETCHES_CLOCK", False) for m in messages):
+            failing, every = self.stretch_failures
+            self._stretched += 1
+            if failing and (every == 0 or self._stretched % every < failing):
+                raise _nak()  # SCL released before the chip was done: the transfer breaks
         touched = []
         try:
             for message in messages:
@@ -430,6 +444,13 @@ class FakeMPU9250(RegisterChip):
             self.set_reg(0x3A, self.reg(0x3A) | 0x01)
 
 
+class FakeMPU9255(FakeMPU9250):
+    """MPU-9255: the MPU-9250's registers and AK8963, WHO_AM_I 0x73 (Linux inv_mpu_iio.h)."""
+
+    NAME = "MPU-9255"
+    POWER_ON = {0x6B: 0x01, 0x75: 0x73}
+
+
 class FakeAK8963(RegisterChip):
     """AK8963 behind its host's bypass. Fuse ROM ASA readable in fuse mode only; 14/16-bit output (BIT)."""
 
@@ -694,6 +715,13 @@ class FakeLSM6DS33(FakeLSM6DSOX):
     WHO_AM_I = 0x69
 
 
+class FakeLSM6DS3TRC(FakeLSM6DSOX):
+    """LSM6DS3TR-C (Feather Sense): WHO_AM_I 0x6A, the LSM6DS3 register layout used here."""
+
+    NAME = "LSM6DS3TR-C"
+    WHO_AM_I = 0x6A
+
+
 # --- ST LIS3MDL ---
 
 
@@ -816,6 +844,7 @@ class FakeBNO055(RegisterChip):
     NAME = "BNO055"
     ADDRESS = 0x28
     BANKS = 2
+    STRETCHES_CLOCK = True
     POWER_ON = {(0, 0x00): 0xA0, (0, 0x01): 0xFB, (0, 0x02): 0x32, (0, 0x03): 0x0F, (0, 0x04): 0x11, (0, 0x05): 0x03,
                 (0, 0x06): 0x15, (0, 0x36): 0x0F, (0, 0x3B): 0x80, (0, 0x41): 0x24, (1, 0x08): 0x0D,
                 (1, 0x09): 0x6B, (1, 0x0A): 0x38}  # fmt: skip
@@ -823,6 +852,7 @@ class FakeBNO055(RegisterChip):
     ANY_MODE_WRITABLE = {(0, 0x07), (1, 0x07), (0, 0x3D), (1, 0x0F), (1, 0x10)}   # PAGE_ID, OPR_MODE, INT_MSK, INT_EN
     CONFIG = 0x00
     FUSION_MODES = range(0x08, 0x0D)
+    GYRO_RANGES_DPS = (2000.0, 1000.0, 500.0, 250.0, 125.0, 2000.0, 2000.0, 2000.0)
 
     def __init__(self, scene=None, chip_from_body=IDENTITY, address=None, mag_rate_hz=10.0):
         self.imu_ticker, self.mag_ticker = Ticker(), Ticker()
@@ -886,7 +916,12 @@ class FakeBNO055(RegisterChip):
         if t is not None:
             accel, gyro = self.measure(t, "accel"), self.measure(t, "gyro")
             a_lsb = G * 1e-3 if unit & 0x01 else 0.01         # 1 LSB = 1 mg, or 100 LSB per m/s²
-            g_lsb = 1.0 / 900.0 if unit & 0x02 else DEG / 16.0   # 900 LSB per rad/s, or 16 LSB per dps
+            if self.mode in self.FUSION_MODES:
+                g_lsb = 1.0 / 900.0 if unit & 0x02 else DEG / 16.0   # 900 LSB per rad/s, or 16 LSB per dps
+            else:
+                # Outside fusion the gyro range sets the scale: range / 2^15 (Linux drivers/iio/imu/bno055/bno055.c,
+                # bno055_gyr_scale; GYR_CONFIG_0 bits 2..0: 0 = 2000, 1 = 1000, 2 = 500, 3 = 250, 4 = 125 dps).
+                g_lsb = self.GYRO_RANGES_DPS[self.reg(0x0A, 1) & 0x07] * DEG / 32768.0
             self.put(0x08, _pack16(counts(v, a_lsb) for v in accel), bank=0)
             self.put(0x14, _pack16(counts(v, g_lsb) for v in gyro), bank=0)
         t, _ = self.mag_ticker.due(now)
@@ -895,6 +930,35 @@ class FakeBNO055(RegisterChip):
             if self.mode in self.FUSION_MODES:    # fusion output is offset-compensated, non-fusion is not
                 raw = [r - o for r, o in zip(raw, self.mag_offset)]
             self.put(0x0E, _pack16(raw), bank=0)
+
+
+# --- a chip that is none of ours ---
+
+
+class FakeDS3231(RegisterChip):
+    """A DS3231 real-time clock at 0x68 (where an MPU-9250 / ICM-20948 would be), as on many Raspberry Pi hats.
+
+    Maxim DS3231 datasheet: timekeeping and control registers 0x00..0x12, pointer wraps after 0x12. Any data byte
+    written to it is logged in `data_writes`: a detector that writes here may stop or reset the user's clock.
+    """
+
+    NAME = "DS3231"
+    ADDRESS = 0x68
+    POWER_ON = {0x00: 0x25, 0x01: 0x59, 0x02: 0x23, 0x03: 0x01, 0x04: 0x14, 0x05: 0x12, 0x06: 0x26, 0x0E: 0x1C}
+
+    def __init__(self, address=None):
+        self.data_writes = []
+        super().__init__(None, IDENTITY, address)
+
+    def split_pointer(self, byte):
+        return byte % 0x13, True
+
+    def next_register(self, register):
+        return (register + 1) % 0x13
+
+    def write_register(self, register, value):
+        self.data_writes.append((register, value))
+        super().write_register(register, value)
 
 
 # --- 24Cxx EEPROM ---
@@ -907,8 +971,11 @@ class FakeEeprom24C(FakeDevice):
     the rest of that page keeps its old bytes) and NAKs everything until power_on().
     """
 
-    def __init__(self, size=256, page_size=8, address_bytes=1, write_cycle_s=0.005, address=0x50):
+    def __init__(self, size=256, page_size=8, address_bytes=1, write_cycle_s=0.005, address=0x50,
+                 write_protected=False):
         super().__init__()
+        # WP pin high: every byte is acknowledged, none programmed, no write cycle (Microchip 24xx datasheets)
+        self.write_protected = write_protected
         self.address = address
         self.memory = bytearray(b"\xff" * size)
         self.size, self.page_size, self.address_bytes = size, page_size, address_bytes
@@ -954,7 +1021,8 @@ class FakeEeprom24C(FakeDevice):
         return bytes(out)
 
     def end(self):
-        if not self._page_buffer:
+        if not self._page_buffer or self.write_protected:
+            self._page_buffer = {}
             return
         self.write_cycles += 1
         self.busy_until = self.now + self.write_cycle_s
@@ -985,7 +1053,14 @@ class FakeRig:
         """open_i2c_board on this bus with the rig's clock (inline polling)."""
         from .board import open_i2c_board
 
+        if self.eeprom is not None and "eeprom" not in options:
+            options["eeprom"] = self.eeprom_type   # what a user of this board names
         return open_i2c_board(self.bus, clock=self.clock, **options)
+
+    @property
+    def eeprom_type(self):
+        sizes = {256: "24c02", 512: "24c04", 4096: "24c32", 8192: "24c64", 32768: "24c256"}
+        return f"{sizes[self.eeprom.size]}@0x{self.eeprom.address:02X}"
 
 
 def fake_board(chip="mpu9250", scene=None, *, clock=None, profile=None, eeprom=True, imu_address=None,
@@ -1011,7 +1086,7 @@ def fake_board(chip="mpu9250", scene=None, *, clock=None, profile=None, eeprom=T
     elif imu_key == "bno055":
         chips["bno055"] = FakeBNO055(scene, imu_frame, imu_address)
     else:
-        imu_class = FakeLSM6DSOX if imu_key == "lsm6dsox" else FakeLSM6DS33
+        imu_class = {"lsm6dsox": FakeLSM6DSOX, "lsm6ds33": FakeLSM6DS33, "lsm6ds3trc": FakeLSM6DS3TRC}[imu_key]
         chips[imu_key] = imu_class(scene, imu_frame, imu_address)
         mag_class = FakeLIS3MDL if mag_key == "lis3mdl" else FakeLIS2MDL
         chips[mag_key] = mag_class(scene, mag_frame, mag_address)

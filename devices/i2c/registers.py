@@ -140,25 +140,70 @@ class RegisterDevice:
     def select_bank(self, bank):
         """Banked chips switch banks here; flat chips have only bank 0."""
 
+    STRETCHES_CLOCK = False  # the chip holds SCL low while busy (the BNO055): transfers may fail on some hosts
+    TRANSFER_TRIES = 1
+
     def read_registers(self, register, length, bank=0):
         self.select_bank(bank)
         flag = self.MULTI_READ_FLAG if length > 1 else 0
-        return self.bus.read(self.address, register | flag, length)
+        return self._transfer(lambda: self.bus.read(self.address, register | flag, length))
 
     def write_registers(self, register, data, bank=0):
         self.select_bank(bank)
         flag = self.MULTI_READ_FLAG if len(data) > 1 else 0
-        self.bus.write(self.address, register | flag, data)
+        self._transfer(lambda: self.bus.write(self.address, register | flag, data))
+
+    def _transfer(self, action):
+        """One register transfer, tried again (up to TRANSFER_TRIES) when it fails; a chip that stretches the
+        clock on a bus that cannot follow gets the remedy in the error."""
+        from .bus import PI_CLOCK_STRETCH_REMEDY, I2CError
+
+        for attempt in range(self.TRANSFER_TRIES):
+            try:
+                return action()
+            except I2CError as exc:
+                if attempt + 1 < self.TRANSFER_TRIES:
+                    self.bus.retried += 1
+                    self.sleep(0.001)
+                    continue
+                if self.STRETCHES_CLOCK and getattr(self.bus, "cannot_stretch_clock", False):
+                    raise I2CError(f"The {self.NAME} at 0x{self.address:02X} on {self.bus.name} keeps failing: "
+                                   f"{PI_CLOCK_STRETCH_REMEDY.format(chip=self.NAME)}.", address=self.address,
+                                   errno=exc.errno) from None
+                raise
+
+    # Identity values of register-compatible parts sold under this chip's name: value -> the part's name.
+    COMPATIBLE_IDS: dict = {}
+
+    @classmethod
+    def identity_matches(cls, value):
+        return value == cls.WHO_AM_I[1] or value in cls.COMPATIBLE_IDS
+
+    @property
+    def part_name(self):
+        """The part that answered (e.g. MPU-9255 for an MPU-9250 driver), known after check_identity()."""
+        return getattr(self, "_part_name", self.NAME)
 
     def read_identity(self):
+        """The identity register, by reads only: whatever answers may be another chip (an RTC at 0x68 on a Pi)."""
         register, _ = self.WHO_AM_I
         return self.read_registers(register, 1, bank=self.WHO_AM_I_BANK)[0]
 
-    def check_identity(self):
-        """Raise ChipMismatch naming the chip, the address, the expected and the read value."""
+    def recover_identity(self):
+        """Banked chips left in another bank select the identity's bank (a write) and read again; only called for
+        a chip the user named, never while detecting."""
+        return self.read_identity()
+
+    def check_identity(self, named=False):
+        """Raise ChipMismatch naming the chip, the address, the expected and the read value.
+
+        named: the user said this chip is here, so a banked chip may be switched to its identity bank."""
         register, expected = self.WHO_AM_I
         value = self.read_identity()
-        if value != expected:
+        if named and not self.identity_matches(value):
+            value = self.recover_identity()
+        self._part_name = self.COMPATIBLE_IDS.get(value, self.NAME)
+        if not self.identity_matches(value):
             raise ChipMismatch(
                 f"The chip at I2C address 0x{self.address:02X} does not identify as {self.NAME}: its identity "
                 f"register 0x{register:02X} reads 0x{value:02X} where {self.NAME} reads 0x{expected:02X}; "
@@ -169,6 +214,6 @@ class RegisterDevice:
     def is_present(cls, bus, address, sleep=None):
         """True when the chip at `address` answers with this chip's identity (no writes)."""
         try:
-            return cls(bus, address, sleep).read_identity() == cls.WHO_AM_I[1]
+            return cls.identity_matches(cls(bus, address, sleep).read_identity())
         except DeviceError:
             return False

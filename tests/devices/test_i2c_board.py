@@ -151,11 +151,11 @@ def test_mpu9250_without_its_magnetometer_is_explained():
 @pytest.mark.parametrize(
     "chip, expected",
     [
-        ("mpu9250", [(0x0C, "ak8963"), (0x50, "24cxx"), (0x68, "mpu9250")]),
-        ("icm20948", [(0x0C, "ak09916"), (0x50, "24cxx"), (0x68, "icm20948")]),
-        ("bno055", [(0x28, "bno055"), (0x50, "24cxx")]),
-        ("lsm6dsox+lis3mdl", [(0x1C, "lis3mdl"), (0x50, "24cxx"), (0x6A, "lsm6dsox")]),
-        ("lsm6ds33+lis2mdl", [(0x1E, "lis2mdl"), (0x50, "24cxx"), (0x6A, "lsm6ds33")]),
+        ("mpu9250", [(0x50, "eeprom?"), (0x68, "mpu9250")]),       # the AK8963 hides behind the bypass
+        ("icm20948", [(0x50, "eeprom?"), (0x68, "icm20948")]),
+        ("bno055", [(0x28, "bno055"), (0x50, "eeprom?")]),
+        ("lsm6dsox+lis3mdl", [(0x1C, "lis3mdl"), (0x50, "eeprom?"), (0x6A, "lsm6dsox")]),
+        ("lsm6ds33+lis2mdl", [(0x1E, "lis2mdl"), (0x50, "eeprom?"), (0x6A, "lsm6ds33")]),
     ],
 )
 def test_scan_finds_the_chips(chip, expected):
@@ -167,9 +167,9 @@ def test_scan_restores_the_bypass_setting():
     rig = fake_board("mpu9250", eeprom=False)
     mpu = rig.chips["mpu9250"]
     assert not mpu.bypass_active
-    assert scan(rig.bus) == [(0x0C, "ak8963"), (0x68, "mpu9250")]
+    assert scan(rig.bus, probe_bypass=True) == [(0x0C, "ak8963"), (0x68, "mpu9250")]
     assert not mpu.bypass_active and mpu.reg(0x37) == 0x00
-    assert scan(rig.bus, probe_bypass=False) == [(0x68, "mpu9250")]
+    assert scan(rig.bus) == [(0x68, "mpu9250")]
 
 
 def test_slow_reader_gets_the_latest_sample_and_the_gap_is_counted():
@@ -240,7 +240,7 @@ def test_lis2mdl_offsets_hold_the_hard_iron_and_samples_stay_raw():
         active = board.get_calibration()
         assert _within(active.hard_iron_uT, HARD.hard_iron_uT, 0.15) and active.timestamp == 7
         chip = rig.chips["lis2mdl"]
-        chip_offset = [round(v / 0.15) for v in (12.5, 7.25, -30.0)]   # body -> chip: x=x, y=-y, z=-z
+        chip_offset = [round(v / 0.15) for v in (12.5, -7.25, -30.0)]  # body -> LIS2MDL chip: x=x, y=y, z=-z
         assert list(chip.offsets()) == chip_offset
         board.start_stream()
         mags = [s.mag for s in _collect(board, 10) if s.mag]

@@ -9,6 +9,7 @@ from click.testing import CliRunner
 
 from devices.fakes.emulator import EmulatorProcess, emulator_path
 from devices.fakes.motioncal_board import FakeMotionCalBoard
+from devices.fakes.reset_on_open import ResetOnOpen
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
 from devices.simulated.hand import Hand
@@ -52,9 +53,12 @@ def test_calibrate_the_c_emulator_over_a_pty_and_the_flash_keeps_it(emulator, tm
     csv = tmp_path / "turn.csv"
     write_recording(csv, Recording.from_columns(columns))
     flash = tmp_path / "flash.bin"
-    with EmulatorProcess(emulator, recording=csv, flash=flash, fast=True) as emu:
-        result = CliRunner().invoke(COMMAND, [f"serial://{emu.port}?protocol=magcal", "--yes", "--json", "--out",
+    # a board that resets when the port opens (DTR): its bootloader eats the first requests, then a banner
+    with EmulatorProcess(emulator, recording=csv, flash=flash, fast=True) as emu, \
+            ResetOnOpen(emu.port, boot_s=1.5) as port:
+        result = CliRunner().invoke(COMMAND, [f"serial://{port.port}?protocol=magcal", "--yes", "--json", "--out",
                                               str(tmp_path / "out"), "--verify-time", "2"])
+        assert port.resets == 1 and port.bytes_eaten > 0
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
     assert out["written"] and out["write"]["committed"] and out["board"]["kind"] == "magcal-protocol"
@@ -92,14 +96,21 @@ def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
     # real time: a short recording (brisk but steady turn) and short still spells keep this test to ~15 s
     sim, columns = turn_recording(still_s=2.5, turn_s=11.0, hand=Hand(rate_variation=0.1))
     settings = SessionSettings(still_s=1.0, settle_s=0.5)
-    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True) as fake:
-        board = open_board(fake.port)
-        assert board.info.kind == "motioncal"
-        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
-                                                     settings=settings)).run()
-        board.close()
+    # an AVR board with the Adafruit sketch: reset by the open (boot window, banner), one byte per loop, 63-byte
+    # UART buffer, Cal1/Cal2 only every 100 loops
+    fake = FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, bytes_per_loop_limit=1, rx_buffer_size=63)
+    try:
+        with ResetOnOpen(fake.port, boot_s=1.0, on_boot=fake.start) as port:  # the sketch runs once booted
+            board = open_board(port.port)
+            assert board.info.kind == "motioncal"
+            result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                         settings=settings)).run()
+            board.close()
+    finally:
+        fake.stop()
     assert result.exit_code == 0, result.message
     assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
+    assert port.resets == 1 and fake.rx_overruns == 0
     cal = result.fit.calibration
     # the sketch holds the hard iron in its chip axes (x forward, y left, z up): body (x, -y, -z)
     assert np.allclose(fake.cal["hard_iron"], cal.hard_iron * (1, -1, -1), atol=2e-3)
@@ -108,13 +119,15 @@ def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
 
 
 def test_calibrate_over_hid_reports(tmp_path):
-    """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it)."""
-    from devices.fakes.hid_device import FakeHidDevice, FakeHidModule
+    """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it): a Teensy
+    in Raw HID mode, whose serial-emulation interface hidapi lists first, read as cython-hidapi reads (a zero
+    timeout blocks unless the device is non-blocking)."""
+    from devices.fakes.hid_device import FakeHidModule, teensy_rawhid
     from devices.simulated.board import ProtocolFirmware, VirtualClock
 
     sim, columns = turn_recording()
     firmware = ProtocolFirmware(RecordingSource(columns), VirtualClock())
-    board = open_board("hid://1209:4d43", hid_module=FakeHidModule(FakeHidDevice(firmware)))
+    board = open_board("hid://16c0:0486", hid_module=FakeHidModule(*teensy_rawhid(firmware)))
     try:
         result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0)).run()
         assert result.exit_code == 0, result.to_json()
