@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -196,20 +194,11 @@ class Calibration:
                 raise
             raise CalibrationError(f"{source}: {exc}") from None
 
-    def save(self, path) -> None:
-        """Write the JSON file; atomic, so a crash never leaves half a calibration behind."""
-        path = Path(path)
-        text = _json_text(self.to_dict())
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+    def save(self, path, *, inputs=()) -> None:
+        """Write the JSON file the safe way (magcal.outputs): atomic, regular files only, never over an input."""
+        from magcal.outputs import write_text
+
+        write_text(path, _json_text(self.to_dict()), inputs=inputs)
 
     @classmethod
     def load(cls, path) -> "Calibration":

@@ -1,5 +1,5 @@
 """The `magcal` command line. Each command is a thin layer over the library; errors become one sentence and an
-exit code (DESIGN.md: 0 ok, 1 calibration refused, 2 usage error, 3 device error)."""
+exit code from the one contract in magcal.exit_codes (README "Exit codes")."""
 
 from __future__ import annotations
 
@@ -8,25 +8,35 @@ import click
 
 from magcal import __version__
 from magcal.errors import MagcalError
+from magcal.exit_codes import ExitCode, crash_message
+from magcal.outputs import output_path
 
 
 class _Group(click.Group):
-    """Lists commands in the order a user meets them, and turns magcal's errors into one sentence + exit code."""
+    """Lists commands in the order a user meets them, and turns every failure into one sentence + exit code."""
 
     def list_commands(self, ctx):
         return list(self.commands)
 
     def invoke(self, ctx):
+        debug = bool(ctx.obj and ctx.obj.get("debug"))
         try:
             return super().invoke(ctx)
         except MagcalError as exc:
-            if ctx.obj and ctx.obj.get("debug"):
+            if debug:
                 raise
             click.echo(f"magcal: {exc}", err=True)
             ctx.exit(exc.exit_code)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, click.Abort):  # click turns Ctrl-C at one of its prompts into Abort
             click.echo("magcal: interrupted; nothing more was written.", err=True)
-            ctx.exit(130)
+            ctx.exit(ExitCode.INTERRUPTED)
+        except (click.exceptions.ClickException, click.exceptions.Exit):
+            raise  # click's own usage errors (exit 2) and ctx.exit(code)
+        except Exception as exc:  # noqa: BLE001 - anything else is a bug: say so in one line, keep the traceback for --debug
+            if debug:
+                raise
+            click.echo(f"magcal: {crash_message(exc)}", err=True)
+            ctx.exit(ExitCode.CRASH)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -72,6 +82,7 @@ def simulate(output, place, seed, rate_hz, mag_rate_hz, turns, turn_s, still_s, 
     """
     from magcal.simulation import simulate_to_file
 
+    output_path(output)  # refuse a device, FIFO or folder before simulating
     summary = simulate_to_file(
         output, place=place.upper(), seed=seed, rate_hz=rate_hz, mag_rate_hz=mag_rate_hz, turns=turns,
         turn_s=None if turn_s is None else turn_s * turns, still_s=still_s, distortion_scale=distortion_scale, start_heading_deg=start_heading_deg,

@@ -1,7 +1,8 @@
 """`magcal read DEVICE`, `magcal flash CAL.json DEVICE`, `magcal restore BACKUP.json DEVICE`: a board's calibration.
 
 Register them on the main group: `for c in cli_board.COMMANDS: cli.add_command(c)`. Writing goes through
-magcal.writeback (backup, stage, read back, commit, read back); errors are one sentence with DESIGN.md's exit codes.
+magcal.writeback (backup, stage, read back, commit, read back), asking first through magcal.confirmation; errors
+are one sentence with their code from magcal.exit_codes.
 """
 
 from __future__ import annotations
@@ -9,18 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 from pathlib import Path
 
 import click
 
+from magcal.confirmation import confirm_write
 from magcal.errors import MagcalError, UsageError
-
-
-class NotConfirmed(MagcalError):
-    """The user did not confirm a write (or could not be asked); nothing was written."""
-
-    exit_code = 1
 
 
 def _open(device):
@@ -61,21 +56,9 @@ def _identity_line(identity: dict) -> str:
             f"uid {identity['uid'] or 'unknown'}")
 
 
-def _confirm(question: str, yes: bool) -> None:
-    """Ask before writing; never hangs: under CI, or at end of input, the answer is no."""
-    if yes:
-        return
-    if os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no"):
-        raise NotConfirmed("Nothing was written: CI is set, so magcal does not ask for confirmation; pass --yes "
-                           "to write to the board.")
-    try:
-        ok = click.confirm(question, default=False, err=True)
-    except click.Abort:  # end of input (no stdin) or Ctrl-C at the prompt
-        click.echo("", err=True)  # end the prompt's line before the error
-        ok = False
-    if not ok:
-        raise NotConfirmed("Nothing was written because the write was not confirmed; pass --yes to write "
-                           "without being asked.")
+def _warn(warnings) -> None:
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
 
 
 def _load(path):
@@ -117,6 +100,10 @@ def read(device, output, as_json):
     """
     from magcal.writeback import board_identity, read_calibration
 
+    from magcal.outputs import output_path
+
+    if output is not None:
+        output_path(output)
     board = _open(device)
     try:
         identity = board_identity(board)
@@ -126,10 +113,7 @@ def read(device, output, as_json):
     if output is not None:
         if held["active"] is None:
             raise UsageError(f"{identity['name']} holds no calibration in force, so there is nothing to save.")
-        try:
-            held["active"].save(output)
-        except OSError as exc:
-            raise UsageError(f"Cannot write {output} ({exc.strerror or exc}).") from None
+        held["active"].save(output)
     if as_json:
         click.echo(json.dumps({"board": identity, **{k: (v.to_dict() if v else None) for k, v in held.items()},
                                **({"saved": str(output)} if output else {})}, indent=2))
@@ -164,27 +148,30 @@ def _same(a, b) -> bool:
 @click.option("--no-commit", is_flag=True,
               help="Stage and verify only; the board drops it at the next revert or power cycle.")
 @click.option("-y", "--yes", is_flag=True, help="Write without asking for confirmation.")
+@click.option("--force", is_flag=True, help="Write even a calibration outside the physical bounds (with a warning).")
 @click.option("--backup-dir", type=click.Path(file_okay=False), default=None,
               help="Where the backup of the board's previous calibration goes (default: "
                    "$XDG_DATA_HOME/magcal/backups).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def flash(calibration_file, device, no_commit, yes, backup_dir, as_json):
+def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
     """Write a calibration file into a board.
 
     Backs up what the board holds, writes CAL.json, reads it back and compares, and only then commits and reads
     it back once more. On any failure the board keeps its previous calibration; the backup path is printed.
     """
+    from magcal.bounds import check_bounds
     from magcal.writeback import calibration_to_record, default_backup_dir, write_calibration
 
     cal = _load(calibration_file)
+    _warn(check_bounds(cal, force=force, source=str(calibration_file)))
     calibration_to_record(cal)  # refuse values no board accepts before touching the board
     board = _open(device)
     try:
-        _confirm(f"Write the {cal.method} calibration from {calibration_file} to {board.info.name}"
-                 f"{' (uid ' + board.info.uid + ')' if board.info.uid else ''}? Its current calibration is "
-                 "backed up first", yes)
+        confirm_write(f"Write the {cal.method} calibration from {calibration_file} to {board.info.name}"
+                      f"{' (uid ' + board.info.uid + ')' if board.info.uid else ''}? Its current calibration is "
+                      "backed up first", yes=yes)
         result = write_calibration(board, cal, backup_dir=Path(backup_dir) if backup_dir else default_backup_dir(),
-                                   commit=not no_commit)
+                                   commit=not no_commit, force=force)
         _report_write(board, result, calibration_file, "wrote", as_json)
     finally:
         _close(board)
@@ -197,19 +184,22 @@ def flash(calibration_file, device, no_commit, yes, backup_dir, as_json):
 @click.argument("backup", metavar="BACKUP.json", type=click.Path(dir_okay=False))
 @click.argument("device")
 @click.option("-y", "--yes", is_flag=True, help="Write without asking for confirmation.")
+@click.option("--force", is_flag=True, help="Restore even a calibration outside the physical bounds (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def restore(backup, device, yes, as_json):
+def restore(backup, device, yes, force, as_json):
     """Write a backup made by `magcal flash` back into the board.
 
     Takes the same verified path as flash (and backs up what the board holds now, beside BACKUP.json).
     """
+    from magcal.bounds import check_bounds
     from magcal.writeback import restore_calibration
 
     cal = _load(backup)  # a broken file is refused before the board is opened
+    _warn(check_bounds(cal, force=force, source=str(backup)))
     board = _open(device)
     try:
-        _confirm(f"Restore the {cal.method} calibration from {backup} into {board.info.name}?", yes)
-        result = restore_calibration(board, backup)
+        confirm_write(f"Restore the {cal.method} calibration from {backup} into {board.info.name}?", yes=yes)
+        result = restore_calibration(board, backup, force=force)
         _report_write(board, result, backup, "restored", as_json)
     finally:
         _close(board)

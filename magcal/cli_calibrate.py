@@ -14,7 +14,9 @@ from pathlib import Path
 
 import click
 
-from magcal.errors import MagcalError, UsageError
+from magcal.confirmation import confirm_write
+from magcal.errors import Declined, MagcalError, UsageError
+from magcal.exit_codes import ExitCode
 from magcal.session.coverage import CoverageRing
 from magcal.session.events import (STEP_TITLES, STEPS, Failed, FitDone, Identified, Progress, Prompt, Retry,
                                    StepDone, Warning, step_number)
@@ -257,8 +259,9 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     DEVICE is a serial port, hid://, i2c://, sim:// or replay:// address. Against sim:// the simulated user
     follows the prompts, so the whole session runs by itself.
 
-    Exit codes: 0 calibrated (or declined), 1 calibration refused after the retries, 2 usage error, 3 board error,
-    130 interrupted. The session recording is kept in --out in every case.
+    Exit codes (README "Exit codes"): 0 calibrated, 1 calibration refused after the retries, 2 usage error (or
+    no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 130 interrupted. The session
+    recording is kept in --out in every case.
     """
     from magcal.cli_devices import open_device
     from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
@@ -278,11 +281,14 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
         ctx.exit(UsageError.exit_code)
 
     def confirm(fit) -> bool:
+        """Yes or no; no one to ask raises ConfirmationUnavailable (exit 2), which ends the session there."""
         view.close()
         try:
-            return click.confirm("  Write this calibration to the board?", default=False, err=as_json)
-        except click.Abort:   # Ctrl-C or end of input at the question: stop, write nothing
-            raise KeyboardInterrupt from None
+            confirm_write("  Write this calibration to the board?", yes=False, err=as_json,
+                          what="The calibration was not written to the board")
+        except Declined:
+            return False
+        return True
 
     options = SessionOptions(method=method, yes=yes, dry_run=dry_run, commit=not no_commit, out_dir=Path(out_dir),
                              verify_s=verify_s, address=device)
@@ -300,6 +306,8 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
             board.close()
         except Exception:  # noqa: BLE001 - closing a board that already went away must not hide the result
             pass
+    if result.exit_code == 0 and (result.write or {}).get("why") == "declined":
+        result.exit_code = ExitCode.DECLINED  # the same code as a declined `flash` or `restore`
     if as_json:
         click.echo(json.dumps(result.to_json(), indent=2))
     else:

@@ -1,7 +1,8 @@
 """`magcal devices`, `magcal stream DEVICE`, `magcal record DEVICE -o rec.csv`: the board-facing commands.
 
 Register them on the main group with `cli.add_command(devices_command)`, `cli.add_command(stream_command)` and
-`cli.add_command(record_command)`. Device failures become magcal.errors.DeviceError (one sentence, exit 3).
+`cli.add_command(record_command)`. Device failures become magcal.errors.DeviceError (one sentence, exit 3), a
+malformed address a UsageError (exit 2); Ctrl-C ends `stream` and `record` with their summary and exit 130.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import time
 
 import click
 
-from magcal.errors import DeviceError, UsageError
+from magcal.errors import DeviceError, OutputError, UsageError
+from magcal.exit_codes import ExitCode
 
 NO_DATA_S = 5.0      # a streaming board silent this long (wall time) has stopped
 POLL_S = 0.05        # how long one read may wait; batches samples without busy-waiting
@@ -22,11 +24,14 @@ POLL_S = 0.05        # how long one read may wait; batches samples without busy-
 
 @contextlib.contextmanager
 def device_errors():
-    """devices.errors.DeviceError -> magcal.errors.DeviceError (exit 3), message unchanged."""
+    """devices.errors.DeviceError -> magcal.errors.DeviceError (exit 3), message unchanged; a malformed address
+    (devices.errors.AddressError) is the user's to fix, so it becomes a UsageError (exit 2)."""
     from devices import errors as dev_errors
 
     try:
         yield
+    except dev_errors.AddressError as exc:
+        raise UsageError(str(exc)) from exc
     except dev_errors.DeviceError as exc:
         raise DeviceError(str(exc)) from exc
 
@@ -149,7 +154,8 @@ def devices_command(as_json):
               help="Stop after this many seconds of samples (default: until Ctrl-C).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=65535), default=None,
               help="Ask the board for this sample rate, Hz (boards without rate control ignore it).")
-def stream_command(device, as_json, duration, rate_hz):
+@click.pass_context
+def stream_command(ctx, device, as_json, duration, rate_hz):
     """Show live values from a board.
 
     DEVICE is a serial port, hid://, i2c://, sim:// or replay:// address.
@@ -175,6 +181,8 @@ def stream_command(device, as_json, duration, rate_hz):
         _close(board)
     note = " (interrupted)" if interrupted else ""
     click.echo(f"{count} samples from {board.info.name}, {dropped} dropped{note}.", err=True)
+    if interrupted:
+        ctx.exit(ExitCode.INTERRUPTED)
 
 
 # --- record ---------------------------------------------------------------------------------------------------
@@ -189,13 +197,16 @@ def stream_command(device, as_json, duration, rate_hz):
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=65535), default=None,
               help="Ask the board for this sample rate, Hz.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def record_command(device, output, duration, rate_hz, as_json):
+@click.pass_context
+def record_command(ctx, device, output, duration, rate_hz, as_json):
     """Record a board's samples into a CSV recording.
 
     The file is written incrementally and flushed; Ctrl-C stops and keeps everything written so far.
     """
+    from magcal.outputs import output_path
     from magcal.recording import RecordingWriter
 
+    output_path(output)  # a device, FIFO or folder is refused before the board is opened
     board = open_device(device)
     metadata = {"device": device, "board": board.info.name, "board_kind": board.info.kind,
                 "recorded_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -205,9 +216,9 @@ def record_command(device, output, duration, rate_hz, as_json):
         metadata.update({f"sim_{k}": v for k, v in board.metadata().items()})
     try:
         writer = RecordingWriter(output, metadata=metadata)
-    except OSError as exc:
+    except OutputError:
         _close(board)
-        raise UsageError(f"Cannot write {output}: {exc.strerror or exc}.") from None
+        raise
     rows = skipped = 0
     first_t = last_t = None
     interrupted = False
@@ -228,22 +239,29 @@ def record_command(device, output, duration, rate_hz, as_json):
         interrupted = True
     except DeviceError as exc:
         error = exc
+    except OSError as exc:  # the disk filled up or went away under the recording
+        error = OutputError(f"Writing {output} failed ({exc.strerror or exc})")
     finally:
-        writer.close()
         progress.finish()
         dropped = board.dropped_samples
         _close(board)
+        try:
+            writer.close()
+        except OutputError as exc:
+            error = error or exc
     span = (last_t - first_t) if rows else 0.0
     summary = {"path": str(output), "rows": rows, "duration_s": round(span, 6), "dropped_samples": dropped,
                "skipped_rows": skipped, "board": board.info.name, "interrupted": interrupted}
     if error is not None:
-        raise DeviceError(f"{error} ({rows} rows were kept in {output})") from error
+        raise type(error)(f"{str(error).rstrip('.')} ({rows} rows were kept in {output}).") from error
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
         note = "; interrupted, everything before it was kept" if interrupted else ""
         click.echo(f"recorded {rows} samples ({span:.1f} s) from {board.info.name} to {output}; "
                    f"{dropped} dropped samples{note}.")
+    if interrupted:
+        ctx.exit(ExitCode.INTERRUPTED)
 
 
 class _Progress:

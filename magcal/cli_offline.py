@@ -11,9 +11,11 @@ FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joi
 recording_path = click.Path(exists=False, dir_okay=False)  # existence is checked by the reader, with its own message
 
 
-def write_headings(path, t, heading):
+def write_headings(path, t, heading, inputs=()):
     """The `t,heading` CSV that `fit --headings` and `heading -o` write (external tools read these columns)."""
-    with open(path, "w", encoding="utf-8", newline="\n") as out:
+    from magcal.outputs import open_atomic
+
+    with open_atomic(path, inputs=inputs) as out:
         out.write("t,heading\n")
         out.writelines(f"{ti:.6f},{hi:.3f}\n" for ti, hi in zip(np.asarray(t), np.asarray(heading)))
 
@@ -44,33 +46,41 @@ def _fmt_quality(quality: dict) -> str:
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Save the calibration as JSON here.")
 @click.option("--headings", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
-@click.option("--force", is_flag=True, help="Fit even when a quality gate fails (with a warning).")
+@click.option("--force", is_flag=True,
+              help="Fit even when a quality gate fails or the result is outside the physical bounds (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def fit(recording, method, output, headings, force, as_json):
     """Fit a calibration to a recording of one full turn."""
+    from magcal.bounds import check_bounds
     from magcal.fit import fit as run_fit
+    from magcal.outputs import output_path
     from magcal.recording import read_recording
 
+    for path, other in ((output, headings), (headings, output)):
+        if path:  # refuse a bad output path before the fit, not after it
+            output_path(path, inputs=[recording], others=[other])
     rec = read_recording(recording)
     result = run_fit(rec, method=method, force=force)
+    warnings = [*result.warnings, *check_bounds(result.calibration, force=force,
+                                                source=f"The {result.method} calibration")]
     if output:
-        result.calibration.save(output)
+        result.calibration.save(output, inputs=[recording])
     if headings:
-        write_headings(headings, result.t, result.heading)
+        write_headings(headings, result.t, result.heading, inputs=[recording])
     report = {
         "recording": str(recording),
         "method": result.method,
         "reason": result.reason,
         "calibration": calibration_summary(result.calibration),
         "quality": result.quality,
-        "warnings": result.warnings,
+        "warnings": warnings,
         "calibration_file": output,
         "headings_file": headings,
     }
     if as_json:
         click.echo(json.dumps(report, indent=2, default=float))
         return
-    for warning in result.warnings:
+    for warning in warnings:
         click.echo(f"warning: {warning}", err=True)
     cal = report["calibration"]
     click.echo(f"method: {result.method}" + (f" ({result.reason})" if result.reason else ""))
@@ -101,15 +111,19 @@ def heading(recording, calibration_path, output, as_json):
     from magcal.angles import wrap_180
     from magcal.calibration import Calibration
     from magcal.heading import track_heading
+    from magcal.outputs import output_path
     from magcal.recording import read_recording
 
+    inputs = [recording, calibration_path]
+    if output:
+        output_path(output, inputs=inputs)
     cal = Calibration.load(calibration_path)
     rec = read_recording(recording)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
     if output:
-        write_headings(output, t, h)
+        write_headings(output, t, h, inputs=inputs)
     summary = {"recording": str(recording), "calibration": str(calibration_path), "readings": int(rows.sum()),
                "mag_rejected_fraction": float(track.mag_rejected_fraction), "output": output}
     if "heading_true" in rec.extra:
@@ -135,15 +149,22 @@ def heading(recording, calibration_path, output, as_json):
 @click.option("--format", "fmt", type=click.Choice(["ardupilot", "c", "adafruit"]), required=True,
               help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
-def export(calibration_path, fmt, output):
+@click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
+def export(calibration_path, fmt, output, force):
     """Export a calibration for ArduPilot, C or Adafruit."""
+    from magcal.bounds import check_bounds
     from magcal.calibration import Calibration
     from magcal.exports import export as make_export
+    from magcal.outputs import output_path, write_text
 
-    text = make_export(Calibration.load(calibration_path), fmt)
     if output:
-        with open(output, "w", encoding="utf-8") as out:
-            out.write(text)
+        output_path(output, inputs=[calibration_path])
+    cal = Calibration.load(calibration_path)
+    for warning in check_bounds(cal, force=force, source=str(calibration_path)):
+        click.echo(f"warning: {warning}", err=True)
+    text = make_export(cal, fmt)
+    if output:
+        write_text(output, text, inputs=[calibration_path])
         click.echo(f"wrote {fmt} export to {output}", err=True)
     else:
         click.echo(text, nl=not text.endswith("\n"))

@@ -233,11 +233,11 @@ def _draw(rec, data: FitData, cal: Calibration | None, cal_label: str, curves: l
     name = Path(rec.source).name
     turn = float(np.ptp(phi)) if len(phi) else 0.0
     fig.suptitle(f"{name} — {len(data)} magnetometer readings, turn of {turn:.0f}°", fontsize=13)
+    from magcal.outputs import open_atomic
+
     path = Path(path)
-    try:
-        fig.savefig(path, format="png")
-    except OSError as exc:
-        raise UsageError(f"cannot write the figure to {path} ({exc.strerror or exc}); check the folder.") from None
+    with open_atomic(path, binary=True) as out:  # refuses a device or FIFO; a failed write leaves the old file
+        fig.savefig(out, format="png")
     return PlotReport(path, [], reference="heading_true" if truth is not None else "gyro", rms_deg=rms)
 
 

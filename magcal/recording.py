@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -295,11 +294,16 @@ class RecordingWriter:
     Use as a context manager; `close()` flushes and fsyncs. Extra columns follow the required ones.
     """
 
-    def __init__(self, path, extra_columns=(), metadata=None, flush_s=0.5):
+    def __init__(self, path, extra_columns=(), metadata=None, flush_s=0.5, *, inputs=(), file=None):
+        """`inputs`: files the command reads, which `path` must not be; `file`: an open text file to write into
+        instead of opening `path` (the caller then owns it)."""
+        from magcal.outputs import open_streaming
+
         self.path = Path(path)
         self.columns = list(REQUIRED) + [c for c in extra_columns if c not in REQUIRED]
         self._flush_s = flush_s
-        self._file = open(self.path, "w", encoding="utf-8", newline="\n")
+        self._owns_file = file is None
+        self._file = open_streaming(self.path, inputs=inputs) if file is None else file
         self._last_flush = time.monotonic()
         self.rows_written = 0
         for key, value in (metadata or {}).items():
@@ -333,10 +337,10 @@ class RecordingWriter:
         self._last_flush = time.monotonic()
 
     def close(self):
-        if not self._file.closed:
+        if self._owns_file:
+            self._file.close()  # flush, fsync, and put it in place (magcal.outputs.StreamingOutput)
+        else:
             self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
 
     def __enter__(self):
         return self
@@ -345,10 +349,13 @@ class RecordingWriter:
         self.close()
 
 
-def write_recording(path, rec: Recording):
-    """Write a whole recording (metadata, extra columns) to `path`."""
-    with RecordingWriter(path, extra_columns=list(rec.extra), metadata=rec.metadata) as writer:
-        writer.write_recording(rec)
+def write_recording(path, rec: Recording, *, inputs=()):
+    """Write a whole recording (metadata, extra columns) to `path`, atomically (magcal.outputs)."""
+    from magcal.outputs import open_atomic
+
+    with open_atomic(path, inputs=inputs) as out:
+        with RecordingWriter(path, extra_columns=list(rec.extra), metadata=rec.metadata, file=out) as writer:
+            writer.write_recording(rec)
 
 
 def _fmt(value, time_column=False):

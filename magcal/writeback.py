@@ -25,7 +25,7 @@ from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
 from magcal.calibration import Calibration, CalibrationError
-from magcal.errors import DeviceError, UsageError
+from magcal.errors import CalibrationRefused, DeviceError, OutputError, UsageError
 
 # A binary64 value and its nearest binary32 differ by at most 2**-24 of the value; allow twice that.
 FLOAT32_REL = 2.0 ** -23
@@ -57,12 +57,12 @@ class WriteResult:
 
 
 def calibration_to_record(cal: Calibration) -> CalibrationRecord:
-    """The record a board stores for `cal`; a calibration a board would refuse raises CalibrationError (exit 2)."""
+    """The record a board stores for `cal`; a calibration a board would refuse raises CalibrationRefused (exit 1)."""
     record = CalibrationRecord(**cal.to_record_fields())
     try:
         record.validate()
     except RecordError as exc:
-        raise CalibrationError(f"This calibration cannot be written to a board: {_clause(exc)}.") from None
+        raise CalibrationRefused(f"This calibration cannot be written to a board: {_clause(exc)}.") from None
     return record
 
 
@@ -125,8 +125,9 @@ def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
         path = _free_name(directory, f"backup-{_safe(board.info.uid or board.info.name)}-"
                                      f"{now.strftime('%Y%m%dT%H%M%SZ')}")
         cal.save(path)
-    except OSError as exc:
-        raise UsageError(f"Cannot write the backup into {directory} ({exc.strerror or exc}); nothing was "
+    except (OSError, OutputError) as exc:
+        reason = getattr(exc, "reason", None) or getattr(exc, "strerror", None) or exc
+        raise OutputError(f"Cannot write the backup into {directory} ({reason}); nothing was "
                          "written to the board, choose another backup directory.") from None
     return path, record
 
@@ -198,10 +199,17 @@ class _Stop(Exception):
         self.what = what
 
 
-def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = True, attempts: int = 3) -> WriteResult:
-    """Back up, stage, read back, commit, read back (see the module text); raises WriteBackError on failure."""
+def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = True, attempts: int = 3,
+                      force: bool = False) -> WriteResult:
+    """Back up, stage, read back, commit, read back (see the module text); raises WriteBackError on failure.
+
+    A calibration outside the physical bounds (magcal.bounds) is refused before anything is sent, unless `force`.
+    """
+    from magcal.bounds import check_bounds
+
     if attempts < 1:
         raise UsageError(f"attempts must be at least 1, got {attempts}.")
+    check_bounds(cal, force=force)
     record = calibration_to_record(cal)
     name = board.info.name
     if not board.info.can_store:
@@ -250,7 +258,7 @@ def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = Tru
     return WriteResult(backup_path, used, True, True, held)
 
 
-def restore_calibration(board, backup_path, *, commit: bool = True) -> WriteResult:
+def restore_calibration(board, backup_path, *, commit: bool = True, force: bool = False) -> WriteResult:
     """Write a backup file back into the board along the same verified path (backing up what it holds first)."""
     backup_path = Path(backup_path)
     cal = Calibration.load(backup_path)
@@ -258,7 +266,7 @@ def restore_calibration(board, backup_path, *, commit: bool = True) -> WriteResu
     if uid and board.info.uid and uid != board.info.uid:
         raise UsageError(f"{backup_path} is a backup of the board with uid {uid}, but {board.info.name} has uid "
                          f"{board.info.uid}; restore each board's own backup.")
-    return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit)
+    return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit, force=force)
 
 
 def _stage(board, record, attempts) -> int:

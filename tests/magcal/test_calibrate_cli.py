@@ -20,7 +20,9 @@ RUN_COMMAND = "from magcal.cli_calibrate import COMMAND; COMMAND.main(prog_name=
 
 
 def calibrate(*args, input=None):
-    return CliRunner().invoke(COMMAND, [str(a) for a in args], input=input, prog_name="magcal calibrate")
+    # CI unset: under CI magcal never asks (it says to pass --yes), and these tests answer the question
+    return CliRunner().invoke(COMMAND, [str(a) for a in args], input=input, prog_name="magcal calibrate",
+                              env={"CI": None})
 
 
 def test_unattended_sim_session_with_json(tmp_path):
@@ -72,16 +74,17 @@ def test_confirm_yes_writes_and_no_does_not(tmp_path):
     assert yes.exit_code == 0 and "Write this calibration to the board?" in yes.stdout
     assert "committed to the board" in yes.stdout
     no = calibrate("sim://?seed=3", "--json", "--out", tmp_path / "b", input="n\n")
-    assert no.exit_code == 0
+    assert no.exit_code == 4  # README "Exit codes": declined, the same code as flash and restore
     out = json.loads(no.stdout)
     assert not out["written"] and out["write"] == {"written": False, "why": "declined"}
 
 
-def test_end_of_input_at_the_question_is_an_interrupt_that_writes_nothing(tmp_path):
+def test_end_of_input_at_the_question_asks_for_yes_and_writes_nothing(tmp_path):
     result = calibrate("sim://?seed=3", "--json", "--out", tmp_path, input="")
-    assert result.exit_code == 130
+    assert result.exit_code == 2
     out = json.loads(result.stdout)
-    assert out["interrupted"] and not out["written"] and out["calibration_file"]
+    assert not out["interrupted"] and not out["written"] and out["calibration_file"]
+    assert "no terminal to confirm the write on" in result.stderr and "pass --yes" in result.stderr
 
 
 def test_dry_run_and_no_commit(tmp_path):
@@ -94,7 +97,7 @@ def test_dry_run_and_no_commit(tmp_path):
 def test_usage_and_device_errors_have_their_exit_codes(tmp_path):
     assert calibrate("sim://", "--method", "magic").exit_code == 2
     bad = calibrate("nosuch://thing", "--out", tmp_path)
-    assert bad.exit_code == 3 and bad.stderr.startswith("magcal: ") and bad.stderr.count("\n") == 1
+    assert bad.exit_code == 2 and bad.stderr.startswith("magcal: ") and bad.stderr.count("\n") == 1
     hand = calibrate("sim://", "--sim-hand", "speed=3", "--out", tmp_path)
     assert hand.exit_code == 2 and "--sim-hand takes" in hand.stderr
 

@@ -125,13 +125,15 @@ def test_flash_text_prints_the_backup_and_restore_brings_it_back(run, board, tmp
     assert holds(json.loads(read(run, board, "--json").stdout)["stored"], cal_a())
 
 
-@pytest.mark.parametrize("answer", ["", "n\n"])
-def test_flash_asks_and_no_or_end_of_input_writes_nothing(run, board, tmp_path, answer):
+@pytest.mark.parametrize("answer, code, why", [("", 2, "no terminal to confirm the write on (end of input); pass --yes"),
+                                               ("n\n", 4, "the write was declined; pass --yes")])
+def test_flash_asks_and_no_or_end_of_input_writes_nothing(run, board, tmp_path, answer, code, why):
+    """README "Exit codes": a declined write is 4; no one to ask (end of input) is 2 and says to pass --yes."""
     assert flash(run, board, write_file(tmp_path, cal_a(), "a.json"), "--yes").exit_code == 0
     result = flash(run, board, write_file(tmp_path, cal_b(), "b.json"), input=answer)
-    assert result.exit_code == 1
+    assert result.exit_code == code
     assert "Write the joint calibration from" in result.stderr
-    assert "not confirmed; pass --yes" in result.stderr
+    assert why in result.stderr
     assert holds(json.loads(read(run, board, "--json").stdout)["stored"], cal_a())
 
 
@@ -144,7 +146,7 @@ def test_flash_asks_and_yes_writes(run, board, tmp_path):
 def test_under_ci_flash_does_not_ask(run, tmp_path):
     result = run("flash", write_file(tmp_path, cal_a(), "a.json"), "sim://", "--backup-dir", tmp_path,
                  env={"CI": "true"})
-    assert result.exit_code == 1
+    assert result.exit_code == 2
     assert "CI is set" in result.stderr and "pass --yes" in result.stderr and "Write the" not in result.stderr
     assert not list(tmp_path.glob("backup-*"))
 
@@ -162,8 +164,11 @@ def test_errors_are_one_sentence_with_their_exit_code(run, tmp_path, monkeypatch
     broken.write_text("{")
     result = run("flash", broken, "sim://", "--yes")
     assert result.exit_code == 2 and "broken.json is not a valid calibration file" in result.stderr
-    result = run("flash", write_file(tmp_path, cal_a(hard_iron=[0, 0, 1500.0]), "big.json"), "sim://", "--yes")
-    assert result.exit_code == 2 and "cannot be written to a board" in result.stderr
+    big = write_file(tmp_path, cal_a(hard_iron=[0, 0, 1500.0]), "big.json")
+    result = run("flash", big, "sim://", "--yes")
+    assert result.exit_code == 1 and "outside the physical bounds" in result.stderr and "--force" in result.stderr
+    result = run("flash", big, "sim://", "--yes", "--force")  # past the host's bounds, still beyond the record's
+    assert result.exit_code == 1 and "cannot be written to a board" in result.stderr
     result = run("read", tmp_path / "no-such-port")
     assert result.exit_code == 3 and "There is no serial port" in result.stderr
 

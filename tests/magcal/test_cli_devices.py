@@ -72,7 +72,7 @@ def test_ctrl_c_keeps_what_was_written(run, tmp_path, monkeypatch):
     monkeypatch.setattr(SimulatedBoard, "read_samples", interrupted)
     out = tmp_path / "cut.csv"
     result = run("record", "sim://", "-o", out)
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 130, result.output  # README "Exit codes": interrupted
     assert "interrupted" in result.stdout
     assert len(read_recording(out)) == 25  # five reads of 0.05 s at 100 Hz
 
@@ -83,7 +83,7 @@ def test_device_errors_are_one_sentence_and_exit_3(run, tmp_path):
     assert result.stderr.strip() == ("magcal: There is no serial port /dev/ttyNOSUCH9; check the cable and the name "
                                      "(`magcal devices` lists the ports it can see).")
     result = run("record", "sim://?color=red", "-o", tmp_path / "x.csv")
-    assert result.exit_code == 3 and "sim:// has no option 'color'" in result.stderr
+    assert result.exit_code == 2 and "sim:// has no option 'color'" in result.stderr  # a malformed address is usage
 
 
 def test_devices_lists_sections(run):

@@ -18,7 +18,7 @@ from devices.registry import open_board
 from devices.simulated.board import RecordingSource, SimulatedBoard
 
 from magcal.calibration import Calibration, CalibrationError
-from magcal.errors import DeviceError, UsageError
+from magcal.errors import CalibrationRefused, DeviceError, UsageError
 from magcal.writeback import (WriteBackError, backup_calibration, calibration_to_record, read_calibration,
                               record_differences, record_to_calibration, restore_calibration, write_calibration)
 
@@ -80,9 +80,9 @@ def test_record_round_trip_within_float32():
 
 
 def test_a_calibration_no_board_accepts_is_refused():
-    with pytest.raises(CalibrationError, match="cannot be written to a board.*hard-iron component 2000"):
+    with pytest.raises(CalibrationRefused, match="cannot be written to a board.*hard-iron component 2000"):
         calibration_to_record(cal_a(hard_iron=[2000.0, 0, 0]))
-    with pytest.raises(CalibrationError, match="deviation coefficient 50"):
+    with pytest.raises(CalibrationRefused, match="deviation coefficient 50"):
         calibration_to_record(cal_a(deviation=[50.0, 0, 0, 0, 0]))
 
 

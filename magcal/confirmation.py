@@ -1,0 +1,50 @@
+"""Asking before a write into a board, the same way in `calibrate`, `flash` and `restore`.
+
+Three outcomes, each with its code in magcal.exit_codes: yes (the write goes ahead), no (Declined, exit 4), and
+no one to ask (ConfirmationUnavailable, exit 2: end of input, e.g. `</dev/null`, or CI set), which tells the user
+to pass --yes. Ctrl-C at the question stays a KeyboardInterrupt (exit 130).
+
+click.confirm is not used because it turns both end of input and Ctrl-C into the same Abort, and those two must
+end differently.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from magcal.errors import ConfirmationUnavailable, Declined
+
+YES = ("y", "yes")
+NO = ("", "n", "no")
+
+
+def _under_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written", err: bool = True) -> None:
+    """Return when the write may go ahead; raise Declined or ConfirmationUnavailable otherwise.
+
+    `question` is asked on stderr unless `err` is False (stdout may carry --json). `what` starts the refusal.
+    """
+    if yes:
+        return
+    if _under_ci():
+        raise ConfirmationUnavailable(f"{what}: CI is set, so magcal does not ask for confirmation; pass --yes to "
+                                      "write to the board.")
+    while True:
+        click.echo(f"{question} [y/N]: ", nl=False, err=err)
+        line = sys.stdin.readline()
+        if not line:  # end of input: nobody is there to answer
+            click.echo("", err=err)
+            raise ConfirmationUnavailable(f"{what}: there is no terminal to confirm the write on (end of input); "
+                                          "pass --yes to write without being asked.")
+        answer = line.strip().lower()
+        if answer in YES:
+            return
+        if answer in NO:
+            raise Declined(f"{what} because the write was declined; pass --yes to write without being asked.")
+        click.echo("Please answer y or n.", err=err)
