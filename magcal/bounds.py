@@ -54,8 +54,9 @@ def bound_problems(cal) -> list[str]:
     planar = cal.heading_mode == "2d"
     low_field = 0.0 if planar else FIELD_RANGE_UT[0]
     if not math.isnan(field) and not low_field < field <= FIELD_RANGE_UT[1]:
-        span = f"up to {FIELD_RANGE_UT[1]:g}" if planar else f"{FIELD_RANGE_UT[0]:g}-{FIELD_RANGE_UT[1]:g}"
-        problems.append(f"field {field:.4g} µT is outside {span} µT")
+        span = f"0-{FIELD_RANGE_UT[1]:g} µT (horizontal field)" if planar else \
+            f"{FIELD_RANGE_UT[0]:g}-{FIELD_RANGE_UT[1]:g} µT"
+        problems.append(f"field {field:.4g} µT is outside {span}")
     return problems
 
 

@@ -4,6 +4,9 @@ exit code from the one contract in magcal.exit_codes (README "Exit codes")."""
 from __future__ import annotations
 
 import json
+import os
+import sys
+
 import click
 
 from magcal import __version__
@@ -32,11 +35,23 @@ class _Group(click.Group):
             ctx.exit(ExitCode.INTERRUPTED)
         except (click.exceptions.ClickException, click.exceptions.Exit):
             raise  # click's own usage errors (exit 2) and ctx.exit(code)
+        except BrokenPipeError:  # `magcal stream | head`: the reader is gone, which is no error of ours
+            _silence_stdout()
+            ctx.exit(ExitCode.BROKEN_PIPE)
         except Exception as exc:  # noqa: BLE001 - anything else is a bug: say so in one line, keep the traceback for --debug
             if debug:
                 raise
             click.echo(f"magcal: {crash_message(exc)}", err=True)
             ctx.exit(ExitCode.CRASH)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that flushing it at exit cannot raise the broken pipe a second time."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no real stdout (a test runner): nothing to silence
+        pass
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})

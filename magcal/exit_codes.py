@@ -5,7 +5,8 @@ maps everything else (Ctrl-C, click's own usage errors, a crash) through `code_f
 table is `CONTRACT` (tests/magcal/test_exit_codes.py checks that the two agree and runs each command into each
 situation).
 
-130 for Ctrl-C is the shell's 128 + SIGINT; 70 for a crash is EX_SOFTWARE from BSD sysexits.h ("internal software
+130 for Ctrl-C is the shell's 128 + SIGINT, 141 for a closed output pipe its 128 + SIGPIPE (what `yes | head`
+gives); 70 for a crash is EX_SOFTWARE from BSD sysexits.h ("internal software
 error"), so a script can tell a bug from a refused calibration (1) or any other failure.
 """
 
@@ -22,6 +23,7 @@ class ExitCode(IntEnum):
     DECLINED = 4
     CRASH = 70
     INTERRUPTED = 130
+    BROKEN_PIPE = 141
 
 
 # (situation, code): the README's exit-code table, in this order.
@@ -39,6 +41,8 @@ CONTRACT: tuple[tuple[str, ExitCode], ...] = (
     ("the write to the board was declined at the prompt (nothing was written)", ExitCode.DECLINED),
     ("unexpected crash (a bug): one line asks for a report with `magcal --debug ...`", ExitCode.CRASH),
     ("interrupted with Ctrl-C (`record` keeps every row written so far)", ExitCode.INTERRUPTED),
+    ("the program reading the output went away (e.g. `magcal stream --json | head`), silently",
+     ExitCode.BROKEN_PIPE),
 )
 
 BUG_REPORT = ("this is a bug in magcal; please report it with the output of the same command run as "
