@@ -22,11 +22,13 @@ class _Group(click.Group):
         return list(self.commands)
 
     def invoke(self, ctx):
-        debug = bool(ctx.obj and ctx.obj.get("debug"))
+        def debug():  # ctx.obj is set by the group's callback, inside super().invoke
+            return bool(ctx.obj and ctx.obj.get("debug"))
+
         try:
             return super().invoke(ctx)
         except MagcalError as exc:
-            if debug:
+            if debug():
                 raise
             click.echo(f"magcal: {exc}", err=True)
             ctx.exit(exc.exit_code)
@@ -39,7 +41,7 @@ class _Group(click.Group):
             _silence_stdout()
             ctx.exit(ExitCode.BROKEN_PIPE)
         except Exception as exc:  # noqa: BLE001 - anything else is a bug: say so in one line, keep the traceback for --debug
-            if debug:
+            if debug():
                 raise
             click.echo(f"magcal: {crash_message(exc)}", err=True)
             ctx.exit(ExitCode.CRASH)

@@ -233,6 +233,16 @@ def _parse_sim_hand(text: str) -> list[dict]:
     return plans
 
 
+def _make_out_dir(path: Path) -> None:
+    """The session folder, made before the board is opened: a bad --out is the user's to fix (exit 2), not the board's."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        what = "is a file, not a folder" if path.exists() and not path.is_dir() else \
+            f"cannot be created ({exc.strerror or exc})"
+        raise UsageError(f"The --out folder {path} {what}; choose another --out.") from None
+
+
 @click.command("calibrate")
 @click.argument("device")
 @click.option("-y", "--yes", is_flag=True, help="Write the calibration without asking.")
@@ -270,6 +280,7 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     view = TerminalView(out, live=out.isatty())
     try:
         plans = _parse_sim_hand(sim_hand) if sim_hand else None
+        _make_out_dir(Path(out_dir))
         board = open_device(device)
     except MagcalError as exc:
         click.echo(f"magcal: {exc}", err=True)

@@ -25,6 +25,13 @@ def _under_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
 
 
+def _is_terminal(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):  # closed or not a real file
+        return False
+
+
 def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written", err: bool = True) -> None:
     """Return when the write may go ahead; raise Declined or ConfirmationUnavailable otherwise.
 
@@ -38,8 +45,9 @@ def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written"
     while True:
         click.echo(f"{question} [y/N]: ", nl=False, err=err)
         line = sys.stdin.readline()
+        if not _is_terminal(sys.stdin):  # a terminal echoes the answer and its Enter; a pipe does not
+            click.echo(line.rstrip("\r\n"), err=err)
         if not line:  # end of input: nobody is there to answer
-            click.echo("", err=err)
             raise ConfirmationUnavailable(f"{what}: there is no terminal to confirm the write on (end of input); "
                                           "pass --yes to write without being asked.")
         answer = line.strip().lower()

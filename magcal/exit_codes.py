@@ -26,24 +26,26 @@ class ExitCode(IntEnum):
     BROKEN_PIPE = 141
 
 
-# (situation, code): the README's exit-code table, in this order.
-CONTRACT: tuple[tuple[str, ExitCode], ...] = (
-    ("success (including `--dry-run`)", ExitCode.OK),
-    ("calibration refused: bad data, quality too low, or a calibration outside the physical bounds "
+# (key, situation, code): the README's exit-code table, in this order; the key names the row for the tests.
+CONTRACT: tuple[tuple[str, str, ExitCode], ...] = (
+    ("ok", "success (including `--dry-run`)", ExitCode.OK),
+    ("refused", "calibration refused: bad data, quality too low, or a calibration outside the physical bounds "
      "(`--force` overrides the bounds with a warning)", ExitCode.CALIBRATION_REFUSED),
-    ("usage error: bad option, malformed device address or address option, malformed or missing input file",
-     ExitCode.USAGE),
-    ("an output that cannot be written: not a regular file, the same file as an input, read-only folder, "
-     "disk full (any file already there is left as it was)", ExitCode.USAGE),
-    ("no terminal to confirm a write (end of input, or `CI` set): pass `--yes`", ExitCode.USAGE),
-    ("device or transport error: no such port, no answer, cable pulled, the board refused a write",
+    ("usage", "usage error: bad option, malformed device address or address option, malformed or missing input "
+     "file", ExitCode.USAGE),
+    ("output", "an output that cannot be written: not a regular file, the same file as an input, read-only "
+     "folder, disk full (any file already there is left as it was)", ExitCode.USAGE),
+    ("no_terminal", "no terminal to confirm a write (end of input, or `CI` set): pass `--yes`", ExitCode.USAGE),
+    ("device", "device or transport error: no such port, no answer, cable pulled, the board refused a write",
      ExitCode.DEVICE),
-    ("the write to the board was declined at the prompt (nothing was written)", ExitCode.DECLINED),
-    ("unexpected crash (a bug): one line asks for a report with `magcal --debug ...`", ExitCode.CRASH),
-    ("interrupted with Ctrl-C (`record` keeps every row written so far)", ExitCode.INTERRUPTED),
-    ("the program reading the output went away (e.g. `magcal stream --json | head`), silently",
+    ("declined", "the write to the board was declined at the prompt (nothing was written)", ExitCode.DECLINED),
+    ("crash", "unexpected crash (a bug): one line asks for a report with `magcal --debug ...`", ExitCode.CRASH),
+    ("interrupted", "interrupted with Ctrl-C (`record` keeps every row written so far)", ExitCode.INTERRUPTED),
+    ("broken_pipe", "the program reading the output went away (e.g. output piped into `head`), silently",
      ExitCode.BROKEN_PIPE),
 )
+CODES = {key: code for key, _, code in CONTRACT}
+
 
 BUG_REPORT = ("this is a bug in magcal; please report it with the output of the same command run as "
               "`magcal --debug ...`")
@@ -58,5 +60,5 @@ def crash_message(exc: BaseException) -> str:
 def readme_table() -> str:
     """CONTRACT as the Markdown table the README carries."""
     rows = ["| situation | exit code |", "| --- | --- |"]
-    rows += [f"| {situation} | {int(code)} |" for situation, code in CONTRACT]
+    rows += [f"| {situation} | {int(code)} |" for _, situation, code in CONTRACT]
     return "\n".join(rows)
