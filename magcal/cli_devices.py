@@ -240,20 +240,27 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
     except DeviceError as exc:
         error = exc
     except OSError as exc:  # the disk filled up or went away under the recording
-        error = OutputError(f"Writing {output} failed ({exc.strerror or exc})")
+        error = exc
     finally:
         progress.finish()
         dropped = board.dropped_samples
         _close(board)
-        try:
-            writer.close()
-        except OutputError as exc:
-            error = error or exc
+        if isinstance(error, OSError):
+            kept = writer.abandon()
+            error = OutputError(f"Writing {output} failed ({error.strerror or error}); the {rows} rows written so "
+                                f"far are in {kept}.")
+        else:
+            try:
+                writer.close()
+            except OutputError as exc:
+                error = error or exc
     span = (last_t - first_t) if rows else 0.0
     summary = {"path": str(output), "rows": rows, "duration_s": round(span, 6), "dropped_samples": dropped,
                "skipped_rows": skipped, "board": board.info.name, "interrupted": interrupted}
+    if isinstance(error, OutputError):
+        raise error
     if error is not None:
-        raise type(error)(f"{str(error).rstrip('.')} ({rows} rows were kept in {output}).") from error
+        raise DeviceError(f"{str(error).rstrip('.')} ({rows} rows were kept in {output}).") from error
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:

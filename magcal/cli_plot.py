@@ -41,7 +41,10 @@ def plot(recording, calibration_path, output, methods, as_json):
     from magcal.plot import figure_classes, plot_recording
     from magcal.recording import read_recording
 
+    from magcal.outputs import output_path
+
     figure_classes()  # the missing extra is the first thing to say, before reading anything
+    output_path(output, inputs=[recording, calibration_path])
     cal = Calibration.load(calibration_path) if calibration_path else None
     rec = read_recording(recording)
     report = plot_recording(rec, output, calibration=cal, methods=methods)

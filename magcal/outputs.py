@@ -201,7 +201,16 @@ class StreamingOutput:
             if self._tmp is not None:
                 _replace(self._tmp, self.target, self.given)
         except OSError as exc:
-            raise _write_error(self.given, exc) from None
+            if self._tmp is None:
+                raise _write_error(self.given, exc) from None
+            raise OutputError(f"Cannot finish {self.given} ({exc.strerror or exc}); the old file there was left "
+                              f"as it was, and the new rows are in {self._tmp}.") from None
+
+    def abandon(self) -> Path:
+        """Stop after a failed write without replacing anything; returns the file that holds the rows so far."""
+        with contextlib.suppress(OSError):
+            self.file.close()
+        return self.target if self._tmp is None else self._tmp
 
 
 def open_streaming(path, *, inputs=(), others=()) -> StreamingOutput:

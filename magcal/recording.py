@@ -342,6 +342,13 @@ class RecordingWriter:
         else:
             self._file.flush()
 
+    def abandon(self):
+        """After a failed write: stop without putting a half-written file in place of an old one; returns the
+        file that holds the rows so far."""
+        if self._owns_file:
+            return self._file.abandon()
+        return self.path
+
     def __enter__(self):
         return self
 

@@ -169,5 +169,5 @@ def test_bad_calibration_or_method_is_exit_2(run_plot, place_b_file, tmp_path):
 
 
 def test_unwritable_output_is_a_usage_error(place_b, tmp_path):
-    with pytest.raises(UsageError, match="cannot write the figure"):
+    with pytest.raises(UsageError, match="Cannot write .*x.png: the folder .* does not exist"):
         plot_recording(place_b, tmp_path / "no" / "such" / "dir" / "x.png", methods=["linear"])
