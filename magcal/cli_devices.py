@@ -230,7 +230,10 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
                 if last_t is not None and s.t <= last_t:
                     skipped += 1  # the recording format needs strictly increasing time
                     continue
-                writer.write_row(s.t, s.accel, s.gyro, s.mag)
+                try:
+                    writer.write_row(s.t, s.accel, s.gyro, s.mag)
+                except OSError as exc:  # the disk filled up or went away under the recording
+                    raise _WriteFailed() from exc
                 rows += 1
                 last_t = s.t
                 first_t = s.t if first_t is None else first_t
@@ -239,8 +242,8 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
         interrupted = True
     except DeviceError as exc:
         error = exc
-    except OSError as exc:  # the disk filled up or went away under the recording
-        error = exc
+    except _WriteFailed as exc:
+        error = exc.__cause__
     finally:
         progress.finish()
         dropped = board.dropped_samples
@@ -269,6 +272,10 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
                    f"{dropped} dropped samples{note}.")
     if interrupted:
         ctx.exit(ExitCode.INTERRUPTED)
+
+
+class _WriteFailed(Exception):
+    """Writing a row failed (its cause is the OSError); kept apart from OSErrors of the board's transport."""
 
 
 class _Progress:

@@ -136,3 +136,27 @@ def test_a_failed_write_is_one_sentence_and_keeps_the_old_file(writer, failure, 
 def test_simulate_into_dev_full_is_refused():
     result = run(["simulate", "-o", "/dev/full"])
     assert result.exit_code == 2 and "is a character device" in one_sentence(result)
+
+
+def test_a_disk_that_fills_up_during_a_recording_keeps_the_rows_and_the_old_file(tmp_path, monkeypatch):
+    from magcal.recording import RecordingWriter, read_recording
+
+    out = tmp_path / "rec.csv"
+    out.write_text("old")
+    real = RecordingWriter.write_row
+    calls = {"n": 0}
+
+    def write_row(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(RecordingWriter, "write_row", write_row)
+    result = run(["record", "sim://", "-o", out, "--duration", "1"])
+    assert result.exit_code == 2, result.output
+    message = one_sentence(result)
+    assert "No space left on device" in message and "the 10 rows written so far are in" in message
+    assert out.read_text() == "old"
+    kept = Path(message.rsplit(" are in ", 1)[1].rstrip("."))
+    assert kept.parent == tmp_path and len(read_recording(kept)) == 10
