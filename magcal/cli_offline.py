@@ -46,8 +46,7 @@ def _fmt_quality(quality: dict) -> str:
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Save the calibration as JSON here.")
 @click.option("--headings", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
-@click.option("--force", is_flag=True,
-              help="Fit even when a quality gate fails or the result is outside the physical bounds (with a warning).")
+@click.option("--force", is_flag=True, help="Fit even when a quality gate fails (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def fit(recording, method, output, headings, force, as_json):
     """Fit a calibration to a recording of one full turn."""
@@ -61,8 +60,7 @@ def fit(recording, method, output, headings, force, as_json):
             output_path(path, inputs=[recording], others=[other])
     rec = read_recording(recording)
     result = run_fit(rec, method=method, force=force)
-    warnings = [*result.warnings, *check_bounds(result.calibration, force=force,
-                                                source=f"The {result.method} calibration")]
+    result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
     if output:
         result.calibration.save(output, inputs=[recording])
     if headings:
@@ -73,14 +71,14 @@ def fit(recording, method, output, headings, force, as_json):
         "reason": result.reason,
         "calibration": calibration_summary(result.calibration),
         "quality": result.quality,
-        "warnings": warnings,
+        "warnings": result.warnings,
         "calibration_file": output,
         "headings_file": headings,
     }
     if as_json:
         click.echo(json.dumps(report, indent=2, default=float))
         return
-    for warning in warnings:
+    for warning in result.warnings:
         click.echo(f"warning: {warning}", err=True)
     cal = report["calibration"]
     click.echo(f"method: {result.method}" + (f" ({result.reason})" if result.reason else ""))
