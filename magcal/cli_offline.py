@@ -11,9 +11,11 @@ FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joi
 recording_path = click.Path(exists=False, dir_okay=False)  # existence is checked by the reader, with its own message
 
 
-def write_headings(path, t, heading):
+def write_headings(path, t, heading, inputs=()):
     """The `t,heading` CSV that `fit --headings` and `heading -o` write (external tools read these columns)."""
-    with open(path, "w", encoding="utf-8", newline="\n") as out:
+    from magcal.outputs import open_atomic
+
+    with open_atomic(path, inputs=inputs) as out:
         out.write("t,heading\n")
         out.writelines(f"{ti:.6f},{hi:.3f}\n" for ti, hi in zip(np.asarray(t), np.asarray(heading)))
 
@@ -66,14 +68,19 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     (identity unless --current is given) only when it is clearly better, and otherwise the current one is saved
     as the result and the output says so.
     """
+    from magcal.bounds import check_bounds
     from magcal.calibration import Calibration
-    from magcal.fit import fit as run_fit
-    from magcal.fit.gyro_bias import parse_gyro_bias
-    from magcal.recording import read_recording
-
     from magcal.earth_field import from_location, parse_earth_field
     from magcal.errors import UsageError
+    from magcal.fit import fit as run_fit
+    from magcal.fit.gyro_bias import parse_gyro_bias
+    from magcal.outputs import output_path
+    from magcal.recording import read_recording
 
+    inputs = [recording] + ([current_path] if current_path else [])
+    for path, other in ((output, headings), (headings, output)):
+        if path:  # refuse a bad output path before the fit, not after it
+            output_path(path, inputs=inputs, others=[other])
     if earth_field and location:
         raise UsageError("give either --earth-field or --location, not both.")
     field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
@@ -81,10 +88,11 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     current = Calibration.load(current_path) if current_path else None
     rec = read_recording(recording)
     result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
+    result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
     if output:
-        result.calibration.save(output)
+        result.calibration.save(output, inputs=inputs)
     if headings:
-        write_headings(headings, result.t, result.heading)
+        write_headings(headings, result.t, result.heading, inputs=inputs)
     report = {
         "recording": str(recording),
         "method": result.method,
@@ -145,15 +153,19 @@ def heading(recording, calibration_path, output, as_json):
     from magcal.angles import wrap_180
     from magcal.calibration import Calibration
     from magcal.heading import track_heading
+    from magcal.outputs import output_path
     from magcal.recording import read_recording
 
+    inputs = [recording, calibration_path]
+    if output:
+        output_path(output, inputs=inputs)
     cal = Calibration.load(calibration_path)
     rec = read_recording(recording)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
     if output:
-        write_headings(output, t, h)
+        write_headings(output, t, h, inputs=inputs)
     summary = {"recording": str(recording), "calibration": str(calibration_path), "readings": int(rows.sum()),
                "mag_rejected_fraction": float(track.mag_rejected_fraction), "output": output}
     if "heading_true" in rec.extra:
@@ -179,15 +191,22 @@ def heading(recording, calibration_path, output, as_json):
 @click.option("--format", "fmt", type=click.Choice(["ardupilot", "c", "adafruit"]), required=True,
               help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
-def export(calibration_path, fmt, output):
+@click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
+def export(calibration_path, fmt, output, force):
     """Export a calibration for ArduPilot, C or Adafruit."""
+    from magcal.bounds import check_bounds
     from magcal.calibration import Calibration
     from magcal.exports import export as make_export
+    from magcal.outputs import output_path, write_text
 
-    text = make_export(Calibration.load(calibration_path), fmt)
     if output:
-        with open(output, "w", encoding="utf-8") as out:
-            out.write(text)
+        output_path(output, inputs=[calibration_path])
+    cal = Calibration.load(calibration_path)
+    for warning in check_bounds(cal, force=force, source=str(calibration_path)):
+        click.echo(f"warning: {warning}", err=True)
+    text = make_export(cal, fmt)
+    if output:
+        write_text(output, text, inputs=[calibration_path])
         click.echo(f"wrote {fmt} export to {output}", err=True)
     else:
         click.echo(text, nl=not text.endswith("\n"))
