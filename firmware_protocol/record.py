@@ -26,10 +26,12 @@ METHOD_IDS = {
 
 # Physical bounds (SPEC.md §9 "Checks"): a board refuses a record outside them with OUT_OF_RANGE, and the host
 # applies the same numbers before it fits, exports or writes anything. This is their one Python home.
-# Hard iron, soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator
-# (libraries/AP_Compass: COMPASS_OFFS_MAX = 1800 mGauss per axis; CompassCalibrator.cpp fit_acceptable:
-# diagonals 0.2..5, off-diagonals below 1, field radius FIELD_RADIUS_MIN..MAX = 150..950 mGauss).
-HARD_IRON_MAX_UT = 180.0  # per axis, inclusive
+# Soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator (libraries/AP_Compass,
+# CompassCalibrator.cpp fit_acceptable: diagonals 0.2..5, off-diagonals below 1, field radius
+# FIELD_RADIUS_MIN..MAX = 150..950 mGauss). The hard-iron limit is above ArduPilot's COMPASS_OFFS_MAX (1800 mGauss
+# per axis, for a compass kept away from magnets on a drone): a phone's compass sits beside its speaker magnet and
+# reads real offsets of up to about 550 µT (an iPhone 4S in the Inria attitude benchmark), SPEC.md §9.
+HARD_IRON_MAX_UT = 600.0  # per axis, inclusive
 SOFT_IRON_DIAGONAL = (0.2, 5.0)
 SOFT_IRON_OFF_DIAGONAL_MAX = 1.0  # exclusive
 SOFT_IRON_CONDITION_MAX = 15.0  # Frobenius condition number; admits every matrix whose 2-norm one is <= 10

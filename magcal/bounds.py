@@ -1,19 +1,17 @@
-"""Physical bounds of a calibration that a real board can have; the one place their numbers live on the host.
+"""Physical bounds of a calibration that a real board can have: the host applies the board's own rules.
 
 `fit`, `export`, `flash` and `restore` (and every write into a board) refuse a calibration outside them, exit 1,
-unless `--force`, which turns the refusal into a warning. The limits follow ArduPilot's compass calibration
-(libraries/AP_Compass/CompassCalibrator.cpp, fit_acceptable(), and AP_Compass.cpp's COMPASS_OFFS_MAX):
+unless `--force`, which turns the refusal into a warning. The numbers live in one place, beside the record they
+bound (`firmware_protocol.record`, SPEC.md §9 "Checks"), so that host and board agree on every calibration:
 
-- hard iron: each component within ±180 µT, ArduPilot's default COMPASS_OFFS_MAX of 1800 mGauss
-  (AP_COMPASS_OFFSETS_MAX_DEFAULT). A larger offset means a magnet beside the sensor or a unit mix-up.
-- soft iron diagonal strictly between 0.2 and 5.0, and every off-diagonal term of magnitude below 1.0
-  ("the absolute of a sine/cosine cannot be greater than 1"), as fit_acceptable() checks.
-- soft-iron condition number at most 25 = 5.0 / 0.2: the widest axis ratio the diagonal limits allow on their
-  own, applied to the matrix's singular values so that a rotated ellipsoid gets no more than an axis-aligned one.
-- field strength 15-95 µT, ArduPilot's FIELD_RADIUS_MIN/MAX of 150/950 mGauss: the Earth's field at the surface
-  is 22-67 µT (World Magnetic Model), so this leaves room for a mildly disturbed room but not for a field in the
-  wrong unit (gauss or mGauss read as µT). A planar (2-D) calibration's field is the horizontal component, which
-  goes to zero near the magnetic poles, so only the upper limit applies to it. An unknown field (NaN) passes.
+- hard iron: each component within ±HARD_IRON_MAX_UT (600 µT; SPEC.md says why it is above ArduPilot's 180);
+- soft iron: diagonal within SOFT_IRON_DIAGONAL, every off-diagonal term below SOFT_IRON_OFF_DIAGONAL_MAX in
+  magnitude (ArduPilot's CompassCalibrator fit_acceptable()), det > 0 and a Frobenius condition number at most
+  SOFT_IRON_CONDITION_MAX;
+- field strength within FIELD_RANGE_UT (ArduPilot's FIELD_RADIUS_MIN/MAX, 150/950 mGauss; the Earth's field at the
+  surface is 22-67 µT): room for a mildly disturbed room, not for a field in the wrong unit. A planar (2-D)
+  calibration's field is the horizontal component, which goes to zero near the magnetic poles, so only the upper
+  limit applies to it. An unknown field (NaN) passes.
 """
 
 from __future__ import annotations
@@ -22,14 +20,9 @@ import math
 
 import numpy as np
 
+from firmware_protocol.record import (FIELD_RANGE_UT, HARD_IRON_MAX_UT, SOFT_IRON_CONDITION_MAX, SOFT_IRON_DIAGONAL,
+                                      SOFT_IRON_OFF_DIAGONAL_MAX, soft_iron_acceptable, soft_iron_condition)
 from magcal.errors import CalibrationRefused
-
-HARD_IRON_MAX_UT = 180.0
-SOFT_IRON_DIAGONAL = (0.2, 5.0)        # exclusive at both ends
-SOFT_IRON_OFF_DIAGONAL_MAX = 1.0       # exclusive
-SOFT_IRON_CONDITION_MAX = SOFT_IRON_DIAGONAL[1] / SOFT_IRON_DIAGONAL[0]
-FIELD_RANGE_UT = (15.0, 95.0)
-
 
 def bound_problems(cal) -> list[str]:
     """One phrase per quantity of `cal` (a magcal.calibration.Calibration) outside the bounds; [] when inside."""
@@ -47,9 +40,10 @@ def bound_problems(cal) -> list[str]:
             if i != j and not abs(soft[i, j]) < SOFT_IRON_OFF_DIAGONAL_MAX:
                 problems.append(f"soft-iron off-diagonal [{i},{j}] {soft[i, j]:.4g} has magnitude "
                                 f"{SOFT_IRON_OFF_DIAGONAL_MAX:g} or more")
-    condition = float(np.linalg.cond(soft))
-    if not condition <= SOFT_IRON_CONDITION_MAX:
-        problems.append(f"soft-iron condition number {condition:.3g} is above {SOFT_IRON_CONDITION_MAX:g}")
+    if not soft_iron_acceptable(soft.ravel()):
+        condition = soft_iron_condition(soft.ravel())
+        problems.append("the soft iron is singular or mirrors the field" if np.linalg.det(soft) <= 0 else
+                        f"soft-iron condition number {condition:.3g} (Frobenius) is above {SOFT_IRON_CONDITION_MAX:g}")
     field = float(cal.field_uT)
     planar = cal.heading_mode == "2d"
     low_field = 0.0 if planar else FIELD_RANGE_UT[0]

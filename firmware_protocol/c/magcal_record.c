@@ -4,10 +4,11 @@
 #include "magcal_proto.h"
 
 /* Physical bounds, SPEC.md section 9 "Checks" (the Python side: firmware_protocol/record.py).
- * Hard iron, soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator
- * (libraries/AP_Compass: COMPASS_OFFS_MAX 1800 mGauss per axis; CompassCalibrator.cpp:
- * diagonals 0.2..5, off-diagonals below 1, field radius 150..950 mGauss). */
-#define HARD_IRON_MAX_UT 180.0f
+ * Soft-iron diagonal/off-diagonal and field follow ArduPilot's compass calibrator
+ * (libraries/AP_Compass, CompassCalibrator.cpp: diagonals 0.2..5, off-diagonals below 1, field radius
+ * 150..950 mGauss); the hard-iron limit is above ArduPilot's 1800 mGauss because phones read real offsets
+ * of up to about 550 uT (SPEC.md section 9). */
+#define HARD_IRON_MAX_UT 600.0f
 #define SOFT_DIAG_MIN 0.2f
 #define SOFT_DIAG_MAX 5.0f
 #define SOFT_OFFDIAG_LIMIT 1.0f /* |x| must be strictly below */

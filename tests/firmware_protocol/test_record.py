@@ -62,7 +62,7 @@ def test_list_inputs_become_tuples():
 
 
 @pytest.mark.parametrize("changes, words", [
-    (dict(hard_iron_uT=(0.0, 180.5, 0.0)), "hard-iron"),
+    (dict(hard_iron_uT=(0.0, 600.5, 0.0)), "hard-iron"),
     (dict(hard_iron_uT=(900.0, -900.0, 900.0)), "hard-iron"),
     (dict(hard_iron_uT=(1e30, 0.0, 0.0)), "hard-iron"),
     (dict(soft_iron=(5.0, 0, 0, 0, 0.25, 0, 0, 0, 0.25)), "condition number"),
@@ -119,7 +119,7 @@ def test_physical_bounds_are_ardupilots():
     """ArduPilot libraries/AP_Compass: COMPASS_OFFS_MAX 1800 mGauss per axis, CompassCalibrator.cpp field radius
     150..950 mGauss, diagonals 0.2..5, off-diagonals below 1 (1 mGauss = 0.1 µT)."""
     from firmware_protocol import record as r
-    assert r.HARD_IRON_MAX_UT == 1800 * 0.1
+    assert r.HARD_IRON_MAX_UT == 600.0  # above ArduPilot's 1800 mGauss: phones read real 550 µT offsets
     assert r.FIELD_RANGE_UT == (150 * 0.1, 950 * 0.1)
     assert r.SOFT_IRON_DIAGONAL == (0.2, 5.0) and r.SOFT_IRON_OFF_DIAGONAL_MAX == 1.0
 

@@ -1,7 +1,8 @@
 """magcal.bounds and where it applies: fit, export, flash, restore (issue 13, "Files and output" item 3).
 
-The limits are ArduPilot's (libraries/AP_Compass/CompassCalibrator.cpp fit_acceptable(): |offset| < COMPASS_OFFS_MAX,
-default 1800 mGauss in AP_Compass.cpp; diagonal 0.2-5.0; |off-diagonal| < 1; field radius 150-950 mGauss).
+The limits are the board's (firmware_protocol.record, SPEC.md §9): ArduPilot's soft-iron and field limits
+(libraries/AP_Compass/CompassCalibrator.cpp fit_acceptable(): diagonal 0.2-5.0; |off-diagonal| < 1; field radius
+150-950 mGauss), a Frobenius condition number of at most 15, and a hard iron of at most 600 µT per axis.
 """
 
 import json
@@ -17,10 +18,12 @@ from magcal.errors import CalibrationRefused
 from tests.magcal.test_writeback import cal_a
 
 
-def test_the_numbers_are_ardupilots_in_micro_tesla():
-    assert bounds.HARD_IRON_MAX_UT == 1800 / 10          # 1 µT = 10 mGauss
+def test_the_numbers_are_the_boards():
+    assert bounds.HARD_IRON_MAX_UT == 600.0  # SPEC.md §9: above ArduPilot's 180 µT, for phones
     assert bounds.SOFT_IRON_DIAGONAL == (0.2, 5.0) and bounds.SOFT_IRON_OFF_DIAGONAL_MAX == 1.0
-    assert bounds.SOFT_IRON_CONDITION_MAX == 25.0
+    assert bounds.SOFT_IRON_CONDITION_MAX == 15.0  # Frobenius
+    from firmware_protocol import record
+    assert bounds.HARD_IRON_MAX_UT == record.HARD_IRON_MAX_UT
     assert bounds.FIELD_RANGE_UT == (150 / 10, 950 / 10)
 
 
@@ -31,7 +34,7 @@ def test_a_real_calibration_is_inside():
 
 
 @pytest.mark.parametrize("changes, phrase", [
-    (dict(hard_iron=[180.5, 0, 0]), "hard iron x 180.5 µT is beyond ±180 µT"),
+    (dict(hard_iron=[600.5, 0, 0]), "hard iron x 600.5 µT is beyond ±600 µT"),
     (dict(hard_iron=[0, 0, -1e30]), "hard iron z -1e+30 µT"),
     (dict(soft_iron=np.diag([0.2, 1, 1])), "soft-iron diagonal [0,0] 0.2 is outside 0.2-5"),
     (dict(soft_iron=np.diag([1, 1, 5.0])), "soft-iron diagonal [2,2] 5 is outside 0.2-5"),
@@ -46,11 +49,11 @@ def test_each_bound(changes, phrase):
 
 
 def test_the_condition_number_catches_what_the_diagonal_and_off_diagonal_limits_let_through():
-    assert bound_problems(cal_a(soft_iron=np.diag([4.5, 0.21, 1.0]))) == []        # condition 21.4
+    assert bound_problems(cal_a(soft_iron=np.diag([2.0, 0.3, 1.0]))) == []        # Frobenius condition 11.6
     skewed = [[4.9, 0.9, 0], [0.9, 0.21, 0], [0, 0, 1]]                             # every term inside its limit
-    assert np.linalg.cond(skewed) > 25
-    assert bound_problems(cal_a(soft_iron=skewed)) == [f"soft-iron condition number {np.linalg.cond(skewed):.3g} "
-                                                       "is above 25"]
+    assert np.linalg.cond(skewed, "fro") > 15
+    assert bound_problems(cal_a(soft_iron=skewed)) == [f"soft-iron condition number {np.linalg.cond(skewed, 'fro'):.3g} "
+                                                       "(Frobenius) is above 15"]
 
 
 def test_a_planar_calibrations_field_is_horizontal():
@@ -139,7 +142,7 @@ def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path
     cal_a(hard_iron=[900, -900, 900]).save(bad)
     with EmulatorProcess(binary, flash=tmp_path / "flash.bin", fast=True) as emu:
         result = run_cli("flash", bad, emu.port, "--yes", "--backup-dir", tmp_path)
-    assert result.exit_code == 1 and "hard iron x 900 µT is beyond ±180 µT" in result.stderr
+    assert result.exit_code == 1 and "hard iron x 900 µT is beyond ±600 µT" in result.stderr
     with EmulatorProcess(binary, flash=tmp_path / "flash.bin", fast=True) as emu:
         held = json.loads(run_cli("read", emu.port, "--json").stdout)["stored"]
     assert held is None or max(abs(v) for v in held["hard_iron_uT"]) < 180

@@ -436,8 +436,8 @@ static void test_record_rules(void)
     check(mcr_unpack(b, MCR_RECORD_LEN, &r) == MCR_BAD_CRC, "flipped bit -> bad_crc");
 
 #define CASE(w, f, v, s) do { cases[nc].what = w; cases[nc].field = &r.f; cases[nc].value = v; cases[nc].want = s; nc++; } while (0)
-    CASE("hard iron 180", hard_iron[1], 180.0f, MCR_OK);
-    CASE("hard iron -180.1", hard_iron[2], -180.1f, MCR_OUT_OF_RANGE);
+    CASE("hard iron 600", hard_iron[1], 600.0f, MCR_OK);
+    CASE("hard iron -600.1", hard_iron[2], -600.1f, MCR_OUT_OF_RANGE);
     CASE("hard iron 900", hard_iron[0], 900.0f, MCR_OUT_OF_RANGE);
     CASE("hard iron 1e30", hard_iron[0], 1e30f, MCR_OUT_OF_RANGE);
     CASE("soft diag 0.2", soft_iron[0], 0.2f, MCR_OK);
