@@ -97,9 +97,10 @@ def summary_text(summary: dict) -> str:
 
 
 from magcal import cli_board, cli_calibrate, cli_devices, cli_offline, cli_plot  # noqa: E402  (after the group)
+from magcal import cli_logs  # noqa: E402
 
 for _command in (cli_calibrate.COMMAND, *cli_offline.COMMANDS, cli_plot.COMMAND, cli_devices.devices_command, cli_devices.stream_command,
-                 cli_devices.record_command, *cli_board.COMMANDS):
+                 cli_devices.record_command, *cli_board.COMMANDS, cli_logs.COMMAND):
     cli.add_command(_command)
 
 

@@ -7,8 +7,10 @@ import json
 import click
 import numpy as np
 
+from magcal.cli_logs import log_options
+
 FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint")
-recording_path = click.Path(exists=False, dir_okay=False)  # existence is checked by the reader, with its own message
+recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
 
 
 def write_headings(path, t, heading):
@@ -46,12 +48,13 @@ def _fmt_quality(quality: dict) -> str:
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
 @click.option("--force", is_flag=True, help="Fit even when a quality gate fails (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def fit(recording, method, output, headings, force, as_json):
+@log_options
+def fit(recording, method, output, headings, force, as_json, log_options):
     """Fit a calibration to a recording of one full turn."""
     from magcal.fit import fit as run_fit
     from magcal.recording import read_recording
 
-    rec = read_recording(recording)
+    rec = read_recording(recording, **log_options)
     result = run_fit(rec, method=method, force=force)
     if output:
         result.calibration.save(output)
@@ -92,7 +95,8 @@ def fit(recording, method, output, headings, force, as_json):
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row (default: print a summary only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def heading(recording, calibration_path, output, as_json):
+@log_options
+def heading(recording, calibration_path, output, as_json, log_options):
     """Heading per reading of any recording, with a calibration.
 
     Runs an attitude filter over the whole recording (gyro, accelerometer, and the calibrated magnetometer), which
@@ -104,7 +108,7 @@ def heading(recording, calibration_path, output, as_json):
     from magcal.recording import read_recording
 
     cal = Calibration.load(calibration_path)
-    rec = read_recording(recording)
+    rec = read_recording(recording, **log_options)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
@@ -152,7 +156,8 @@ def export(calibration_path, fmt, output):
 @click.command()
 @click.argument("recording", type=recording_path)
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
-def compare(recording, as_json):
+@log_options
+def compare(recording, as_json, log_options):
     """All methods side by side on one recording.
 
     Shows each method's fit residual and estimated heading error, which one auto picks and why, and, when the
@@ -161,7 +166,7 @@ def compare(recording, as_json):
     from magcal.evaluate import compare_methods, format_comparison
     from magcal.recording import read_recording
 
-    result = compare_methods(read_recording(recording))
+    result = compare_methods(read_recording(recording, **log_options))
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_comparison(result))
 
 

@@ -6,6 +6,7 @@ import json
 
 import click
 
+from magcal.cli_logs import log_options
 from magcal.fit import METHODS
 
 
@@ -21,7 +22,7 @@ def _method_list(ctx, param, value):
 
 
 @click.command("plot")
-@click.argument("recording", type=click.Path(dir_okay=False))
+@click.argument("recording", type=click.Path())  # a ROS 2 bag is a folder
 @click.option("-c", "--calibration", "calibration_path", type=click.Path(dir_okay=False),
               help="Correct panel (a) with this calibration JSON and add its heading (default: the auto fit's).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
@@ -30,7 +31,8 @@ def _method_list(ctx, param, value):
               help="Methods to draw, comma-separated (default: conventional,linear,sinusoidal,ellipsoid,joint; "
                    f"choose from {', '.join(METHODS)}).")
 @click.option("--json", "as_json", is_flag=True, help="Print what the figure shows as JSON.")
-def plot(recording, calibration_path, output, methods, as_json):
+@log_options
+def plot(recording, calibration_path, output, methods, as_json, log_options):
     """Plot a recording like the paper's figures.
 
     Panel (a) shows mx-my raw and corrected, (b) the heading of each method against the gyro's rotation angle,
@@ -43,7 +45,7 @@ def plot(recording, calibration_path, output, methods, as_json):
 
     figure_classes()  # the missing extra is the first thing to say, before reading anything
     cal = Calibration.load(calibration_path) if calibration_path else None
-    rec = read_recording(recording)
+    rec = read_recording(recording, **log_options)
     report = plot_recording(rec, output, calibration=cal, methods=methods)
     summary = {"recording": str(recording), "figure": str(report.path), "methods": report.methods,
                "gated": report.gated, "skipped": report.skipped, "error_reference": report.reference,

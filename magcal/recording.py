@@ -98,9 +98,19 @@ class Recording:
 # Reading
 
 
-def read_recording(path) -> Recording:
-    """Read and validate a recording file; raise RecordingError naming the line and the problem."""
+def read_recording(path, **log_options) -> Recording:
+    """Read and validate a recording file; raise RecordingError naming the line and the problem.
+
+    An ArduPilot DataFlash log or a ROS 2 bag (known by suffix, folder or first bytes) is read as a recording by
+    magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it.
+    """
+    from magcal.logs import log_kind, read_log, refuse_foreign_options
+
     path = Path(path)
+    kind = log_kind(path)
+    if kind is not None:
+        return read_log(path, kind, **log_options)
+    refuse_foreign_options(path, None, log_options)
     try:
         data = path.read_bytes()
     except FileNotFoundError:

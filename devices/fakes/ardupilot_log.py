@@ -1,0 +1,104 @@
+"""Write a sensor stream as an ArduPilot DataFlash log (.bin), the way a vehicle running ArduPilot logs it.
+
+pymavlink reads DataFlash logs (DFReader) but has no writer, so this packs the binary by hand, from ArduPilot's
+documented format (libraries/AP_Logger/LogStructure.h and the ArduPilot wiki's "Downloading and Analyzing Data
+Logs"): every message is 0xA3 0x95, a one-byte type, then its fields little-endian; the log first describes each
+type with an FMT message (type 128: Type, Length with the 3 header bytes, Name char[4], Format char[16],
+Columns char[64]). Field layouts follow AP_InertialSensor's IMU, AP_Compass's MAG and AP_Param's PARM messages.
+
+The MAG messages carry the field as ArduPilot corrects it (AP_Compass_Backend::correct_field):
+field = M · (scale · (raw + ofs)) + motor, in milligauss, rounded to int16, with OfsX..Z and MOX..Z logged beside.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+HEADER = b"\xa3\x95"
+_STRUCT = {"B": "B", "b": "b", "h": "h", "H": "H", "i": "i", "I": "I", "f": "f", "d": "d", "Q": "Q", "q": "q",
+           "n": "4s", "N": "16s", "Z": "64s"}
+FORMATS = {  # name: (type id, format, columns), as ArduPilot declares them
+    "FMT": (128, "BBnNZ", "Type,Length,Name,Format,Columns"),
+    "PARM": (64, "QNff", "TimeUS,Name,Value,Default"),
+    "IMU": (130, "QBffffffIIfBBHH", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
+    "MAG": (131, "QBhhhhhhhhhBI", "TimeUS,I,MagX,MagY,MagZ,OfsX,OfsY,OfsZ,MOX,MOY,MOZ,Health,S"),
+}
+_STRUCT.update({"c": "h", "C": "H"})
+
+
+def _struct_of(fmt: str) -> struct.Struct:
+    return struct.Struct("<" + "".join(_STRUCT[c] for c in fmt))
+
+
+class DataFlashWriter:
+    """Messages in order, each type announced by an FMT message before its first use."""
+
+    def __init__(self, names=("PARM", "IMU", "MAG")):
+        self.chunks = [self._fmt("FMT")] + [self._fmt(name) for name in names]
+
+    def _fmt(self, name: str) -> bytes:
+        type_id, fmt, columns = FORMATS[name]
+        length = 3 + _struct_of(fmt).size
+        body = _struct_of("BBnNZ").pack(type_id, length, name.encode(), fmt.encode(), columns.encode())
+        return HEADER + bytes([128]) + body
+
+    def add(self, name: str, *values):
+        type_id, fmt, _ = FORMATS[name]
+        values = [v.encode() if isinstance(v, str) else v for v in values]
+        self.chunks.append(HEADER + bytes([type_id]) + _struct_of(fmt).pack(*values))
+
+    def to_bytes(self) -> bytes:
+        return b"".join(self.chunks)
+
+
+def compass_params(offsets_mG, diagonals=(1.0, 1.0, 1.0), offdiagonals=(0.0, 0.0, 0.0), scale=0.0, compass=1):
+    """The COMPASS_* parameters of one compass, by ArduPilot's names (compass 2 and 3 put their number after the
+    group: COMPASS_OFS2_X, COMPASS_SCALE3)."""
+    n = "" if compass == 1 else str(compass)
+    params = {}
+    for base, values in (("OFS", offsets_mG), ("DIA", diagonals), ("ODI", offdiagonals)):
+        params.update({f"COMPASS_{base}{n}_{axis}": float(v) for axis, v in zip("XYZ", values)})
+    params[f"COMPASS_SCALE{n}"] = float(scale)
+    return params
+
+
+def applied_field(raw_mG, params: dict, motor_mG=(0.0, 0.0, 0.0), compass=1) -> np.ndarray:
+    """The field ArduPilot reports for raw readings (rows, milligauss) under `params`."""
+    n = "" if compass == 1 else str(compass)
+    get = lambda key, default: params.get(key, default)  # noqa: E731
+    ofs = np.array([get(f"COMPASS_OFS{n}_{a}", 0.0) for a in "XYZ"])
+    d = [get(f"COMPASS_DIA{n}_{a}", 1.0) for a in "XYZ"]
+    o = [get(f"COMPASS_ODI{n}_{a}", 0.0) for a in "XYZ"]
+    matrix = np.array([[d[0], o[0], o[1]], [o[0], d[1], o[2]], [o[1], o[2], d[2]]])
+    scale = get(f"COMPASS_SCALE{n}", 0.0) or 1.0
+    return (matrix @ (scale * (np.asarray(raw_mG, float) + ofs)).T).T + np.asarray(motor_mG)
+
+
+def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int = 20_000_000, mag_lead_us: int = 0,
+                    imu_instance: int = 0, compass: int = 1, motor_mG=(0.0, 0.0, 0.0)):
+    """A log of one IMU and one compass: IMU rows at times `t` (s, from `boot_us` after boot), a MAG message for
+    each row whose `mag_uT` is finite, timed `mag_lead_us` before that row (the compass is read just before the
+    IMU sample it is logged beside). `params` (COMPASS_*) are logged first and applied to the field."""
+    log = DataFlashWriter()
+    for name, value in params.items():
+        log.add("PARM", boot_us, name, float(value), float(value))
+    t_us = boot_us + np.round(np.asarray(t) * 1e6).astype(np.int64)
+    mag_uT = np.asarray(mag_uT, float)
+    has_mag = np.isfinite(mag_uT[:, 0])
+    field = np.full(mag_uT.shape, np.nan)
+    field[has_mag] = applied_field(mag_uT[has_mag] * 10.0, params, motor_mG, compass)
+    n = "" if compass == 1 else str(compass)
+    ofs = [int(round(params.get(f"COMPASS_OFS{n}_{a}", 0.0))) for a in "XYZ"]
+    motor = [int(round(v)) for v in motor_mG]
+    for i, ti in enumerate(t_us):
+        if has_mag[i]:
+            mx, my, mz = (int(round(v)) for v in field[i])
+            log.add("MAG", int(ti) - mag_lead_us, compass - 1, mx, my, mz, *ofs, *motor, 1, int(ti) - mag_lead_us)
+        log.add("IMU", int(ti), imu_instance, *map(float, gyro[i]), *map(float, accel[i]), 0, 0, 25.0, 1, 1,
+                400, 400)
+    data = log.to_bytes()
+    with open(path, "wb") as out:
+        out.write(data)
+    return len(data)

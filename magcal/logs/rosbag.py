@@ -1,0 +1,96 @@
+"""ROS 2 bags (a bag folder with metadata.yaml, or one .mcap / .db3 file) as recordings, read with rosbags.
+
+sensor_msgs/msg/Imu gives linear_acceleration (m/s², specific force: +9.81 on z at rest, level) and
+angular_velocity (rad/s); sensor_msgs/msg/MagneticField gives magnetic_field in tesla. Both are in the body frame
+FLU (x forward, y left, z up; REP-103), which is magcal's FRD with y and z negated. The header stamps are the
+clock; when a topic's stamps are all zero (some drivers leave them unset), both topics use the bag's receive times.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from magcal.errors import RecordingError, UsageError
+from magcal.logs.merge import merge_streams
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+MAG_TYPE = "sensor_msgs/msg/MagneticField"
+FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
+TESLA_UT = 1e6
+
+
+def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None):
+    """A ROS 2 bag as a Recording; the only Imu / MagneticField topic is used unless one is named."""
+    path = Path(path)
+    try:
+        from rosbags.rosbag2 import Reader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise UsageError(f"Reading the ROS 2 bag {path} needs rosbags; install it with "
+                         "`pip install 'magcal[drones]'`.") from None
+    if not path.exists():
+        raise RecordingError(path, None, "no such file or bag folder; check the path")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises its own errors, YAML and sqlite ones: all mean an unreadable bag
+        raise RecordingError(path, None, f"cannot be read as a ROS 2 bag ({exc})") from None
+    try:
+        imu_conn = _pick(path, reader.connections, IMU_TYPE, imu_topic, "--imu-topic")
+        mag_conn = _pick(path, reader.connections, MAG_TYPE, mag_topic, "--mag-topic")
+        typestore = get_typestore(Stores.LATEST)  # Imu and MagneticField are the same in every ROS 2 release
+        streams = {imu_conn.topic: ([], [], []), mag_conn.topic: ([], [], [])}
+        for conn, bag_ns, data in reader.messages(connections=[imu_conn, mag_conn]):
+            msg = typestore.deserialize_cdr(data, conn.msgtype)
+            stamps, bag_times, values = streams[conn.topic]
+            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+            bag_times.append(bag_ns)
+            if conn.msgtype == IMU_TYPE:
+                a, w = msg.linear_acceleration, msg.angular_velocity
+                values.append((a.x, a.y, a.z, w.x, w.y, w.z))
+            else:
+                b = msg.magnetic_field
+                values.append((b.x, b.y, b.z))
+    finally:
+        reader.close()
+    for topic, (stamps, _, _) in streams.items():
+        if not stamps:
+            raise RecordingError(path, None, f"has a topic {topic} but no messages on it")
+    # Both streams must share one clock: the header stamps, unless a topic left them all zero.
+    use_stamps = all(any(stamps) for stamps, _, _ in streams.values())
+    (imu_ns, imu_values), (mag_ns, mag_values) = (
+        _series(streams[c.topic], use_stamps) for c in (imu_conn, mag_conn))
+    metadata = {"log": "ros2-bag", "log_file": path.name, "imu_topic": imu_conn.topic, "mag_topic": mag_conn.topic,
+                "clock": "header stamps" if use_stamps else "bag receive times (header stamps unset)"}
+    accel = imu_values[:, 0:3] * FLU_TO_FRD
+    gyro = imu_values[:, 3:6] * FLU_TO_FRD
+    mag = mag_values * FLU_TO_FRD * TESLA_UT
+    return merge_streams(imu_ns, accel, gyro, mag_ns, mag, 1e-9, metadata, source=str(path))
+
+
+def _pick(path, connections, msgtype: str, topic: str | None, option: str):
+    """The connection of `topic`, or the only one of `msgtype`; otherwise a sentence naming what the bag has."""
+    matching = sorted({c.topic: c for c in connections if c.msgtype == msgtype}.items())
+    if topic is not None:
+        chosen = [c for name, c in matching if name == topic]
+        if chosen:
+            return chosen[0]
+        other = next((c.msgtype for c in connections if c.topic == topic), None)
+        problem = (f"has a topic {topic}, but of type {other}, not {msgtype}" if other else
+                   f"has no topic {topic}")
+    elif len(matching) == 1:
+        return matching[0][1]
+    elif matching:
+        names = ", ".join(name for name, _ in matching)
+        raise RecordingError(path, None, f"has {len(matching)} {msgtype} topics ({names}); pick one with {option}")
+    else:
+        problem = f"has no {msgtype} topic"
+    found = ", ".join(f"{c.topic} ({c.msgtype})" for c in sorted(connections, key=lambda c: c.topic)) or "none"
+    raise RecordingError(path, None, f"{problem}; its topics are: {found}")
+
+
+def _series(stream, use_stamps: bool):
+    stamps, bag_times, values = stream
+    return np.array(stamps if use_stamps else bag_times, dtype=np.int64), np.array(values, dtype=float)
