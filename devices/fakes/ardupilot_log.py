@@ -6,8 +6,8 @@ Logs"): every message is 0xA3 0x95, a one-byte type, then its fields little-endi
 type with an FMT message (type 128: Type, Length with the 3 header bytes, Name char[4], Format char[16],
 Columns char[64]). Field layouts follow AP_InertialSensor's IMU, AP_Compass's MAG and AP_Param's PARM messages.
 
-The MAG messages carry the field as ArduPilot corrects it (AP_Compass_Backend::correct_field):
-field = M · (scale · (raw + ofs)) + motor, in milligauss, rounded to int16, with OfsX..Z and MOX..Z logged beside.
+The MAG messages carry the field as ArduPilot corrects it (devices/mavlink/compass.py), in milligauss rounded to
+int16, with OfsX..Z and MOX..Z logged beside.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+
+from devices.mavlink import compass as ardupilot
 
 HEADER = b"\xa3\x95"
 _STRUCT = {"B": "B", "b": "b", "h": "h", "H": "H", "i": "i", "I": "I", "f": "f", "d": "d", "Q": "Q", "q": "q",
@@ -54,26 +56,25 @@ class DataFlashWriter:
 
 
 def compass_params(offsets_mG, diagonals=(1.0, 1.0, 1.0), offdiagonals=(0.0, 0.0, 0.0), scale=0.0, compass=1):
-    """The COMPASS_* parameters of one compass, by ArduPilot's names (compass 2 and 3 put their number after the
-    group: COMPASS_OFS2_X, COMPASS_SCALE3)."""
-    n = "" if compass == 1 else str(compass)
-    params = {}
-    for base, values in (("OFS", offsets_mG), ("DIA", diagonals), ("ODI", offdiagonals)):
-        params.update({f"COMPASS_{base}{n}_{axis}": float(v) for axis, v in zip("XYZ", values)})
-    params[f"COMPASS_SCALE{n}"] = float(scale)
-    return params
+    """The COMPASS_* parameters of one compass, by ArduPilot's names."""
+    values = [*offsets_mG, *diagonals, *offdiagonals, scale]
+    return {name: float(v) for name, v in zip(ardupilot.calibration_params(compass), values)}
 
 
-def applied_field(raw_mG, params: dict, motor_mG=(0.0, 0.0, 0.0), compass=1) -> np.ndarray:
-    """The field ArduPilot reports for raw readings (rows, milligauss) under `params`."""
-    n = "" if compass == 1 else str(compass)
-    get = lambda key, default: params.get(key, default)  # noqa: E731
-    ofs = np.array([get(f"COMPASS_OFS{n}_{a}", 0.0) for a in "XYZ"])
-    d = [get(f"COMPASS_DIA{n}_{a}", 1.0) for a in "XYZ"]
-    o = [get(f"COMPASS_ODI{n}_{a}", 0.0) for a in "XYZ"]
-    matrix = np.array([[d[0], o[0], o[1]], [o[0], d[1], o[2]], [o[1], o[2], d[2]]])
-    scale = get(f"COMPASS_SCALE{n}", 0.0) or 1.0
-    return (matrix @ (scale * (np.asarray(raw_mG, float) + ofs)).T).T + np.asarray(motor_mG)
+def vehicle_field(raw_mG, params: dict, motor_mG=(0.0, 0.0, 0.0), compass=1) -> np.ndarray:
+    """The field a vehicle reports for raw readings (rows, mG), step by step as AP_Compass_Backend::correct_field
+    goes: add the offsets, multiply by COMPASS_SCALE (when set, 0.85..1.4 here), by the DIA/ODI matrix, add the
+    motor compensation. Written apart from devices.mavlink.compass so that the readers are tested against it."""
+    get = lambda base, axis, default: params.get(ardupilot.param_name(base, compass, axis), default)  # noqa: E731
+    field = np.asarray(raw_mG, float) + np.array([get("OFS", a, 0.0) for a in "XYZ"])
+    scale = get("SCALE", "", 0.0)
+    if 0.85 <= scale <= 1.4:
+        field = field * scale
+    dx, dy, dz = (get("DIA", a, 1.0) for a in "XYZ")
+    ox, oy, oz = (get("ODI", a, 0.0) for a in "XYZ")
+    x, y, z = field.T
+    field = np.column_stack([dx * x + ox * y + oy * z, ox * x + dy * y + oz * z, oy * x + oz * y + dz * z])
+    return field + np.asarray(motor_mG, float)
 
 
 def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int = 20_000_000, mag_lead_us: int = 0,
@@ -88,9 +89,8 @@ def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int 
     mag_uT = np.asarray(mag_uT, float)
     has_mag = np.isfinite(mag_uT[:, 0])
     field = np.full(mag_uT.shape, np.nan)
-    field[has_mag] = applied_field(mag_uT[has_mag] * 10.0, params, motor_mG, compass)
-    n = "" if compass == 1 else str(compass)
-    ofs = [int(round(params.get(f"COMPASS_OFS{n}_{a}", 0.0))) for a in "XYZ"]
+    field[has_mag] = vehicle_field(mag_uT[has_mag] * 10.0, params, motor_mG, compass)
+    ofs = [int(round(params.get(ardupilot.param_name("OFS", compass, a), 0.0))) for a in "XYZ"]
     motor = [int(round(v)) for v in motor_mG]
     for i, ti in enumerate(t_us):
         if has_mag[i]:

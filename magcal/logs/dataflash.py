@@ -5,9 +5,7 @@ Facts from ArduPilot (libraries/AP_InertialSensor/LogStructure.h, libraries/AP_C
   FRD already (level and still, AccZ reads about -9.8). Old logs name instances IMU, IMU2, IMU3 and have no I.
 - MAG: TimeUS, I, MagX..Z, OfsX..Z (the offsets in force), MOX..Z (the motor compensation applied), int16 in
   milligauss (units G, multiplier 1e-3); old logs name instances MAG, MAG2, MAG3.
-- MagX is the corrected field. AP_Compass_Backend::correct_field builds it from the sensor's raw field as
-  field = M · (scale · (raw + ofs)) + motor, M the symmetric matrix of COMPASS_DIA_* (diagonal) and COMPASS_ODI_*
-  (x: xy, y: xz, z: yz), scale COMPASS_SCALE when ArduPilot accepts it (Compass::have_scale_factor).
+- MagX is the corrected field, made from the sensor's raw field as devices/mavlink/compass.py describes.
 The raw field is recovered by undoing that, as pymavlink's tools/magfit_WMM.py (MAVExplorer's MagFit) does, with
 the offsets logged beside each reading and the COMPASS_* values of the PARM messages in force at its time.
 """
@@ -20,40 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from devices.mavlink import compass as ardupilot
 from magcal.errors import RecordingError, UsageError
 from magcal.logs.merge import merge_streams
 
 MILLIGAUSS_UT = 0.1
-# Compass::have_scale_factor ignores a COMPASS_SCALE outside this range (COMPASS_MIN/MAX_SCALE_FACTOR).
-SCALE_RANGE = (1.0 / 1.5, 1.5)
 _IMU_FIELDS = ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
 _MAG_FIELDS = ("MagX", "MagY", "MagZ", "OfsX", "OfsY", "OfsZ")
-
-
-def compass_param(base: str, compass: int, axis: str = "") -> str:
-    """ArduPilot's name of a compass parameter: COMPASS_DIA_X, COMPASS_DIA2_X, COMPASS_SCALE3, ..."""
-    number = "" if compass == 1 else str(compass)
-    return f"COMPASS_{base}{number}" + (f"_{axis}" if axis else "")
-
-
-def correction_of(params: dict, compass: int) -> tuple[np.ndarray, float]:
-    """(M, scale) that ArduPilot applies to compass `compass` with these parameter values (defaults where unset)."""
-    get = lambda base, axis, default: float(params.get(compass_param(base, compass, axis), default))  # noqa: E731
-    dia = [get("DIA", a, 1.0) for a in "XYZ"]
-    odi = [get("ODI", a, 0.0) for a in "XYZ"]
-    if not any(dia):
-        dia = [1.0, 1.0, 1.0]  # ArduPilot treats all-zero diagonals as unset
-    matrix = np.array([[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]], [odi[1], odi[2], dia[2]]])
-    scale = get("SCALE", "", 0.0)
-    if not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]:
-        scale = 1.0
-    return matrix, scale
-
-
-def raw_field(field, offsets, motor, matrix, scale):
-    """Invert field = M · (scale · (raw + ofs)) + motor for rows of vectors (any consistent unit)."""
-    corrected = np.linalg.solve(matrix, (np.asarray(field) - np.asarray(motor)).T).T
-    return corrected / scale - np.asarray(offsets)
 
 
 def read_dataflash(path, compass: int = 1, imu_instance: int = 1):
@@ -89,14 +60,14 @@ def read_dataflash(path, compass: int = 1, imu_instance: int = 1):
     raw = np.empty((len(mag_rows), 3))
     for version in np.unique(versions):
         rows = versions == version
-        matrix, scale = correction_of(param_sets[version], compass)
-        raw[rows] = raw_field(mag_rows[rows, 0:3], mag_rows[rows, 3:6], mag_rows[rows, 6:9], matrix, scale)
+        _, matrix, scale = ardupilot.correction_of(param_sets[version], compass)
+        raw[rows] = ardupilot.undo(mag_rows[rows, 0:3], mag_rows[rows, 3:6], matrix, scale, mag_rows[rows, 6:9])
     imu_rows = np.array(imu_rows, dtype=float)
-    final = param_sets[-1]
+    in_log = any(name.startswith(ardupilot.param_name("DIA", compass)) for name in param_sets[-1])
     metadata = {
         "log": "ardupilot-dataflash", "log_file": path.name, "compass": str(compass), "imu_instance": str(imu_instance),
         "logged_offsets_mG": " ".join(f"{v:g}" for v in mag_rows[-1, 3:6]),
-        "compass_params_in_log": "yes" if any(k.startswith(compass_param("DIA", compass)) for k in final) else "no",
+        "compass_params_in_log": "yes" if in_log else "no",
     }
     return merge_streams(imu_t, imu_rows[:, 3:6], imu_rows[:, 0:3], mag_t, raw * MILLIGAUSS_UT, 1e-6, metadata,
                          source=str(path))
