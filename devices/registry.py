@@ -7,6 +7,7 @@
     i2c://1[?chip=mpu9250&profile=...]            chips on an I2C bus (devices.i2c)
     sim://[?place=B&seed=3&rate=100&time=virtual|real&script=still:3,turn:360]
     replay://fixtures/serial/sim_A.jsonl[?timing=fast|real]
+    mavlink:///dev/ttyACM0?baud=115200 , mavlink://udp:0.0.0.0:14550 , mavlink://tcp:HOST:5760 [&compass=1|2|3]
 
 Openers are looked up by scheme and imported only when used, so a missing optional library (hidapi, smbus2) only
 matters to the address that needs it. Each scheme declares its options; an unknown one is an AddressError.
@@ -29,6 +30,8 @@ FORMS = {
     "i2c": "i2c://BUS[?chip=mpu9250&profile=...], like i2c://1",
     "sim": "sim://[?place=A|B|C&seed=N&rate=HZ&mag_rate=HZ&time=virtual|real&script=still:3,turn:360]",
     "replay": "replay://path/to/capture.jsonl[?timing=fast|real]",
+    "mavlink": "mavlink:///dev/ttyACM0?baud=115200, mavlink://udp:0.0.0.0:14550 or mavlink://tcp:HOST:5760 "
+               "[?compass=1|2|3]",
 }
 
 # Each scheme: opener ("module:function"), then its URL options with converters.
@@ -42,6 +45,7 @@ SCHEMES = {
                                                         "time": str, "script": str, "distortion": float,
                                                         "heading": float, "drop_every": int, "t0_us": int}),
     "replay": ("devices.replay:open_replay_board", {"timing": str}),
+    "mavlink": ("devices.mavlink.board:open_mavlink", {"baud": int, "compass": int, "timeout": float}),
 }
 
 PROTOCOLS = ("magcal", "motioncal")

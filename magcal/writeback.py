@@ -33,6 +33,7 @@ FLOAT32_REL = 2.0 ** -23
 PERMANENT_CODES = frozenset({"OUT_OF_RANGE", "UNKNOWN_TYPE", "UNSUPPORTED_VERSION", "BAD_LENGTH"})
 _FLOAT_FIELDS = ("hard_iron_uT", "soft_iron", "deviation_deg", "field_uT", "dip_deg", "quality_deg")
 _EXACT_FIELDS = ("format_version", "method", "flags", "timestamp")
+IRON_ONLY = "iron-only"  # record_differences: compare hard and soft iron only
 
 
 class WriteBackError(DeviceError):
@@ -109,6 +110,9 @@ def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
         record = board.get_calibration("active")
     now = datetime.now(timezone.utc).replace(microsecond=0)
     device = {**board_identity(board), "which": "active", "backup_utc": now.isoformat().replace("+00:00", "Z")}
+    if hasattr(board, "backup_state"):  # what a board keeps beside the record, e.g. a vehicle's COMPASS_* set
+        with _device_errors():
+            device.update(board.backup_state())
     if record is None:  # nothing in force means no correction: the identity calibration restores that
         device["held"] = "nothing"
         cal = Calibration.identity()
@@ -151,13 +155,14 @@ def record_differences(wrote: CalibrationRecord, read: CalibrationRecord | None,
     """What differs between a record sent and one read back, as short phrases; [] when they match.
 
     Floats match within float32 rounding. echo_decimals=(hard/field decimals, soft-iron decimals) compares only
-    what a MotionCal sketch keeps (hard iron, soft iron, field) within the rounding of its echo.
+    what a MotionCal sketch keeps (hard iron, soft iron, field) within the rounding of its echo; IRON_ONLY only
+    hard and soft iron, in float32 (what an ArduPilot vehicle keeps in its COMPASS_* parameters).
     """
     if read is None:
         return ["the board holds none"]
     out = []
-    if echo_decimals is None:
-        names, exact = _FLOAT_FIELDS, _EXACT_FIELDS
+    if echo_decimals is None or echo_decimals == IRON_ONLY:
+        names, exact = (_FLOAT_FIELDS, _EXACT_FIELDS) if echo_decimals is None else (("hard_iron_uT", "soft_iron"), ())
         tolerance = {name: 0.0 for name in names}
     else:
         names, exact = ("hard_iron_uT", "field_uT", "soft_iron"), ()
@@ -179,7 +184,10 @@ def record_differences(wrote: CalibrationRecord, read: CalibrationRecord | None,
 
 
 def _echo_decimals(board):
-    """The echo rounding of boards that report their calibration as text (MotionCal sketches), else None."""
+    """The echo rounding of boards that report their calibration as text (MotionCal sketches), IRON_ONLY for
+    boards that keep nothing but hard and soft iron, else None."""
+    if "keeps_iron_only" in board.info.capabilities:
+        return IRON_ONLY
     if board.info.kind != "motioncal":
         return None
     from devices.drivers.motioncal import CAL1_DECIMALS, CAL2_DECIMALS
@@ -258,7 +266,24 @@ def restore_calibration(board, backup_path, *, commit: bool = True) -> WriteResu
     if uid and board.info.uid and uid != board.info.uid:
         raise UsageError(f"{backup_path} is a backup of the board with uid {uid}, but {board.info.name} has uid "
                          f"{board.info.uid}; restore each board's own backup.")
+    saved = (cal.device or {}).get("compass_params")
+    if saved and hasattr(board, "restore_parameters"):
+        return _restore_parameters(board, saved, backup_path)
     return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit)
+
+
+def _restore_parameters(board, saved: dict, backup_path: Path) -> WriteResult:
+    """A vehicle's backup holds every COMPASS_* parameter: each one that differs is set back and read back."""
+    new_backup, _ = _backup(board, backup_path.parent)
+    try:
+        with _device_errors():
+            board.restore_parameters(saved)
+    except DeviceError as exc:
+        raise WriteBackError(f"Restoring {backup_path} into {board.info.name} failed: {_clause(exc)} (what it held "
+                             f"before: {new_backup}).", backup_path=new_backup) from None
+    with _device_errors():
+        held = board.get_calibration("active")
+    return WriteResult(new_backup, 1, True, True, held)
 
 
 def _stage(board, record, attempts) -> int:
