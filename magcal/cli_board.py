@@ -121,6 +121,7 @@ def read(device, output, as_json):
     try:
         identity = board_identity(board)
         held = {which: read_calibration(board, which) for which in _slots(board)}
+        params = board.compass_parameters() if hasattr(board, "compass_parameters") else None  # a vehicle's set
     finally:
         _close(board)
     if output is not None:
@@ -132,7 +133,8 @@ def read(device, output, as_json):
             raise UsageError(f"Cannot write {output} ({exc.strerror or exc}).") from None
     if as_json:
         click.echo(json.dumps({"board": identity, **{k: (v.to_dict() if v else None) for k, v in held.items()},
-                               **({"saved": str(output)} if output else {})}, indent=2))
+                               **({"saved": str(output)} if output else {}),
+                               **({"parameters": params} if params is not None else {})}, indent=2))
         return
     click.echo(_identity_line(identity))
     for which, cal in held.items():
@@ -143,6 +145,9 @@ def read(device, output, as_json):
         else:
             click.echo(f"{which}:")
             click.echo("\n".join(_calibration_lines(cal)))
+    if params:
+        click.echo("parameters:")
+        click.echo("\n".join(f"  {name:<18} {value:.7g}" for name, value in params.items()))
     if output is not None:
         click.echo(f"saved the active calibration to {output}")
 

@@ -60,7 +60,7 @@ class FakeArduPilotVehicle:
 
     def __init__(self, link: str = "pty", *, params: dict | None = None, armed: bool = False, place: str = "B",
                  seed: int = 0, rate_hz: float = 50.0, speed: float = 1.0, script: str = "still:5,turn:360:15",
-                 message_interval: bool = True, drop_param_sets: int = 0, corrupt_param: str | None = None,
+                 message_interval: bool = True, lose_param_sets=(), corrupt_param: str | None = None,
                  system: int = 1):
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -68,16 +68,18 @@ class FakeArduPilotVehicle:
         from devices.simulated.simulate import BoardSimulator
 
         self.mavlink = mavlink
-        self.storage = dict(default_params() if params is None else params)  # what survives a reboot
+        # What survives a reboot; ArduPilot's parameters are binary32.
+        self.storage = {k: float(np.float32(v)) for k, v in (default_params() if params is None else params).items()}
         self.params = dict(self.storage)
         self.armed = armed
         self.speed = float(speed)
         self.message_interval = message_interval
-        self.drop_param_sets = drop_param_sets     # ignore this many PARAM_SETs (a lossy link)
+        self.lose_param_sets = set(lose_param_sets)  # ordinals (from 1) of PARAM_SETs lost on the way (a lossy link)
         self.corrupt_param = corrupt_param         # store this parameter wrongly (a vehicle that alters a value)
         self.param_sets = []                       # (name, value) of every PARAM_SET received
         self.intervals = {}                        # message id -> seconds of vehicle time, while streaming
         self.commands = []
+        self.sent = []                             # (msg id, t, accel, gyro, raw field µT) of every IMU message
         self.simulator = BoardSimulator(place, seed=seed, rate_hz=rate_hz, mag_rate_hz=rate_hz)
         self._board_t = 0.0
         self.hand = VirtualHand(self.simulator.script, lambda: self._board_t, parse_script(script))
@@ -201,8 +203,7 @@ class FakeArduPilotVehicle:
         self.param_sets.append((name, value))
         if name not in self.params:
             return  # ArduPilot ignores unknown parameters (no PARAM_VALUE comes back)
-        if self.drop_param_sets > 0:
-            self.drop_param_sets -= 1
+        if len(self.param_sets) in self.lose_param_sets:
             return
         if not self.armed:
             stored = float(np.float32(value * 1.01 if name == self.corrupt_param else value))
@@ -246,6 +247,7 @@ class FakeArduPilotVehicle:
                 self._send_imu(msg_id, compass, t[i], accel[i], gyro[i], mag[i])
 
     def _send_imu(self, msg_id, compass, t, accel, gyro, mag_uT):
+        self.sent.append((msg_id, float(t), tuple(accel), tuple(gyro), tuple(mag_uT)))
         acc = [int(round(v / GRAVITY * 1000.0)) for v in accel]
         rate = [int(round(v * 1000.0)) for v in gyro]
         field = vehicle_field(np.asarray(mag_uT)[None, :] * 10.0, self.params, compass=compass)[0]
