@@ -139,12 +139,14 @@ def heading(recording, calibration_path, output, as_json, log_options):
 @click.option("--format", "fmt", type=click.Choice(["ardupilot", "c", "adafruit"]), required=True,
               help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
-def export(calibration_path, fmt, output):
+@click.option("--compass", type=click.IntRange(1, 3), default=1, show_default=True,
+              help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...).")
+def export(calibration_path, fmt, output, compass):
     """Export a calibration for ArduPilot, C or Adafruit."""
     from magcal.calibration import Calibration
     from magcal.exports import export as make_export
 
-    text = make_export(Calibration.load(calibration_path), fmt)
+    text = make_export(Calibration.load(calibration_path), fmt, compass=compass)
     if output:
         with open(output, "w", encoding="utf-8") as out:
             out.write(text)

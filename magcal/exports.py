@@ -51,19 +51,20 @@ def symmetric_soft_iron(cal: Calibration) -> tuple[np.ndarray, float]:
     return 0.5 * (p + p.T), angle
 
 
-def ardupilot_params(cal: Calibration) -> dict[str, float]:
-    """The nine COMPASS_* parameters (offsets in mG, matrix dimensionless) for the first compass."""
+def ardupilot_params(cal: Calibration, compass: int = 1) -> dict[str, float]:
+    """The nine COMPASS_* parameters (offsets in mG, matrix dimensionless) of compass 1, 2 or 3."""
+    from devices.mavlink.compass import param_name
+
     p, _ = symmetric_soft_iron(cal)
     ofs = -MILLIGAUSS_PER_UT * cal.hard_iron
-    return {
-        "COMPASS_OFS_X": ofs[0], "COMPASS_OFS_Y": ofs[1], "COMPASS_OFS_Z": ofs[2],
-        "COMPASS_DIA_X": p[0, 0], "COMPASS_DIA_Y": p[1, 1], "COMPASS_DIA_Z": p[2, 2],
-        "COMPASS_ODI_X": p[0, 1], "COMPASS_ODI_Y": p[0, 2], "COMPASS_ODI_Z": p[1, 2],
-    }
+    values = {param_name("OFS", compass, a): ofs[i] for i, a in enumerate("XYZ")}
+    values.update({param_name("DIA", compass, a): p[i, i] for i, a in enumerate("XYZ")})
+    values.update({param_name("ODI", compass, a): p[i, j] for a, (i, j) in zip("XYZ", ((0, 1), (0, 2), (1, 2)))})
+    return values
 
 
-def to_ardupilot(cal: Calibration) -> str:
-    """A parameter file (NAME,VALUE lines, '#' comments) that Mission Planner and MAVProxy load."""
+def to_ardupilot(cal: Calibration, compass: int = 1) -> str:
+    """A parameter file (NAME,VALUE lines, '#' comments) that Mission Planner and MAVProxy load (`param load`)."""
     _, dropped = symmetric_soft_iron(cal)
     lines = [
         f"# magcal {cal.tool_version} calibration, method {cal.method}, created {cal.created}",
@@ -74,7 +75,7 @@ def to_ardupilot(cal: Calibration) -> str:
                      f"{dropped:.2f} deg rotation of the corrected field")
     if np.any(cal.deviation != 0):
         lines.append("# NOTE: the heading deviation curve (A..E) has no ArduPilot parameter and is not exported")
-    lines += [f"{name},{_number(value)}" for name, value in ardupilot_params(cal).items()]
+    lines += [f"{name},{_number(value)}" for name, value in ardupilot_params(cal, compass).items()]
     return "\n".join(lines) + "\n"
 
 
@@ -185,9 +186,10 @@ def to_c_header(cal: Calibration, name: str = "magcal_calibration") -> str:
     )
 
 
-def export(cal: Calibration, fmt: str) -> str:
-    """The calibration as text in one of EXPORT_FORMATS (for `magcal export --format`)."""
-    writers = {"ardupilot": to_ardupilot, "c": to_c_header, "adafruit": to_adafruit_json}
+def export(cal: Calibration, fmt: str, compass: int = 1) -> str:
+    """The calibration as text in one of EXPORT_FORMATS (for `magcal export --format`); `compass` names
+    ArduPilot's compass 1, 2 or 3."""
+    writers = {"ardupilot": lambda c: to_ardupilot(c, compass), "c": to_c_header, "adafruit": to_adafruit_json}
     if fmt not in writers:
         raise CalibrationError(f"unknown export format {fmt!r}; choose one of {', '.join(EXPORT_FORMATS)}.")
     return writers[fmt](cal)

@@ -157,3 +157,32 @@ def test_unknown_format_and_bad_c_name_are_refused():
         exports.export(make(), "px4")
     with pytest.raises(CalibrationError, match="identifier"):
         exports.to_c_header(make(), name="my-cal")
+
+
+def test_ardupilot_export_loads_into_a_vehicle_with_mavproxys_param_load(tmp_path):
+    """pymavlink's MAVParmDict.load (what MAVProxy's `param load` runs) sets every value of the export on a
+    vehicle (the fake ArduPilot of devices/fakes), for compass 2 under ArduPilot's COMPASS_*2 names."""
+    pytest.importorskip("pymavlink")
+    import contextlib
+    import io
+
+    from pymavlink import mavparm, mavutil
+
+    from devices.fakes.ardupilot_vehicle import FakeArduPilotVehicle
+
+    path = tmp_path / "compass2.param"
+    path.write_text(exports.export(make(deviation=[0, 0, 0, 0, 0]), "ardupilot", compass=2), encoding="utf-8")
+    with FakeArduPilotVehicle(link="udp") as vehicle:
+        gcs = mavutil.mavlink_connection(f"udpin:{vehicle.address[4:]}", source_system=255)
+        try:
+            assert gcs.wait_heartbeat(timeout=5) is not None
+            gcs.target_system, gcs.target_component = 1, 1
+            params = mavparm.MAVParmDict()
+            params.update(vehicle.params)
+            with contextlib.redirect_stdout(io.StringIO()):
+                assert params.load(str(path), mav=gcs)
+        finally:
+            gcs.close()
+        assert vehicle.params["COMPASS_OFS2_X"] == pytest.approx(-125.0)
+        assert vehicle.params["COMPASS_ODI2_Z"] == pytest.approx(-0.03)
+        assert vehicle.params["COMPASS_OFS_X"] == 85.0  # compass 1 untouched
