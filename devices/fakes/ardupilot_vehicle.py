@@ -1,4 +1,4 @@
-"""A fake ArduPilot vehicle on a real link (a pseudo-terminal, or UDP on 127.0.0.1), built on pymavlink's MAVLink
+"""A fake ArduPilot vehicle on a real link (a pseudo-terminal, UDP or TCP on 127.0.0.1), built on pymavlink's MAVLink
 codec, holding a simulated board (devices.simulated) that turns once in a distorted room.
 
 It behaves as ArduPilot does for what magcal uses (ArduPilot's GCS_MAVLink: GCS_Param.cpp, GCS_Common.cpp;
@@ -56,7 +56,7 @@ def default_params(offsets_mG=(85.0, -60.0, 35.0), diagonals=(1.04, 0.97, 1.01),
 
 
 class FakeArduPilotVehicle:
-    """See the module text. `link`: "pty" or "udp"; `address` is what follows mavlink:// to reach it."""
+    """See the module text. `link`: "pty", "udp" or "tcp"; `address` is what follows mavlink:// to reach it."""
 
     def __init__(self, link: str = "pty", *, params: dict | None = None, armed: bool = False, place: str = "B",
                  seed: int = 0, rate_hz: float = 50.0, speed: float = 1.0, script: str = "still:5,turn:360:15",
@@ -113,11 +113,19 @@ class FakeArduPilotVehicle:
             self._sock.bind(("127.0.0.1", 0))
             self._sock.setblocking(False)
             self.address = f"udp:{self._gcs[0]}:{self._gcs[1]}"
+        elif link == "tcp":  # as SITL listens on 5760: the ground station connects
+            self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._server.bind(("127.0.0.1", 0))
+            self._server.listen(1)
+            self._server.setblocking(False)
+            self._client = None
+            self.address = f"tcp:127.0.0.1:{self._server.getsockname()[1]}"
         else:
-            raise ValueError(f"link must be pty or udp, not {link!r}")
+            raise ValueError(f"link must be pty, udp or tcp, not {link!r}")
 
     def write(self, data: bytes):  # pymavlink's MAVLink object writes its packed messages here
-        if self.link == "pty":
+        if self.link in ("pty", "tcp"):
             self._out += data
         else:
             try:
@@ -126,9 +134,12 @@ class FakeArduPilotVehicle:
                 pass  # nobody listens yet: UDP drops it, as on a real link
 
     def _flush(self):
+        if self.link == "tcp" and self._client is None:
+            self._out.clear()  # nobody connected: what a vehicle sends to no one is lost
         while self._out:
             try:
-                n = os.write(self._master, bytes(self._out[:4096]))
+                chunk = bytes(self._out[:4096])
+                n = os.write(self._master, chunk) if self.link == "pty" else self._client.send(chunk)
             except BlockingIOError:
                 return
             except OSError:
@@ -140,6 +151,11 @@ class FakeArduPilotVehicle:
         try:
             if self.link == "pty":
                 return os.read(self._master, 4096)
+            if self.link == "tcp":
+                if self._client is None:
+                    self._client, _ = self._server.accept()
+                    self._client.setblocking(False)
+                return self._client.recv(4096)
             data, _ = self._sock.recvfrom(4096)
             return data
         except (BlockingIOError, OSError):
@@ -162,7 +178,7 @@ class FakeArduPilotVehicle:
                     self._heartbeat()
                     next_heartbeat = now + 1.0
                 self._stream(now)
-                if self.link == "pty":
+                if self.link != "udp":
                     self._flush()
             time.sleep(0.002)
 
@@ -285,6 +301,10 @@ class FakeArduPilotVehicle:
                     os.close(fd)
                 except OSError:
                     pass
+        elif self.link == "tcp":
+            for sock in (self._client, self._server):
+                if sock is not None:
+                    sock.close()
         else:
             self._sock.close()
 

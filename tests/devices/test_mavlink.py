@@ -1,5 +1,5 @@
 """mavlink:// boards against the fake ArduPilot vehicle (devices/fakes/ardupilot_vehicle.py), over a real
-pseudo-terminal and over UDP on 127.0.0.1. ArduPilot facts are named where they are used in the driver
+pseudo-terminal, over UDP and over TCP on 127.0.0.1. ArduPilot facts are named where they are used in the driver
 (devices/mavlink/board.py) and in devices/mavlink/compass.py."""
 
 import time
@@ -17,7 +17,7 @@ from firmware_protocol.record import CalibrationRecord  # noqa: E402
 SOFT = (1.02, 0.01, 0.0, 0.01, 0.98, -0.02, 0.0, -0.02, 1.0)
 
 
-@pytest.fixture(params=["pty", "udp"])
+@pytest.fixture(params=["pty", "udp", "tcp"])
 def vehicle(request):
     with FakeArduPilotVehicle(link=request.param, speed=4) as v:
         yield v
