@@ -26,6 +26,9 @@ FORMATS = {  # name: (type id, format, columns), as ArduPilot declares them
     "PARM": (64, "QNff", "TimeUS,Name,Value,Default"),
     "IMU": (130, "QBffffffIIfBBHH", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
     "MAG": (131, "QBhhhhhhhhhBI", "TimeUS,I,MagX,MagY,MagZ,OfsX,OfsY,OfsZ,MOX,MOY,MOZ,Health,S"),
+    # ArduPilot 3.x logged each instance as its own message, without the I field:
+    "IMU2": (133, "QffffffIIfBBHH", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
+    "MAG2": (134, "QhhhhhhhhhBI", "TimeUS,MagX,MagY,MagZ,OfsX,OfsY,OfsZ,MOX,MOY,MOZ,Health,S"),
 }
 _STRUCT.update({"c": "h", "C": "H"})
 
@@ -78,11 +81,12 @@ def vehicle_field(raw_mG, params: dict, motor_mG=(0.0, 0.0, 0.0), compass=1) -> 
 
 
 def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int = 20_000_000, mag_lead_us: int = 0,
-                    imu_instance: int = 0, compass: int = 1, motor_mG=(0.0, 0.0, 0.0)):
+                    imu_instance: int = 0, compass: int = 1, motor_mG=(0.0, 0.0, 0.0), old_names: bool = False):
     """A log of one IMU and one compass: IMU rows at times `t` (s, from `boot_us` after boot), a MAG message for
     each row whose `mag_uT` is finite, timed `mag_lead_us` before that row (the compass is read just before the
-    IMU sample it is logged beside). `params` (COMPASS_*) are logged first and applied to the field."""
-    log = DataFlashWriter()
+    IMU sample it is logged beside). `params` (COMPASS_*) are logged first and applied to the field.
+    `old_names`: the second IMU and compass as IMU2 / MAG2 messages without an I field, as ArduPilot 3.x wrote."""
+    log = DataFlashWriter(("PARM", "IMU", "MAG", "IMU2", "MAG2") if old_names else ("PARM", "IMU", "MAG"))
     for name, value in params.items():
         log.add("PARM", boot_us, name, float(value), float(value))
     t_us = boot_us + np.round(np.asarray(t) * 1e6).astype(np.int64)
@@ -95,9 +99,16 @@ def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int 
     for i, ti in enumerate(t_us):
         if has_mag[i]:
             mx, my, mz = (int(round(v)) for v in field[i])
-            log.add("MAG", int(ti) - mag_lead_us, compass - 1, mx, my, mz, *ofs, *motor, 1, int(ti) - mag_lead_us)
-        log.add("IMU", int(ti), imu_instance, *map(float, gyro[i]), *map(float, accel[i]), 0, 0, 25.0, 1, 1,
-                400, 400)
+            mag_t = int(ti) - mag_lead_us
+            if old_names and compass == 2:
+                log.add("MAG2", mag_t, mx, my, mz, *ofs, *motor, 1, mag_t)
+            else:
+                log.add("MAG", mag_t, compass - 1, mx, my, mz, *ofs, *motor, 1, mag_t)
+        imu = [*map(float, gyro[i]), *map(float, accel[i]), 0, 0, 25.0, 1, 1, 400, 400]
+        if old_names and imu_instance == 1:
+            log.add("IMU2", int(ti), *imu)
+        else:
+            log.add("IMU", int(ti), imu_instance, *imu)
     data = log.to_bytes()
     with open(path, "wb") as out:
         out.write(data)

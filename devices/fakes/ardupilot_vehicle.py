@@ -61,7 +61,7 @@ class FakeArduPilotVehicle:
     def __init__(self, link: str = "pty", *, params: dict | None = None, armed: bool = False, place: str = "B",
                  seed: int = 0, rate_hz: float = 50.0, speed: float = 1.0, script: str = "still:5,turn:360:15",
                  message_interval: bool = True, lose_param_sets=(), corrupt_param: str | None = None,
-                 system: int = 1):
+                 system: int = 1, autopilot: int = 3):
         from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
         from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
@@ -72,6 +72,7 @@ class FakeArduPilotVehicle:
         self.storage = {k: float(np.float32(v)) for k, v in (default_params() if params is None else params).items()}
         self.params = dict(self.storage)
         self.armed = armed
+        self.autopilot = autopilot                 # MAV_AUTOPILOT_ARDUPILOTMEGA; 12 plays a PX4 vehicle
         self.speed = float(speed)
         self.message_interval = message_interval
         self.lose_param_sets = set(lose_param_sets)  # ordinals (from 1) of PARAM_SETs lost on the way (a lossy link)
@@ -184,7 +185,7 @@ class FakeArduPilotVehicle:
 
     def _heartbeat(self):
         mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, 3, mode, 0, MAV_STATE_STANDBY)
+        self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, self.autopilot, mode, 0, MAV_STATE_STANDBY)
 
     def _handle(self, msg):
         kind = msg.get_type()

@@ -152,6 +152,13 @@ def test_calibrations_beyond_ardupilots_limits_are_refused(record, problem):
         assert vehicle.param_sets == []
 
 
+def test_px4_is_refused_in_one_sentence():
+    with FakeArduPilotVehicle(link="udp", autopilot=12) as vehicle:
+        with pytest.raises(DeviceError, match=r"runs PX4, whose magnetometer calibration \(CAL_MAG\*\) magcal does "
+                                              r"not write yet"):
+            open_board(f"mavlink://{vehicle.address}")
+
+
 def test_no_heartbeat_is_one_sentence():
     with pytest.raises(DeviceError, match=r"No autopilot HEARTBEAT on mavlink://udp:127.0.0.1:\d+ within 0.5 s"):
         open_board("mavlink://udp:127.0.0.1:14999?timeout=0.5")

@@ -66,11 +66,11 @@ def test_every_format_gives_the_csvs_calibration(turn, csv_fit, run_cli, kind):
     assert np.allclose(log["soft_iron"], csv["soft_iron"], atol=2e-3)
 
 
-@pytest.mark.parametrize("kind", ["bin", "bag"])
+@pytest.mark.parametrize("kind", ["bin", "bag", "db3"])
 def test_logs_read_as_the_same_rows(turn, kind):
     """Same rows, the IMU's clock from zero, the magnetometer at its own rate on the IMU rows, FRD and µT."""
     rec, paths = turn
-    log = read_recording(paths[kind])
+    log = read_recording(paths[kind] if kind != "db3" else paths["bag"] / "bag.db3")  # a lone sqlite3 file too
     assert len(log) == len(rec)
     assert np.array_equal(log.has_mag, rec.has_mag)
     assert np.allclose(log.t, rec.t - rec.t[0], atol=1e-9)
@@ -108,6 +108,16 @@ def test_dataflash_picks_the_chosen_compass_and_imu(tmp_path, sim_recording):
         read_recording(path, imu_instance=2)
     with pytest.raises(RecordingError, match="no IMU messages of IMU 1"):
         read_recording(path, compass=2)
+
+
+def test_dataflash_of_arducopter_3_names_instances_imu2_and_mag2(tmp_path, sim_recording):
+    rec = sim_recording
+    path = tmp_path / "old.bin"
+    write_dataflash(path, rec.t, rec.accel, rec.gyro, rec.mag, compass_params((-30, 20, 10), compass=2),
+                    compass=2, imu_instance=1, old_names=True)
+    log = read_recording(path, compass=2, imu_instance=2)
+    assert np.allclose(log.mag[log.has_mag], rec.mag[rec.has_mag], atol=0.06)
+    assert np.allclose(log.gyro, rec.gyro, atol=1e-6)
 
 
 def test_dataflash_without_mag_names_what_it_has(tmp_path, sim_recording, run_cli):
