@@ -89,3 +89,23 @@ def test_an_armed_vehicle_is_refused_with_exit_3_and_nothing_written(tmp_path, r
         assert result.exit_code == 3
         assert "is armed; disarm it first" in result.stderr
         assert vehicle.param_sets == [] and vehicle.sent == []
+
+
+def test_a_vehicle_armed_during_the_turn_ends_the_session_with_exit_3(tmp_path, run_cli):
+    """Arming mid-session (the HEARTBEAT's armed flag) stops everything before any write."""
+    import threading
+    import time
+
+    with FakeArduPilotVehicle(link="pty", speed=16) as vehicle:
+        def arm_when_streaming():
+            end = time.monotonic() + 30
+            while not vehicle.sent and time.monotonic() < end:
+                time.sleep(0.05)
+            time.sleep(0.5)
+            vehicle.set_armed(True)
+
+        threading.Thread(target=arm_when_streaming, daemon=True).start()
+        result = run_cli("calibrate", f"mavlink://{vehicle.address}", "--yes", "--out", tmp_path)
+        assert result.exit_code == 3, result.output
+        assert "is armed; disarm it first" in result.stderr
+        assert vehicle.param_sets == []
