@@ -24,7 +24,7 @@ import numpy as np
 from devices.board import Board, BoardInfo, Sample
 from devices.errors import AddressError, BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.mavlink import compass as ardupilot
-from firmware_protocol.record import CalibrationRecord
+from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 GRAVITY = 9.80665
 STREAMS = {1: ("RAW_IMU", 27), 2: ("SCALED_IMU2", 116), 3: ("SCALED_IMU3", 129)}
@@ -224,7 +224,8 @@ class MavlinkBoard(Board):
         for name in ardupilot.calibration_params(self.compass):
             self._read_param(name)
         hard, soft = ardupilot.as_hard_soft(self.params, self.compass)
-        return CalibrationRecord(hard_iron_uT=tuple(float(v) for v in hard),
+        # The vehicle keeps no method or date: its calibration reads as "external" (METHOD_IDS).
+        return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(float(v) for v in hard),
                                  soft_iron=tuple(float(v) for v in soft.ravel()))
 
     def set_calibration(self, record: CalibrationRecord) -> None:
