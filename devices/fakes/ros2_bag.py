@@ -12,10 +12,11 @@ FRD_TO_FLU = np.array([1.0, -1.0, -1.0])
 
 def write_ros2_bag(path, t, accel, gyro, mag_uT, *, start_ns: int = 1_765_000_000_000_000_000, mcap: bool = False,
                    imu_topic="/imu/data", mag_topic="/imu/mag", extra_topics=(), frame_id="base_link",
-                   receive_delay_ns: int = 2_000_000, zero_stamps: bool = False):
+                   receive_delay_ns: int = 2_000_000, zero_stamps: bool = False, no_gyro: bool = False):
     """A bag folder at `path` (storage sqlite3, or mcap when `mcap`). Rows with NaN `mag_uT` carry no
     MagneticField message. `extra_topics`: more (topic, "imu"|"mag") connections with the same data; a None
-    topic is left out. `zero_stamps` leaves the header stamps unset, as some drivers do."""
+    topic is left out. `zero_stamps` leaves the header stamps unset, as some drivers do; `no_gyro` marks the
+    angular velocity as not provided (REP-145: covariance[0] = -1), as an accelerometer-only driver does."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -45,7 +46,7 @@ def write_ros2_bag(path, t, accel, gyro, mag_uT, *, start_ns: int = 1_765_000_00
                 if kind == "imu":
                     msg = Imu(header=header(ns), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
                               orientation_covariance=unknown, angular_velocity=vec(gyro[i]),
-                              angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(accel[i]),
+                              angular_velocity_covariance=unknown if no_gyro else np.zeros(9), linear_acceleration=vec(accel[i]),
                               linear_acceleration_covariance=np.zeros(9))
                 elif np.isfinite(mag_uT[i][0]):
                     msg = Mag(header=header(ns), magnetic_field=vec(np.asarray(mag_uT[i]) * 1e-6),

@@ -1,5 +1,8 @@
 """ROS 2 bags (a bag folder with metadata.yaml, or one .mcap / .db3 file) as recordings, read with rosbags.
 
+Both topics are taken to share one body frame (their frame_ids go in the metadata); a bag whose magnetometer is
+mounted in another frame needs that transform applied first, which magcal does not do.
+
 sensor_msgs/msg/Imu gives linear_acceleration (m/s², specific force: +9.81 on z at rest, level) and
 angular_velocity (rad/s); sensor_msgs/msg/MagneticField gives magnetic_field in tesla. Both are in the body frame
 FLU (x forward, y left, z up; REP-103), which is magcal's FRD with y and z negated. The header stamps are the
@@ -42,12 +45,15 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
         mag_conn = _pick(path, reader.connections, MAG_TYPE, mag_topic, "--mag-topic")
         typestore = get_typestore(Stores.LATEST)  # Imu and MagneticField are the same in every ROS 2 release
         streams = {imu_conn.topic: ([], [], []), mag_conn.topic: ([], [], [])}
+        frames = {}
         for conn, bag_ns, data in reader.messages(connections=[imu_conn, mag_conn]):
             msg = typestore.deserialize_cdr(data, conn.msgtype)
             stamps, bag_times, values = streams[conn.topic]
             stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
             bag_times.append(bag_ns)
+            frames.setdefault(conn.msgtype, msg.header.frame_id)
             if conn.msgtype == IMU_TYPE:
+                _refuse_absent(path, conn.topic, msg)
                 a, w = msg.linear_acceleration, msg.angular_velocity
                 values.append((a.x, a.y, a.z, w.x, w.y, w.z))
             else:
@@ -63,11 +69,21 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
     (imu_ns, imu_values), (mag_ns, mag_values) = (
         _series(streams[c.topic], use_stamps) for c in (imu_conn, mag_conn))
     metadata = {"log": "ros2-bag", "log_file": path.name, "imu_topic": imu_conn.topic, "mag_topic": mag_conn.topic,
-                "clock": "header stamps" if use_stamps else "bag receive times (header stamps unset)"}
+                "clock": "header stamps" if use_stamps else "bag receive times (header stamps unset)",
+                "imu_frame": frames.get(IMU_TYPE, ""), "mag_frame": frames.get(MAG_TYPE, "")}
     accel = imu_values[:, 0:3] * FLU_TO_FRD
     gyro = imu_values[:, 3:6] * FLU_TO_FRD
     mag = mag_values * FLU_TO_FRD * TESLA_UT
     return merge_streams(imu_ns, accel, gyro, mag_ns, mag, 1e-9, metadata, source=str(path))
+
+
+def _refuse_absent(path, topic, msg):
+    """REP-145: a covariance whose first element is -1 marks the field as not provided (all zeros follow)."""
+    for name, what in (("angular_velocity_covariance", "angular velocity (gyro)"),
+                       ("linear_acceleration_covariance", "linear acceleration")):
+        if getattr(msg, name)[0] == -1:
+            raise RecordingError(path, None, f"topic {topic} carries no {what} ({name}[0] is -1, REP-145's "
+                                             "\"not provided\"), and a calibration needs both")
 
 
 def _pick(path, connections, msgtype: str, topic: str | None, option: str):

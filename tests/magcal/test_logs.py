@@ -80,6 +80,8 @@ def test_logs_read_as_the_same_rows(turn, kind):
     assert log.accel[0, 2] < -9  # level and still: FRD, z down
     assert float(log.metadata["imu_rate_hz"]) == pytest.approx(100)
     assert float(log.metadata["mag_rate_hz"]) == pytest.approx(50)
+    if kind != "bin":
+        assert log.metadata["imu_frame"] == log.metadata["mag_frame"] == "base_link"
 
 
 def test_dataflash_undoes_the_whole_applied_calibration(tmp_path, sim_recording):
@@ -151,6 +153,15 @@ def test_a_bag_without_magnetometer(tmp_path, sim_recording):
     write_ros2_bag(path, rec.t[:50], rec.accel[:50], rec.gyro[:50], rec.mag[:50], mag_topic=None)
     with pytest.raises(RecordingError, match=r"has no sensor_msgs/msg/MagneticField topic; its topics are: "
                                              r"/imu/data \(sensor_msgs/msg/Imu\)"):
+        read_recording(path)
+
+
+def test_a_bag_whose_imu_has_no_gyro_is_refused(tmp_path, sim_recording):
+    rec = sim_recording
+    path = tmp_path / "accel_only"
+    write_ros2_bag(path, rec.t[:50], rec.accel[:50], rec.gyro[:50], rec.mag[:50], no_gyro=True)
+    with pytest.raises(RecordingError, match=r"topic /imu/data carries no angular velocity \(gyro\) "
+                                             r"\(angular_velocity_covariance\[0\] is -1"):
         read_recording(path)
 
 
