@@ -97,6 +97,18 @@ def test_an_armed_vehicle_is_refused():
         assert vehicle.param_sets == []
 
 
+def test_a_vehicle_armed_after_connecting_keeps_its_parameters():
+    """Armed between connect and write: the vehicle leaves PARAM_SETs alone (echoing the old value), or the driver
+    sees the armed HEARTBEAT first; either way the write fails and nothing changes."""
+    with FakeArduPilotVehicle(link="udp") as vehicle:
+        start = dict(vehicle.params)
+        with open_board(f"mavlink://{vehicle.address}") as board:
+            vehicle.set_armed(True)
+            with pytest.raises(DeviceError):
+                board.set_calibration(CalibrationRecord(hard_iron_uT=(1, 2, 3), soft_iron=SOFT))
+        assert vehicle.params == start
+
+
 def test_write_back_reads_back_and_persists(vehicle):
     with open_board(f"mavlink://{vehicle.address}") as board:
         board.set_calibration(CalibrationRecord(hard_iron_uT=(-12.5, 3.25, 40.0), soft_iron=SOFT))
