@@ -7,8 +7,10 @@ import json
 import click
 import numpy as np
 
+from magcal.cli_logs import log_options
+
 FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint")
-recording_path = click.Path(exists=False, dir_okay=False)  # existence is checked by the reader, with its own message
+recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
 
 
 def write_headings(path, t, heading, inputs=()):
@@ -61,7 +63,9 @@ def _fmt_quality(quality: dict) -> str:
               help="Fit even when a quality gate fails, and take the fit even when it is not clearly better than "
                    "the current calibration (with a warning).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def fit(recording, method, output, headings, current_path, gyro_bias, earth_field, location, force, as_json):
+@log_options
+def fit(recording, method, output, headings, current_path, gyro_bias, earth_field, location, force, as_json,
+        log_options):
     """Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations.
 
     Every method that the motion supports is scored against the gyro; the best replaces the current calibration
@@ -86,7 +90,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
     bias = parse_gyro_bias(gyro_bias)
     current = Calibration.load(current_path) if current_path else None
-    rec = read_recording(recording)
+    rec = read_recording(recording, **log_options)
     result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
     if output:
@@ -144,7 +148,8 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row (default: print a summary only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def heading(recording, calibration_path, output, as_json):
+@log_options
+def heading(recording, calibration_path, output, as_json, log_options):
     """Heading per reading of any recording, with a calibration.
 
     Runs an attitude filter over the whole recording (gyro, accelerometer, and the calibrated magnetometer), which
@@ -160,7 +165,7 @@ def heading(recording, calibration_path, output, as_json):
     if output:
         output_path(output, inputs=inputs)
     cal = Calibration.load(calibration_path)
-    rec = read_recording(recording)
+    rec = read_recording(recording, **log_options)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
@@ -192,7 +197,9 @@ def heading(recording, calibration_path, output, as_json):
               help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
 @click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
-def export(calibration_path, fmt, output, force):
+@click.option("--compass", type=click.IntRange(1, 3), default=1, show_default=True,
+              help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...).")
+def export(calibration_path, fmt, output, force, compass):
     """Export a calibration for ArduPilot, C or Adafruit."""
     from magcal.bounds import check_bounds
     from magcal.calibration import Calibration
@@ -204,7 +211,7 @@ def export(calibration_path, fmt, output, force):
     cal = Calibration.load(calibration_path)
     for warning in check_bounds(cal, force=force, source=str(calibration_path)):
         click.echo(f"warning: {warning}", err=True)
-    text = make_export(cal, fmt)
+    text = make_export(cal, fmt, compass=compass)
     if output:
         write_text(output, text, inputs=[calibration_path])
         click.echo(f"wrote {fmt} export to {output}", err=True)
@@ -219,7 +226,8 @@ def export(calibration_path, fmt, output, force):
 @click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
               help="Gyro bias in rad/s, as for `magcal fit`.")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
-def compare(recording, current_path, gyro_bias, as_json):
+@log_options
+def compare(recording, current_path, gyro_bias, as_json, log_options):
     """All methods side by side on one recording, with the current calibration.
 
     Shows each method's fit residual (in its own unit), the held-out evidence auto judges by (agreement with the
@@ -232,7 +240,7 @@ def compare(recording, current_path, gyro_bias, as_json):
     from magcal.recording import read_recording
 
     current = Calibration.load(current_path) if current_path else None
-    result = compare_methods(read_recording(recording), parse_gyro_bias(gyro_bias), current)
+    result = compare_methods(read_recording(recording, **log_options), parse_gyro_bias(gyro_bias), current)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_comparison(result))
 
 
