@@ -103,12 +103,13 @@ class Judge:
     def candidate(self, fit_from_data) -> Scored | None:
         """Fitted on one half, scored on the other, both ways; None when a half cannot give a calibration."""
         parts = []
-        for train_even in (True, False):
+        for held_out_even in (True, False):  # the order of `current`, so that the units pair up
             try:
-                cal = fit_from_data(self.data.subset(self.even if train_even else ~self.even), force=True).calibration
+                cal = fit_from_data(self.data.subset(~self.even if held_out_even else self.even),
+                                    force=True).calibration
             except CalibrationRefused:
                 return None
-            parts.append(self._score(cal, not train_even))
+            parts.append(self._score(cal, held_out_even))
         return _join(*parts)
 
 
