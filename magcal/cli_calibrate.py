@@ -256,10 +256,15 @@ def _make_out_dir(path: Path) -> None:
               help="Directory for the session recording, the calibration JSON, the backup and the plot.")
 @click.option("--verify-time", "verify_s", type=click.FloatRange(min=0.5, max=600), default=5.0, show_default=True,
               help="Seconds of streaming with the new calibration at the end.")
+@click.option("--earth-field", "earth_field", metavar="STRENGTH_uT,DIP_deg",
+              help="The Earth's field here: gives a level turn its vertical hard iron (3-D calibration).")
+@click.option("--location", metavar="LAT,LON[,ALT_km]",
+              help="Where you are: the Earth's field from the World Magnetic Model, instead of --earth-field.")
 @click.option("--sim-hand", default=None, hidden=True,
               help="sim:// only: the virtual user's turn per attempt, e.g. 'rate_dps=120;' (too fast, then good).")
 @click.pass_context
-def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out_dir, verify_s, sim_hand):
+def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out_dir, verify_s, earth_field, location,
+                      sim_hand):
     """Calibrate a board: hold still, turn, write back, verify.
 
     Connects and identifies the board, measures the gyro bias while it is held still, follows one slow full turn
@@ -274,11 +279,15 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     recording is kept in --out in every case.
     """
     from magcal.cli_devices import open_device
+    from magcal.earth_field import from_location, parse_earth_field
     from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
 
     out = sys.stderr if as_json else sys.stdout
     view = TerminalView(out, live=out.isatty())
     try:
+        if earth_field and location:
+            raise UsageError("give either --earth-field or --location, not both.")
+        field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
         plans = _parse_sim_hand(sim_hand) if sim_hand else None
         _make_out_dir(Path(out_dir))
         board = open_device(device)
@@ -302,7 +311,7 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
         return True
 
     options = SessionOptions(method=method, yes=yes, dry_run=dry_run, commit=not no_commit, out_dir=Path(out_dir),
-                             verify_s=verify_s, address=device)
+                             verify_s=verify_s, address=device, earth_field=field)
     try:
         session = GuidedSession(board, options, listener=view, confirm=confirm, hand=hand)
     except MagcalError as exc:   # e.g. a method this board cannot hold

@@ -47,23 +47,24 @@ class UnknownMethodError(UsageError, ValueError):
 
 
 def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias=None, current=None,
-        earth_field=None) -> FitResult:
+        earth_field=None, deviation: bool = True) -> FitResult:
     """Fit `rec` with the named method; attitude (AttitudeTrack) is tracked from the recording when None, with
     `gyro_bias` (rad/s) or the bias estimated from the recording when that is None too.
 
     `current` is the calibration the board holds now (identity for a raw recording). The result replaces it only
     when clearly better on the recording's own evidence (`magcal.fit.auto`); otherwise the result is `current`,
     with method "identity" or "current" and a reason saying so. force=True takes the fitted calibration anyway.
-    `earth_field` (magcal.earth_field.EarthField) gives a level turn its vertical hard iron.
+    `earth_field` (magcal.earth_field.EarthField) gives a level turn its vertical hard iron; deviation=False
+    drops the deviation curve (for a board that cannot store one).
     """
     if method not in METHODS:
         raise UnknownMethodError(f"unknown fit method {method!r}; choose one of {', '.join(METHODS)}.")
     data = prepare(rec, attitude, gyro_bias)
     if method == "auto":
-        result = auto.fit_from_data(data, force, current=current, earth_field=earth_field)
+        result = auto.fit_from_data(data, force, current=current, earth_field=earth_field, deviation=deviation)
     else:
         result = auto.fit_from_data(data, force, candidates=[method], current=current, refuse_like_the_method=True,
-                                    earth_field=earth_field)
+                                    earth_field=earth_field, deviation=deviation)
     if data.gyro_bias is not None:
         result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))
     result.gyro_bias = data.gyro_bias

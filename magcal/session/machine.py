@@ -73,8 +73,12 @@ class SessionSettings:
 class CalibrationMachine:
     """See the module docstring. `samples` holds the current attempt's samples (for the fit and for tests)."""
 
-    def __init__(self, method: str = "auto", settings: SessionSettings | None = None, candidates=None):
-        """`candidates`: the methods the board can hold (None: all); auto chooses among them only."""
+    def __init__(self, method: str = "auto", settings: SessionSettings | None = None, candidates=None,
+                 deviation: bool = True, earth_field=None):
+        """`candidates`: the methods the board can hold (None: all); auto chooses among them only.
+
+        deviation=False: the board stores no deviation curve, so every fit drops it (the joint fit's hard and soft
+        iron still compete). earth_field (magcal.earth_field.EarthField): a level turn's vertical hard iron."""
         from magcal.fit import METHODS, UnknownMethodError
 
         if method not in METHODS:
@@ -84,6 +88,8 @@ class CalibrationMachine:
                              f"{', '.join(candidates)}.")
         self.method = method
         self.candidates = tuple(candidates) if candidates is not None else None
+        self.deviation = deviation
+        self.earth_field = earth_field
         self.settings = settings or SessionSettings()
         self.state = "idle"
         self.attempt = 1
@@ -325,11 +331,12 @@ class CalibrationMachine:
         self.state = "fit"
         rec = self.recording()
         try:
-            if self.method == "auto" and self.candidates is not None:
+            if self.method == "auto":
                 result = auto.fit_from_data(prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro)),
-                                            candidates=self.candidates)
+                                            candidates=self.candidates, deviation=self.deviation,
+                                            earth_field=self.earth_field)
             else:
-                result = fit(rec, self.method)
+                result = fit(rec, self.method, deviation=self.deviation, earth_field=self.earth_field)
         except CalibrationRefused as exc:
             return self._retry("fit", f"The {self.method} fit was refused: {exc}",
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")

@@ -50,6 +50,7 @@ class SessionOptions:
     poll_s: float = 0.1
     plot: bool = True
     address: str = ""
+    earth_field: object = None   # magcal.earth_field.EarthField: gives a level turn its vertical hard iron
     settings: SessionSettings = field(default_factory=SessionSettings)
 
 
@@ -93,15 +94,19 @@ class SessionResult:
 
 
 # Pure hard/soft-iron corrections with a symmetric soft-iron matrix and no deviation terms: all that a board with
-# `no_deviation_terms` / `symmetric_soft_iron_only` (a MotionCal sketch) can hold. The other methods add deviation
-# terms (joint, linear) or give an asymmetric 2-D matrix (sinusoidal).
-PLAIN_IRON_METHODS = ("ellipsoid", "conventional")
+# `no_deviation_terms` / `symmetric_soft_iron_only` (a MotionCal sketch, an ArduPilot vehicle) can hold. The joint
+# fit's hard and soft iron qualify once its deviation curve is dropped (magcal.fit.auto.without_deviation); linear
+# is a deviation curve only, and sinusoidal gives an asymmetric 2-D matrix.
+PLAIN_IRON_METHODS = ("joint", "ellipsoid", "conventional")
 
 
 def methods_the_board_can_hold(info) -> tuple | None:
     """The fit methods whose calibration this board can store, or None when it can store any."""
-    limited = {"no_deviation_terms", "symmetric_soft_iron_only"} & set(info.capabilities)
-    return PLAIN_IRON_METHODS if limited else None
+    return PLAIN_IRON_METHODS if not board_holds_deviation(info) else None
+
+
+def board_holds_deviation(info) -> bool:
+    return not ({"no_deviation_terms", "symmetric_soft_iron_only"} & set(info.capabilities))
 
 
 class GuidedSession:
@@ -114,7 +119,9 @@ class GuidedSession:
         self.confirm = confirm or (lambda fit: True)
         self.hand = hand
         self.machine = CalibrationMachine(self.options.method, self.options.settings,
-                                          candidates=methods_the_board_can_hold(board.info))
+                                          candidates=methods_the_board_can_hold(board.info),
+                                          deviation=board_holds_deviation(board.info),
+                                          earth_field=self.options.earth_field)
         self.result = SessionResult(exit_code=0, message="")
         self.stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer = None
