@@ -54,7 +54,7 @@ static int ranges_ok(const uint8_t *r)
     for (i = 0; i < 20; i++) {
         if (!isfinite(f32(&r[4 + 4 * i]))) return 0;
     }
-    for (i = 0; i < 3; i++) if (fabs(f32(&r[4 + 4 * i])) > 180.0) return 0;
+    for (i = 0; i < 3; i++) if (fabs(f32(&r[4 + 4 * i])) > 600.0) return 0;
     for (i = 0; i < 9; i++) {
         double v = f32(&r[16 + 4 * i]);
         if (i == 0 || i == 4 || i == 8) {
