@@ -1,5 +1,6 @@
-"""Sensor chips read directly over I2C by the host: MPU-9250 (+AK8963), ICM-20948 (+AK09916), BNO055,
-LSM6DSOX / LSM6DS33 with a LIS3MDL or LIS2MDL, and an optional 24Cxx EEPROM for the calibration record.
+"""Sensor chips read directly over I2C by the host: MPU-9250 / MPU-9255 (+AK8963), ICM-20948 (+AK09916), BNO055,
+LSM6DSOX / LSM6DS33 / LSM6DS3TR-C with a LIS3MDL or LIS2MDL, and a 24Cxx EEPROM (its type named) for the
+calibration record.
 
     from devices.i2c import open_i2c_board, scan
     scan(1)                                   # [(0x0C, "ak8963"), (0x68, "mpu9250")]
