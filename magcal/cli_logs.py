@@ -48,11 +48,14 @@ def convert(log, output, as_json, log_options):
     """
     from magcal.recording import read_recording, write_recording
 
+    from magcal.outputs import output_path
+
+    output_path(output, inputs=[log])  # refuse a bad output before reading the log
     rec = read_recording(log, **log_options)
-    write_recording(output, rec)
-    summary = {"log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),
-               "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0,
-               **{k: v for k, v in rec.metadata.items() if k != "log_file"}}
+    write_recording(output, rec, inputs=[log])
+    summary = {**{k: v for k, v in rec.metadata.items() if k != "log_file"},
+               "log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),
+               "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0}
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return

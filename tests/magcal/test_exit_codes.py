@@ -83,6 +83,11 @@ CASES = {
     "compare": {
         "usage": lambda i, o: ["compare", i / "broken.csv"],
     },
+    "convert": {
+        "ok": lambda i, o: ["convert", i / "turn.csv", "-o", o / "copy.csv"],
+        "usage": lambda i, o: ["convert", i / "broken.csv", "-o", o / "copy.csv"],
+        "output": lambda i, o: ["convert", i / "turn.csv", "-o", i / "turn.csv"],
+    },
     "evaluate": {
         "usage": lambda i, o: ["evaluate", "--seeds", "0"],
     },
@@ -157,7 +162,7 @@ ANSWERS = {"no_terminal": "", "declined": "n\n"}
 MESSAGES = {"no_terminal": "pass --yes", "declined": "declined"}
 # Arguments that get each command past click's parsing into its callback.
 CALLABLE = {"simulate": ["-o", "x.csv"], "fit": ["x.csv"], "heading": ["x.csv", "-c", "c.json"], "compare": ["x.csv"],
-            "evaluate": [], "export": ["c.json", "--format", "c"], "plot": ["x.csv", "-o", "p.png"],
+            "convert": ["x.csv", "-o", "y.csv"], "evaluate": [], "export": ["c.json", "--format", "c"], "plot": ["x.csv", "-o", "p.png"],
             "calibrate": ["sim://"], "devices": [], "stream": ["sim://"], "record": ["sim://", "-o", "x.csv"],
             "read": ["sim://"], "flash": ["c.json", "sim://"], "restore": ["c.json", "sim://"]}
 

@@ -177,13 +177,13 @@ def test_a_board_that_holds_only_hard_and_soft_iron_gets_a_method_it_can_hold():
 
     motioncal = BoardInfo(name="sketch", kind="motioncal", capabilities=("no_deviation_terms",))
     candidates = methods_the_board_can_hold(motioncal)
-    assert candidates == ("ellipsoid", "conventional")
+    assert candidates == ("joint", "ellipsoid", "conventional")  # joint's hard and soft iron, its curve dropped
     assert methods_the_board_can_hold(BoardInfo(name="sim", kind="simulated")) is None
-    with pytest.raises(UsageError, match="cannot hold a joint calibration"):
-        CalibrationMachine(method="joint", candidates=candidates)
+    with pytest.raises(UsageError, match="cannot hold a linear calibration"):
+        CalibrationMachine(method="linear", candidates=candidates)
     samples, _, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0)])
-    machine = CalibrationMachine(candidates=candidates)
+    machine = CalibrationMachine(candidates=candidates, deviation=False)
     run(machine, samples)
     fit = machine.result
-    assert fit.method == "conventional" and not np.any(fit.calibration.deviation)  # ellipsoid: refused, flat turn
-    assert {row["method"] for row in fit.table if not row["board_can_hold"]} == {"joint", "sinusoidal", "linear"}
+    assert fit.method == "joint" and not np.any(fit.calibration.deviation)
+    assert {row["method"] for row in fit.table if not row["board_can_hold"]} == {"sinusoidal", "linear"}
