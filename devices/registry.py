@@ -187,8 +187,11 @@ def detect_protocol(transport, timeout: float = 1.5, tries: int = 3) -> str:
 
 
 def serial_board_on(transport, protocol: str | None = None, profile: str | None = None, axes: str | None = None,
-                    timeout: float | None = None, capture=None):
-    """The board driver for an open serial transport (detecting the protocol when not given)."""
+                    timeout: float | None = None, capture=None, discard_backlog: bool = True):
+    """The board driver for an open serial transport (detecting the protocol when not given).
+
+    discard_backlog: a MotionCal board drops the lines buffered before it was opened (not for a replay).
+    """
     if protocol is not None and protocol not in PROTOCOLS:
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORMS['serial']}.")
@@ -213,7 +216,7 @@ def serial_board_on(transport, protocol: str | None = None, profile: str | None 
             from devices.drivers.motioncal import MotionCalBoard
             from devices.drivers.profiles import motioncal_profile
 
-            board = MotionCalBoard(transport, motioncal_profile(profile, axes),
+            board = MotionCalBoard(transport, motioncal_profile(profile, axes), discard=discard_backlog,
                                    **({"open_timeout": timeout} if timeout else {}))
     except BaseException:
         transport.close()

@@ -400,7 +400,7 @@ def open_replay_board(path: str, timing: str = "fast", **options):
 
         transport = SerialTransport(ReplayPort(player), name=name)
         return serial_board_on(transport, protocol=header.get("protocol"), profile=header.get("profile"),
-                               axes=header.get("axes"), **options)
+                               axes=header.get("axes"), discard_backlog=False, **options)
     if capture.transport == "hid":
         from devices.drivers.protocol import ProtocolBoard
         from devices.transports.hid import HidTransport

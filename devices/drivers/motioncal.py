@@ -11,8 +11,11 @@ field, soft iron [0][0], [1][1], [2][2], [0][1], [0][2], [1][2]), then CRC-16/MO
 What such a board cannot do, and how this driver says so (BoardInfo.capabilities): it has no staging (the sketch
 stores a packet the moment it arrives, so set_calibration writes and commit() has nothing left to do), no factory
 reset, only a symmetric soft-iron matrix and no heading-deviation terms. revert() re-sends the calibration the board
-echoed before the last set_calibration (at the echo's 3- and 4-decimal precision). Samples carry no device clock:
-times are host arrival times, spread evenly over each batch; the link cannot tell dropped lines.
+echoed before the last set_calibration (at the echo's 3- and 4-decimal precision).
+
+Samples carry no device clock. What the port buffered while nobody read is discarded when the board is opened and
+when a stream starts (read until lines come no faster than a board prints them), and the lines are stamped from the
+board's rate by devices.drivers.line_clock (anchored to arrival, gaps bridged and counted in dropped_samples).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 from devices.board import Board, BoardInfo, Sample
+from devices.drivers.line_clock import LineClock
 from devices.drivers.pending import PendingReader
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import BoardRejected, DeviceError, DeviceTimeout
@@ -35,6 +39,12 @@ SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factory_reset",
                 "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps")
+# The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
+# so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
+NOMINAL_RATE_HZ = 100.0
+CAUGHT_UP_READS = 3      # this many reads in a row of at most CAUGHT_UP_LINES: the buffer is drained
+CAUGHT_UP_LINES = 4
+DISCARD_LIMIT_S = 10.0   # never spend longer than this discarding (a board printing faster than we read)
 
 
 def crc16_modbus(data: bytes, crc: int = 0xFFFF) -> int:
@@ -102,33 +112,6 @@ class LineSplitter:
         return [line for line in lines if line]
 
 
-class ArrivalClock:
-    """Sample times from host arrival: each batch is spread back from its arrival at the running sample period."""
-
-    def __init__(self, nominal_rate_hz: float = 100.0):
-        self._start = None
-        self._last = None
-        self._period = 1.0 / nominal_rate_hz
-
-    def times(self, count: int, arrival: float) -> list[float]:
-        if self._start is None:
-            self._start = arrival - (count - 1) * self._period
-            self._last = None
-        t_arr = arrival - self._start
-        if self._last is not None and count:
-            observed = (t_arr - self._last) / count
-            if observed > 0:
-                self._period += 0.05 * (min(observed, 10 * self._period) - self._period)
-        out = []
-        for i in range(count):
-            t = t_arr - (count - 1 - i) * self._period
-            if self._last is not None and t <= self._last:
-                t = self._last + 1e-6
-            out.append(t)
-            self._last = t
-        return out
-
-
 def _chip_to_body_calibration(profile: MotionCalProfile, hard_iron_chip, soft_chip) -> tuple:
     """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T."""
     p = profile.matrix
@@ -139,7 +122,8 @@ class MotionCalBoard(PendingReader, Board):
     """A board running a MotionCal-compatible sketch over a serial transport."""
 
     def __init__(self, transport, profile: MotionCalProfile | None = None, *, open_timeout: float = 3.0,
-                 echo_timeout: float = 4.0, retries: int = 2, identify: bool = True):
+                 echo_timeout: float = 4.0, retries: int = 2, identify: bool = True, discard: bool = True):
+        """discard: drop what the port buffered before now (False for a replayed capture, which is all buffer)."""
         self.transport = transport
         self.profile = profile or motioncal_profile()
         self.open_timeout = open_timeout
@@ -151,7 +135,8 @@ class MotionCalBoard(PendingReader, Board):
         self._pending = []
         self._cal1 = None
         self._cal2 = None
-        self._clock = ArrivalClock()
+        self._clock = LineClock(NOMINAL_RATE_HZ)
+        self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
         self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
@@ -159,6 +144,9 @@ class MotionCalBoard(PendingReader, Board):
         self._axes = self.profile.matrix
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
+        self.discarded_lines = 0
+        self._discard = discard
+        self.discard_backlog()
         if identify:
             self.identify()
 
@@ -168,10 +156,34 @@ class MotionCalBoard(PendingReader, Board):
 
     # --- the line stream ----------------------------------------------------------------------------------
 
-    def _pump(self, timeout: float) -> bool:
+    @property
+    def dropped_samples(self) -> int:
+        return self._lost_before + self._clock.lost_lines
+
+    def discard_backlog(self) -> int:
+        """Read and drop the Raw: lines the port buffered while nobody read (Cal1/Cal2 echoes are still taken).
+
+        Caught up is when a few reads in a row bring only a line or so each: a buffer being drained gives hundreds
+        per read. Returns the number of Raw: lines dropped.
+        """
+        dropped, calm = 0, 0
+        if not self._discard:
+            return 0
+        deadline = time.monotonic() + DISCARD_LIMIT_S
+        while calm < CAUGHT_UP_READS and time.monotonic() < deadline:
+            raws = self._pump(0.5, keep=False)
+            if raws is None:
+                break   # quiet: nothing buffered (identify reports a silent board)
+            dropped += raws
+            calm = calm + 1 if raws <= CAUGHT_UP_LINES else 0
+        self.discarded_lines += dropped
+        return dropped
+
+    def _pump(self, timeout: float, keep: bool = True):
+        """Read once; parse the lines. Returns the number of Raw: lines (None when nothing came)."""
         data = self.transport.read(timeout)
         if not data:
-            return False
+            return None
         arrival = time.monotonic()
         raws = []
         for line in self._lines.feed(data):
@@ -188,14 +200,16 @@ class MotionCalBoard(PendingReader, Board):
                 self._cal2 = values
             elif len(self.text_lines) < 100:
                 self.text_lines.append(values)
-        if raws and self._streaming:
-            self._add_samples(raws, arrival)
-        return True
+        if raws and keep and self._streaming:
+            self._add_samples(self._clock.feed(raws, arrival))
+        return len(raws)
 
-    def _add_samples(self, raws, arrival):
-        si = np.asarray(raws, dtype=np.float64) * self._scales
+    def _add_samples(self, stamped):
+        if not stamped:
+            return
+        si = np.asarray([raw for _, raw in stamped], dtype=np.float64) * self._scales
         body = np.concatenate([si[:, k:k + 3] @ self._axes.T for k in (0, 3, 6)], axis=1).tolist()
-        for t, row in zip(self._clock.times(len(body), arrival), body):
+        for (t, _), row in zip(stamped, body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
                                         (row[6], row[7], row[8])))
 
@@ -216,12 +230,22 @@ class MotionCalBoard(PendingReader, Board):
         return self.info
 
     def start_stream(self, rate_hz: float | None = None) -> None:
+        """Drop what came while nobody streamed (and what the port buffered meanwhile); a new clock from here."""
         self._pending.clear()
-        self._clock = ArrivalClock()
+        self._streaming = False
+        self.discard_backlog()
+        self._lost_before += self._clock.lost_lines
+        self._clock = LineClock(NOMINAL_RATE_HZ)
         self._streaming = True
 
     def stop_stream(self) -> None:
+        self._add_samples(self._clock.flush())
         self._streaming = False
+
+    @property
+    def gaps(self):
+        """The gaps the clock bridged in the current stream (devices.drivers.line_clock.Gap)."""
+        return list(self._clock.gaps)
 
     def read_samples(self, timeout: float = 0.5) -> list[Sample]:
         return self._take_pending(timeout)

@@ -6,6 +6,12 @@ g of 9.8 m/s², 16 per deg/s, 10 per µT, truncated toward zero as C's int() doe
 at loop 50 and `Cal2:` at loop 100, and takes 68-byte calibration packets (signature 117 84, CRC-16/MODBUS over the
 whole packet must leave 0), storing them at once. With `echo_on_receipt` it also prints Cal1/Cal2 right after a
 packet, as PJRC's CalibrateSensors does. Lines end with CR LF (Arduino println).
+
+Nobody reading: by default what does not fit the pty is dropped (a USB CDC port drops it too), counted in
+`lines_dropped`. With `backlog_s` the board has already printed that many seconds of loops, all kept, when the host
+opens the port (a USB-serial bridge and the OS buffering while nobody read: the host then gets them as one burst),
+and later output also queues instead of being dropped. `sent` logs (loop time, Raw: counts) of every Raw: line that
+reached the pty, so a test can check the host's stamps against the sketch's own loop times.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ class FakeMotionCalBoard:
 
     def __init__(self, source, profile: MotionCalProfile | None = None, rate_hz: float = 200.0,
                  accel_offsets=(0.12, -0.05, 0.2), gyro_offsets=(0.004, -0.002, 0.001), echo_on_receipt=False,
-                 bytes_per_loop_limit: int | None = None):
+                 bytes_per_loop_limit: int | None = None, backlog_s: float = 0.0):
         self.source = source              # devices.simulated.board SimulatedSource / RecordingSource (FRD, SI)
         self.profile = profile or motioncal_profile("adafruit")
         self.rate_hz = float(rate_hz)
@@ -39,6 +45,10 @@ class FakeMotionCalBoard:
         self.packets_received = 0
         self.bad_packets = 0
         self.lines_dropped = 0
+        self.backlog_s = float(backlog_s)
+        self.sent = []                    # (loop time, Raw: counts) of the Raw: lines written to the pty
+        self._outbox = bytearray()        # printed, not yet taken by the pty (only with backlog_s)
+        self._outbox_raws = []            # (offset of the line's end in the outbox, loop time, counts)
         self._rx = bytearray()
         self._loopcount = 0
         self._last = None
@@ -52,6 +62,10 @@ class FakeMotionCalBoard:
     # --- lifecycle ------------------------------------------------------------------------------------------
 
     def start(self) -> "FakeMotionCalBoard":
+        loops = int(round(self.backlog_s * self.rate_hz))
+        for loop in range(loops):  # printed before anyone opened the port
+            self._loop(loop / self.rate_hz)
+        self._first_loop = loops
         self._thread = threading.Thread(target=self._run, name="fake-motioncal", daemon=True)
         self._thread.start()
         return self
@@ -77,15 +91,18 @@ class FakeMotionCalBoard:
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        start = time.monotonic()
-        loop = 0
+        loop = getattr(self, "_first_loop", 0)
+        start = time.monotonic() - loop * period
         while not self._stop.is_set():
             due = start + loop * period
             wait = due - time.monotonic()
             if wait > 0:
-                readable, _, _ = select.select([self._master], [], [], wait)
+                writing = [self._master] if self._outbox else []
+                readable, writable, _ = select.select([self._master], writing, [], wait)
                 if readable:
                     self._receive()
+                if writable:
+                    self._drain_outbox()
                 continue
             self._loop(loop * period)
             loop += 1
@@ -105,13 +122,14 @@ class FakeMotionCalBoard:
         counts = [int(x * prof.accel_counts_per_g / prof.g_ms2) for x in a]
         counts += [int(math.degrees(x) * prof.gyro_counts_per_dps) for x in g]
         counts += [int(x * prof.mag_counts_per_uT) for x in b]
-        lines = ["Raw:" + ",".join(str(c) for c in counts)]
+        raw = "Raw:" + ",".join(str(c) for c in counts)
+        lines = [raw]
         lines.append("Uni:" + ",".join(f"{x:.2f}" for x in a) + "," + ",".join(f"{x:.4f}" for x in g) + ","
                      + ",".join(f"{x:.2f}" for x in b))
         self._loopcount += 1
         self._receive()
         lines += self._cal_lines()
-        self._send("".join(line + "\r\n" for line in lines))
+        self._send("".join(line + "\r\n" for line in lines), raw=(t, tuple(counts), len(raw) + 2))
 
     def _cal_lines(self) -> list[str]:
         lines = []
@@ -125,14 +143,46 @@ class FakeMotionCalBoard:
             self._loopcount = 0
         return lines
 
-    def _send(self, text: str) -> None:
+    def _send(self, text: str, raw=None) -> None:
+        """raw: (loop time, counts, length of the Raw: line at the start of text), for the `sent` log."""
+        data = text.encode("ascii")
+        if self.backlog_s > 0:
+            if raw is not None:
+                self._outbox_raws.append((len(self._outbox) + raw[2], raw[0], raw[1]))
+            self._outbox += data
+            if self._thread is not None:
+                self._drain_outbox()
+            return
         try:
-            os.write(self._master, text.encode("ascii"))
+            written = os.write(self._master, data)
         except BlockingIOError:
-            self.lines_dropped += text.count("\n")  # nobody reads: a USB CDC port would drop it too
+            written = 0
         except OSError as exc:
             if exc.errno not in (errno.EIO, errno.EBADF):
                 raise
+            return
+        if written < len(data):  # nobody reads: a USB CDC port would drop it too
+            self.lines_dropped += data[written:].count(b"\n")
+        if raw is not None and written >= raw[2]:
+            self.sent.append((raw[0], raw[1]))
+
+    def _drain_outbox(self) -> None:
+        try:
+            written = os.write(self._master, bytes(self._outbox))
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno not in (errno.EIO, errno.EBADF):
+                raise
+            return
+        del self._outbox[:written]
+        done = 0
+        for end, t, counts in self._outbox_raws:
+            if end > written:
+                break
+            self.sent.append((t, counts))
+            done += 1
+        self._outbox_raws = [(end - written, t, c) for end, t, c in self._outbox_raws[done:]]
 
     # --- receiving calibration ------------------------------------------------------------------------------
 

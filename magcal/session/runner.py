@@ -120,6 +120,8 @@ class GuidedSession:
         self._writer = None
         self._last_t = -math.inf
         self._t_shift = 0.0
+        self._dropped = 0
+        self._gap_steps = set()
 
     # --- the whole session --------------------------------------------------------------------------------
 
@@ -229,10 +231,21 @@ class GuidedSession:
             except DeviceDisconnected as exc:
                 raise DeviceError(f"{self.board.info.name} went away in the middle of the session ({exc})") from None
             if batch:
+                self._report_gap(batch[0].t)
                 return batch
             if time.monotonic() > deadline:
                 raise DeviceError(f"{self.board.info.name} stopped sending samples ({self.options.no_data_s:g} s "
                                   "without data); check the cable and the board, then start again")
+
+    def _report_gap(self, t: float) -> None:
+        """Samples the board lost in transit: say so (the driver's clock bridges them, so yaw keeps going)."""
+        dropped = self.board.dropped_samples
+        step = self.machine.state if self.machine.running else "verify"
+        if dropped > self._dropped and step not in self._gap_steps:  # once per step: a lossy link is one fact
+            self._emit(Warning(step, "gap", f"{dropped - self._dropped} samples from the board were lost in "
+                               f"transit near t = {t:.1f} s; the gap is bridged in time."))
+            self._gap_steps.add(step)
+        self._dropped = dropped
 
     # --- steps 2-5 ----------------------------------------------------------------------------------------
 

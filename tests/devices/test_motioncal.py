@@ -117,3 +117,69 @@ def test_what_a_sketch_cannot_store_is_refused(motioncal):
     with pytest.raises(DeviceError, match="heading-deviation"):
         board.set_calibration(CalibrationRecord(deviation_deg=(1.0, 0, 0, 0, 0)))
     assert board.get_calibration("staged") is None
+
+
+# --- timing: a board read late, or opened after it had printed for a while -----------------------------------------
+
+
+def sim_columns(still_s=2.0, turn_s=40.0):
+    from devices.simulated.simulate import simulate
+
+    sim = simulate("A", seed=5, still_s=still_s, turn_s=turn_s)
+    return {k: sim.columns[k] for k in ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")}
+
+
+def loop_times(board, fake, samples):
+    """The sketch's own loop time of each sample, found by its Raw: counts (the simulated noise makes them unique)."""
+    printed = {counts: t for t, counts in fake.sent}
+    p, scales = board.profile.matrix, board.profile.scales
+    out = []
+    for s in samples:
+        chip = np.concatenate([p.T @ np.asarray(v) for v in (s.accel, s.gyro, s.mag)])
+        out.append(printed[tuple(int(round(x)) for x in chip / scales)])
+    return np.array(out)
+
+
+def read_for(board, seconds):
+    import time
+
+    samples, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        samples += board.read_samples(timeout=0.2)
+    return samples
+
+
+def test_thirty_seconds_buffered_before_the_port_opens_are_discarded_and_the_rest_keeps_the_loop_times():
+    """Lines the sketch printed while nobody read (Adafruit_AHRS calibration.ino prints a Raw: and a Uni: line every
+    loop) come as one burst when the port opens; stamped at arrival, 1,902 rows fell within 0.4 s."""
+    with FakeMotionCalBoard(RecordingSource(sim_columns()), rate_hz=100.0, backlog_s=30.0) as fake:
+        board = MotionCalBoard(SerialTransport.open(fake.port))
+        samples = read_for(board, 2.0)
+        board.close()
+    assert board.discarded_lines >= 2900 and board.dropped_samples == 0
+    truth = loop_times(board, fake, samples)
+    stamps = np.array([s.t for s in samples])
+    assert truth.min() >= 29.9 and len(samples) >= 150  # only what the board printed after the port opened
+    offset = stamps - truth
+    assert offset.max() - offset.min() < 0.03  # stamps follow the sketch's loop, not the bursts of arrival
+    assert np.all(np.diff(stamps) > 0)
+
+
+def test_lines_lost_while_the_reader_was_away_are_one_gap_and_the_stamps_stay_on_the_loop():
+    import time
+
+    with FakeMotionCalBoard(RecordingSource(sim_columns()), rate_hz=100.0) as fake:
+        board = MotionCalBoard(SerialTransport.open(fake.port))
+        samples = read_for(board, 1.5)
+        time.sleep(2.5)  # the pty holds about 1.5 s of lines; the sketch's next lines are dropped
+        samples += read_for(board, 1.5)
+        board.stop_stream()
+        samples += board.read_samples(timeout=0.1)
+        board.close()
+    assert fake.lines_dropped > 100
+    truth = loop_times(board, fake, samples)
+    missing = int(round((truth[-1] - truth[0]) * 100)) + 1 - len(samples)
+    assert missing > 50 and abs(board.dropped_samples - missing) <= 3
+    assert len(board.gaps) == 1
+    offset = np.array([s.t for s in samples]) - truth
+    assert offset.max() - offset.min() < 0.05

@@ -88,23 +88,47 @@ def test_killing_the_emulator_mid_turn_is_exit_3_with_the_recording_kept(emulato
     assert rec.t.size > 500 and 3 in set(rec.extra["step"].astype(int))
 
 
-def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
+def pre_rolled_turn(pre_roll_s=30.0, still_s=2.5, turn_s=11.0, end_still_s=6.0):
+    """A simulated recording that starts with `pre_roll_s` of turning nobody read, then a still, a turn, a still."""
+    from devices.simulated.hand import Still, Turn
+    from devices.simulated.simulate import BoardSimulator, SimulatedRecording
+
+    board = BoardSimulator("A", seed=3, hand=Hand(rate_variation=0.1))
+    board.script.extend([Turn(-540.0, duration_s=pre_roll_s), Still(still_s), Turn(360.0, duration_s=turn_s),
+                         Still(end_still_s)])
+    columns = board.read()
+    sim = SimulatedRecording(columns, board.metadata(), board.sensors.true_calibration, board.script.segments)
+    return sim, {k: columns[k] for k in REQUIRED}
+
+
+def test_calibrate_a_motioncal_sketch_opened_after_30_s_of_lines_and_re_read_the_recording(tmp_path, run_cli):
+    """The sketch printed 30 s of a turn before the port was opened: those lines are dropped, the session's lines
+    are stamped from the sketch's rate, and the session recording fits and compares offline."""
     # real time: a short recording (brisk but steady turn) and short still spells keep this test to ~15 s
-    sim, columns = turn_recording(still_s=2.5, turn_s=11.0, hand=Hand(rate_variation=0.1))
+    sim, columns = pre_rolled_turn()
     settings = SessionSettings(still_s=1.0, settle_s=0.5)
-    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True) as fake:
+    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True, backlog_s=30.0) as fake:
         board = open_board(fake.port)
         assert board.info.kind == "motioncal"
+        warnings = []
         result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
-                                                     settings=settings)).run()
+                                                     settings=settings),
+                               listener=lambda e: warnings.append(e.text) if e.__class__.__name__ == "Warning" else 0
+                               ).run()
         board.close()
     assert result.exit_code == 0, result.message
+    assert board.discarded_lines >= 2900 and not any("moving" in w for w in warnings), warnings
     assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
     cal = result.fit.calibration
     # the sketch holds the hard iron in its chip axes (x forward, y left, z up): body (x, -y, -z)
     assert np.allclose(fake.cal["hard_iron"], cal.hard_iron * (1, -1, -1), atol=2e-3)
     error, oracle = heading_error(cal, sim)
     assert error <= 1.3 * oracle + 0.5
+    assert abs(result.fit.quality.get("turn_deg", 360.0)) > 0
+    assert result.steps["turn"]["swept_deg"] < 400  # the gyro saw one turn, not the pre-roll squeezed in
+    for command in (("fit", result.recording_path), ("compare", result.recording_path)):
+        out = run_cli(*command)
+        assert out.exit_code == 0, out.output
 
 
 def test_calibrate_over_hid_reports(tmp_path):
