@@ -269,6 +269,11 @@ def open_i2c(bus, **options):
         if not bus.strip("/").isdigit():
             raise AddressError(f"An I2C address names a bus number, like i2c://1, not i2c://{bus}.")
         bus = int(bus.strip("/"))
+    axes = options.get("axes")
+    if isinstance(axes, str) and ":" not in axes:  # one map, in the one axes= syntax (per-sensor maps: the driver)
+        from devices.axes import parse_axes
+
+        options["axes"] = tuple(tuple(row) for row in parse_axes(axes).tolist())
     try:
         i2c = importlib.import_module("devices.i2c")
     except ImportError as exc:

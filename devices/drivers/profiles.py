@@ -11,26 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from devices.axes import parse_axes
 from devices.errors import AddressError
 
 
 def axis_matrix(spec: str) -> np.ndarray:
-    """'x,-y,-z' -> the 3x3 signed permutation P with body = P @ chip."""
-    parts = [p.strip().lower() for p in str(spec).split(",")]
-    rows = []
-    for part in parts:
-        sign = -1.0 if part.startswith("-") else 1.0
-        axis = part.lstrip("+-")
-        if axis not in ("x", "y", "z"):
-            rows = None
-            break
-        row = np.zeros(3)
-        row["xyz".index(axis)] = sign
-        rows.append(row)
-    if rows is None or len(rows) != 3 or sorted(np.abs(np.array(rows)).argmax(axis=1)) != [0, 1, 2]:
-        raise AddressError(f"An axis map names each chip axis once with an optional sign, like x,-y,-z; "
-                           f"{spec!r} is not one.")
-    return np.array(rows)
+    """'x,-y,-z' -> the 3x3 signed permutation P with body = P @ chip (devices.axes, the one syntax)."""
+    return parse_axes(spec)
 
 
 @dataclass(frozen=True)
