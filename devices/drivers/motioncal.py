@@ -112,9 +112,8 @@ class LineSplitter:
         return [line for line in lines if line]
 
 
-def _chip_to_body_calibration(profile: MotionCalProfile, hard_iron_chip, soft_chip) -> tuple:
+def _chip_to_body_calibration(p, hard_iron_chip, soft_chip) -> tuple:
     """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T."""
-    p = profile.matrix
     return p @ np.asarray(hard_iron_chip, float), p @ np.asarray(soft_chip, float).reshape(3, 3) @ p.T
 
 
@@ -142,6 +141,7 @@ class MotionCalBoard(PendingReader, Board):
         self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
         self._scales = self.profile.scales
         self._axes = self.profile.matrix
+        self._mount = np.eye(3)  # a quarter-turn the session found from gravity (set_mount), after the profile's map
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
         self.discarded_lines = 0
@@ -208,7 +208,8 @@ class MotionCalBoard(PendingReader, Board):
         if not stamped:
             return
         si = np.asarray([raw for _, raw in stamped], dtype=np.float64) * self._scales
-        body = np.concatenate([si[:, k:k + 3] @ self._axes.T for k in (0, 3, 6)], axis=1).tolist()
+        axes = self.axis_map
+        body = np.concatenate([si[:, k:k + 3] @ axes.T for k in (0, 3, 6)], axis=1).tolist()
         for (t, _), row in zip(stamped, body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
                                         (row[6], row[7], row[8])))
@@ -243,6 +244,17 @@ class MotionCalBoard(PendingReader, Board):
         self._streaming = False
 
     @property
+    def axis_map(self) -> np.ndarray:
+        """body = axis_map @ chip: the profile's map (the axes= option), then the mount set by set_mount."""
+        return self._mount @ self._axes
+
+    def set_mount(self, rotation) -> None:
+        """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far); samples not yet
+        handed out are dropped, as they are in the old frame. Calibrations read and written follow the new frame."""
+        self._mount = np.asarray(rotation, dtype=float) @ self._mount
+        self._pending.clear()
+
+    @property
     def gaps(self):
         """The gaps the clock bridged in the current stream (devices.drivers.line_clock.Gap)."""
         return list(self._clock.gaps)
@@ -269,7 +281,7 @@ class MotionCalBoard(PendingReader, Board):
         if which not in ("active", "stored"):
             raise DeviceError(f"Calibration 'which' must be active, staged or stored, not {which!r}.")
         cal1, cal2 = self._echo()
-        hard, soft = _chip_to_body_calibration(self.profile, cal1[6:9], cal2)
+        hard, soft = _chip_to_body_calibration(self.axis_map, cal1[6:9], cal2)
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(hard.tolist()),
                                  soft_iron=tuple(soft.ravel().tolist()), field_uT=float(cal1[9]))
 
@@ -282,7 +294,7 @@ class MotionCalBoard(PendingReader, Board):
         if any(abs(c) > 1e-9 for c in record.deviation_deg):
             raise DeviceError("A MotionCal sketch cannot store heading-deviation terms; write a calibration "
                               "without them (deviation all zero) to this board.")
-        p = self.profile.matrix
+        p = self.axis_map
         hard_c = p.T @ np.asarray(record.hard_iron_uT, dtype=float)
         soft_c = p.T @ soft_b @ p
         cal1, cal2 = self._echo()  # keep the offsets the board has for its accelerometer and gyro

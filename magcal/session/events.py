@@ -114,3 +114,14 @@ class Failed:
     step: str
     message: str
     exit_code: int
+
+
+@dataclass
+class Remount:
+    """The first still showed the board lying another way than its axis map says: from now on the board's samples
+    should come through `matrix` (level body = matrix @ board body). The session applies it; the still restarts."""
+
+    step: str
+    matrix: object         # 3x3 signed permutation (numpy array)
+    description: str       # "lies face down"
+    text: str              # the sentence shown

@@ -32,7 +32,8 @@ from magcal.angles import wrap_180
 from magcal.ekf import AttitudeEKF, FilterSettings
 from magcal.errors import CalibrationRefused, UsageError
 from magcal.session.coverage import CoverageRing
-from magcal.session.events import Failed, FitDone, Progress, Prompt, Retry, StepDone, Warning
+from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Retry, StepDone, Warning
+from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
 from magcal.session.stillness import StillDetector, StillLimits
 
 CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
@@ -73,8 +74,13 @@ class SessionSettings:
 class CalibrationMachine:
     """See the module docstring. `samples` holds the current attempt's samples (for the fit and for tests)."""
 
-    def __init__(self, method: str = "auto", settings: SessionSettings | None = None, candidates=None):
-        """`candidates`: the methods the board can hold (None: all); auto chooses among them only."""
+    def __init__(self, method: str = "auto", settings: SessionSettings | None = None, candidates=None,
+                 auto_mount: bool = True, axis_map=None):
+        """`candidates`: the methods the board can hold (None: all); auto chooses among them only.
+
+        auto_mount: at the first still, ask (a Remount event) for the quarter-turn map that makes the board level
+        where gravity shows it lying on another face; the session applies it and the still starts again.
+        axis_map: a callable giving the board's chip-to-body map (or None), for the sentence that names axes=."""
         from magcal.fit import METHODS, UnknownMethodError
 
         if method not in METHODS:
@@ -93,6 +99,9 @@ class CalibrationMachine:
         self.skipped_samples = 0   # samples whose time did not increase (the fits need strictly increasing time)
         self._last_t = -math.inf
         self._still = StillDetector(self.settings.limits)
+        self.auto_mount = auto_mount
+        self.mount = None          # the Remount asked for, if any
+        self._axis_map = axis_map or (lambda: None)
 
     @property
     def running(self) -> bool:
@@ -168,12 +177,27 @@ class CalibrationMachine:
         events = self._still_step("hold_still", chunk)
         if self._still.still_for >= self.settings.still_s + self.settings.settle_s:
             self.start_still = self._still.figures(self.settings.settle_s)
+            remount = self._remount(self.start_still.accel_mean)
+            if remount is not None:
+                return events + [remount] + self._enter_hold_still()
             events.append(StepDone("hold_still", self.start_still.summary()))
             events += self._enter_turn(chunk[-1])
         elif chunk[-1].t - self._step_t0 > self.settings.still_timeout_s:
             events += self._fail("hold_still", f"The board was never still for {self.settings.still_s:g} s in "
                                  f"{self.settings.still_timeout_s:g} s; put it down or hold it steady and start again.")
         return events
+
+    def _remount(self, accel_mean):
+        """A Remount when gravity shows the board on another face than its map says (once per session)."""
+        if not self.auto_mount or self.mount is not None:
+            return None
+        mount = mount_from_gravity(accel_mean)
+        if mount is None or mount.identity:
+            return None
+        self.mount = Remount("hold_still", mount.matrix, mount.description,
+                             f"The board {mount.description}; magcal turns its axes to match, so level is the way "
+                             "it lies now. Hold it still again.")
+        return self.mount
 
     # --- step 3: turn -------------------------------------------------------------------------------------
 
@@ -194,6 +218,7 @@ class CalibrationMachine:
         self._n_mag = self._n_fast = self._n_tilted = 0
         self._max_rate = 0.0
         self._tilts = []
+        self._turn_mag = []        # (yaw, mx, my) of the turn's readings: which way the field turns
         self._warned = {"too_fast": False, "too_tilted": False}
         self._last_progress = -math.inf
         return [Prompt("turn", "turn", "Turn slowly on the spot one full circle (about 20 s), keeping the board "
@@ -226,6 +251,7 @@ class CalibrationMachine:
                     self._n_tilted += self._tilt > s.max_tilt_deg
                     self._max_rate = max(self._max_rate, self._rate)
                     self._tilts.append(self._tilt)
+                    self._turn_mag.append((self._yaw, sample.mag[0], sample.mag[1]))
 
     def _turn_progress(self, step: str, t: float) -> Progress:
         return Progress(step, t, yaw_deg=self._yaw, coverage=tuple(self._ring.filled), rate_dps=self._rate,
@@ -277,6 +303,8 @@ class CalibrationMachine:
                 "turn", f"The board was too tilted: {100 * tilted:.0f}% of the readings were taken more than "
                         f"{s.max_tilt_deg:.0f}° from level (up to {max(self._tilts):.0f}°).",
                 "Turn again holding the board level, like a compass.")
+        if self._turn_mag and mag_turns_with_gyro(*np.array(self._turn_mag).T):
+            return self._mirrored_magnetometer()
         summary = {
             "duration_s": round(t - self.turn_t0, 3), "swept_deg": round(self._yaw_max - self._yaw_min, 2),
             "coverage_deg": self._ring.covered_deg, "mag_readings": self._n_mag,
@@ -372,7 +400,19 @@ class CalibrationMachine:
         self.attempt += 1
         return events + self._enter_hold_still()
 
-    def _fail(self, step: str, message: str) -> list:
+    def _fail(self, step: str, message: str, exit_code: int = CalibrationRefused.exit_code) -> list:
         self.state = "failed"
-        self.failure = Failed(step, message, CalibrationRefused.exit_code)
+        self.failure = Failed(step, message, exit_code)
         return [self.failure]
+
+    def _mirrored_magnetometer(self) -> list:
+        """The field turned the same way as the gyro: no rotation of the board fixes that, only the axes= map."""
+        from devices.axes import format_axes
+
+        current = self._axis_map()
+        imu = np.eye(3) if current is None else np.asarray(current, dtype=float)
+        mag = np.diag([1.0, -1.0, 1.0]) @ imu
+        relative = "" if current is not None else " (relative to the map in use)"
+        return self._fail("turn", "The magnetometer's field turned the same way as the gyro, so its axes are "
+                          f"mirrored against the IMU's; open the board with axes=imu:{format_axes(imu)};"
+                          f"mag:{format_axes(mag)}{relative}.", UsageError.exit_code)

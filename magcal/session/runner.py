@@ -31,7 +31,7 @@ import numpy as np
 
 import magcal
 from magcal.errors import DeviceError, MagcalError, UsageError
-from magcal.session.events import (STEPS, FitDone, Identified, Progress, Prompt, StepDone, Warning,
+from magcal.session.events import (STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
 from magcal.session.machine import CalibrationMachine, SessionSettings
 
@@ -114,7 +114,8 @@ class GuidedSession:
         self.confirm = confirm or (lambda fit: True)
         self.hand = hand
         self.machine = CalibrationMachine(self.options.method, self.options.settings,
-                                          candidates=methods_the_board_can_hold(board.info))
+                                          candidates=methods_the_board_can_hold(board.info),
+                                          axis_map=lambda: getattr(board, "axis_map", None))
         self.result = SessionResult(exit_code=0, message="")
         self.stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer = None
@@ -122,6 +123,8 @@ class GuidedSession:
         self._t_shift = 0.0
         self._dropped = 0
         self._gap_steps = set()
+        self._early = []        # (sample, step, attempt) recorded before a remount, rewritten in the level frame
+        self._meta = {}
 
     # --- the whole session --------------------------------------------------------------------------------
 
@@ -204,6 +207,7 @@ class GuidedSession:
         if hasattr(self.board, "metadata"):  # the simulated board knows its true calibration
             meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})
         path = self.options.out_dir / f"{self._stem('session')}.csv"
+        self._meta = meta
         try:
             self._writer = RecordingWriter(path, extra_columns=("step", "attempt"), metadata=meta)
         except OSError as exc:
@@ -213,6 +217,8 @@ class GuidedSession:
 
     def _record(self, samples, step: str, attempt: int) -> None:
         number = step_number(step) if step in STEPS else 0
+        if self.machine.auto_mount and self.machine.mount is None:
+            self._early += [(s, step, attempt) for s in samples]
         for s in samples:
             t = s.t + self._t_shift
             if t <= self._last_t:
@@ -260,6 +266,8 @@ class GuidedSession:
             events = machine.feed(batch)
             self._record(batch, step, attempt)
             for event in events:
+                if isinstance(event, Remount):
+                    self._remount(event)
                 self._emit(event)
         self.board.stop_stream()
         self._writer.flush()
@@ -268,6 +276,30 @@ class GuidedSession:
             return None
         self.result.fit = machine.result
         return machine.result
+
+    def _remount(self, event: Remount) -> None:
+        """Turn the board's axes by the machine's quarter-turn map, and the rows recorded so far with them."""
+        from devices.axes import format_axes
+
+        from magcal.recording import RecordingWriter
+
+        set_mount = getattr(self.board, "set_mount", None)
+        if set_mount is None:
+            current = getattr(self.board, "axis_map", None)
+            hint = (f"axes={format_axes(event.matrix @ current)}" if current is not None
+                    else "the axes= map of its address, if it takes one")
+            raise UsageError(f"The board {event.description} and its driver cannot turn its axes; lay it face up, "
+                             f"or open it with {hint}.")
+        set_mount(event.matrix)
+        r = np.asarray(event.matrix, dtype=float)
+        self._writer.close()
+        meta = {**self._meta, "mount": f"{event.description} (axes turned by {format_axes(r)})"}
+        self._writer = RecordingWriter(self.result.recording_path, extra_columns=("step", "attempt"), metadata=meta)
+        self._last_t = -math.inf
+        early, self._early = self._early, []
+        for s, step, attempt in early:
+            turned = type(s)(s.t, tuple(r @ s.accel), tuple(r @ s.gyro), None if s.mag is None else tuple(r @ s.mag))
+            self._record([turned], step, attempt)
 
     def _save_calibration(self, fit: FitDone) -> None:
         from magcal.writeback import board_identity

@@ -161,3 +161,30 @@ def test_calibrate_an_i2c_board_read_by_the_host(tmp_path):
         held = read_calibration(board, "stored")
     error, oracle = heading_error(held, sim)
     assert error <= 1.3 * oracle + 0.5
+
+
+def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
+    """The sketch's chip lies face down (its z up is the board's down): the first still shows gravity along the
+    driver's -z, the session turns the axes by x,-y,-z and calibrates; the packet is in the chip's own axes."""
+    from devices.drivers.profiles import motioncal_profile
+
+    sim, columns = turn_recording(still_s=5.0, turn_s=11.0, hand=Hand(rate_variation=0.1))
+    settings = SessionSettings(still_s=1.0, settle_s=0.5)
+    events = []
+    with FakeMotionCalBoard(RecordingSource(columns), profile=motioncal_profile("adafruit", "x,y,z"),
+                            rate_hz=100.0, echo_on_receipt=True) as fake:
+        board = open_board(fake.port)   # the driver assumes the usual chip face up: x,-y,-z
+        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                     settings=settings), listener=events.append).run()
+        board.close()
+    assert result.exit_code == 0, result.message
+    remounts = [e for e in events if type(e).__name__ == "Remount"]
+    assert len(remounts) == 1 and remounts[0].description == "lies face down"
+    assert result.steps["turn"]["tilt_p95_deg"] < 10
+    cal = result.fit.calibration
+    assert np.allclose(fake.cal["hard_iron"], cal.hard_iron, atol=2e-3)  # chip axes = true body axes here
+    error, oracle = heading_error(cal, sim)
+    assert error <= 1.3 * oracle + 0.5
+    rec = read_recording(result.recording_path)
+    assert np.all(rec.accel[:, 2] < -5.0)   # every row, the first still's too, in the level frame
+    assert "face down" in rec.metadata["mount"]
