@@ -43,12 +43,13 @@ def _number(value, fmt="{:.3f}") -> str:
     return "unknown" if value is None or (isinstance(value, float) and math.isnan(value)) else fmt.format(value)
 
 
-def _calibration_lines(cal, indent="  ") -> list[str]:
+def _calibration_lines(cal, indent="  ", dip_known=True) -> list[str]:
     lines = [f"{indent}method     {cal.method} (heading mode {cal.heading_mode}), made {cal.created}",
              f"{indent}hard iron  " + " ".join(f"{v:9.3f}" for v in cal.hard_iron) + " µT"]
     for i, row in enumerate(cal.soft_iron):
         lines.append(f"{indent}{'soft iron' if i == 0 else '':<10} " + " ".join(f"{v:9.5f}" for v in row))
-    lines.append(f"{indent}field      {_number(cal.field_uT, '{:.2f} µT')}, dip {_number(cal.dip_deg, '{:.2f}°')}")
+    dip = _number(cal.dip_deg, '{:.2f}°') if dip_known else "unknown (the board does not keep it)"
+    lines.append(f"{indent}field      {_number(cal.field_uT, '{:.2f} µT')}, dip {dip}")
     if any(cal.deviation):
         lines.append(f"{indent}deviation  A..E " + " ".join(f"{v:.3f}" for v in cal.deviation) + " °")
     if "est_heading_rms_deg" in cal.quality:
@@ -121,6 +122,8 @@ def read(device, output, as_json):
     try:
         identity = board_identity(board)
         held = {which: read_calibration(board, which) for which in _slots(board)}
+        offsets = _imu_offsets(board)
+        dip_known = "no_dip" not in board.info.capabilities
     finally:
         _close(board)
     if output is not None:
@@ -132,6 +135,7 @@ def read(device, output, as_json):
             raise UsageError(f"Cannot write {output} ({exc.strerror or exc}).") from None
     if as_json:
         click.echo(json.dumps({"board": identity, **{k: (v.to_dict() if v else None) for k, v in held.items()},
+                               **({"imu_offsets": offsets} if offsets else {}),
                                **({"saved": str(output)} if output else {})}, indent=2))
         return
     click.echo(_identity_line(identity))
@@ -142,9 +146,24 @@ def read(device, output, as_json):
             click.echo(f"{which:<7}same as active")
         else:
             click.echo(f"{which}:")
-            click.echo("\n".join(_calibration_lines(cal)))
+            click.echo("\n".join(_calibration_lines(cal, dip_known=dip_known)))
+    if offsets:
+        click.echo("imu offsets (the board's own, kept by every write):")
+        click.echo("  accel      " + " ".join(f"{v:9.3f}" for v in offsets["accel"]) + f" {offsets['accel_unit']}")
+        click.echo("  gyro       " + " ".join(f"{v:9.3f}" for v in offsets["gyro"]) + f" {offsets['gyro_unit']}")
     if output is not None:
         click.echo(f"saved the active calibration to {output}")
+
+
+def _imu_offsets(board) -> dict | None:
+    """The accelerometer and gyro offsets a board keeps beside the magnetometer calibration (a MotionCal sketch)."""
+    get = getattr(board, "imu_offsets", None)
+    if get is None:
+        return None
+    try:
+        return get()
+    except Exception:  # noqa: BLE001 - the offsets are extra information; the calibration was read
+        return None
 
 
 def _same(a, b) -> bool:

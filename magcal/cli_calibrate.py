@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -26,9 +27,10 @@ REDRAW_EVERY_S = 0.05   # wall seconds between redraws of the live lines on a te
 class TerminalView:
     """Draws session events on `out`; `live` (a terminal) redraws the progress lines in place."""
 
-    def __init__(self, out, live: bool):
+    def __init__(self, out, live: bool, width: int | None = None):
         self.out = out
         self.live = live
+        self.width = width  # None: ask the terminal at each redraw (it may be resized)
         self._live_lines = 0
         self._last_redraw = -math.inf
         self._last_plain = {}
@@ -50,9 +52,15 @@ class TerminalView:
         self._clear_live()
         self._write(text + "\n")
 
+    def _columns(self) -> int:
+        return self.width or shutil.get_terminal_size((80, 24)).columns
+
     def _draw_live(self, lines: list[str]) -> None:
+        # A line longer than the terminal wraps onto two rows, and moving up by the number of lines would then
+        # leave the top row behind on every redraw (the view scrolls): keep each live line within one row.
+        width = max(10, self._columns() - 1)
         self._clear_live()
-        self._write("".join(line + "\x1b[K\n" for line in lines))
+        self._write("".join(line[:width] + "\x1b[K\n" for line in lines))
         self._live_lines = len(lines)
 
     def close(self) -> None:
@@ -80,7 +88,7 @@ class TerminalView:
         self.line(f"  >> {e.text}")
 
     def _on_progress(self, e: Progress) -> None:
-        lines = progress_lines(e)
+        lines = progress_lines(e, self._columns() if self.live else 80)
         if not lines:
             return
         if self.live:
@@ -118,8 +126,8 @@ class TerminalView:
         text = step_summary(e)
         if text:
             self._flush_pending()
-            if e.step == "write":   # the one step without a prompt of its own
-                self.line(_step_header("write"))
+            if e.step == "write" or (e.step == "confirm" and s_by_option(e)):  # steps without a prompt of their own
+                self.line(_step_header(e.step))
             self.line(f"  ok {text}")
 
     def _on_fitdone(self, e: FitDone) -> None:
@@ -127,7 +135,17 @@ class TerminalView:
             self.line(text)
 
     def _on_failed(self, e: Failed) -> None:
-        self.line(f"  x  {e.message}")
+        """Nothing here: the failure's sentence ends the session (`magcal: ...` on stderr), once."""
+        self._flush_pending()
+
+
+def s_by_option(e: StepDone) -> bool:
+    """A confirm step that an option answered (--yes): no prompt was shown, so its header is drawn here."""
+    return bool(e.summary.get("by"))
+
+
+def _article(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
 
 
 def _step_header(step: str) -> str:
@@ -141,25 +159,39 @@ def describe_calibration(cal) -> str:
         return "no correction (identity calibration)"
     est = cal.quality.get("est_heading_rms_deg")
     when = cal.created[:10] if not cal.created.startswith("1970") else ""
-    return (f"a {cal.method} calibration" + (f" from {when}" if when else "")
+    return (f"{_article(cal.method)} {cal.method} calibration" + (f" from {when}" if when else "")
             + (f", estimated {est:.1f}° RMS" if est else "")
             + ", hard iron " + " ".join(f"{v:.1f}" for v in cal.hard_iron) + " µT")
 
 
-def progress_lines(e: Progress) -> list[str]:
+def progress_lines(e: Progress, width: int = 80) -> list[str]:
+    """The live lines of a step, laid out for a terminal `width` columns wide (narrow ones get a shorter ring)."""
     if e.still_s is not None:
         need = e.still_needed_s or 1.0
-        n = 20
+        n = 20 if width >= 50 else 10
         filled = min(n, round(n * e.still_s / need))
         return [f"  still  [{'#' * filled}{'.' * (n - filled)}]  {e.still_s:4.1f} / {need:.1f} s"]
     if e.step == "verify" and e.heading_deg is not None:
+        if width < 50:
+            return [f"  heading {e.heading_deg:6.1f}°  gyro {e.yaw_deg:+6.1f}°"]
         return [f"  heading {e.heading_deg:6.1f}°   (turned {e.yaw_deg:+6.1f}° by the gyro)"]
     if e.coverage:
         ring = CoverageRing(len(e.coverage))
         ring.filled = list(e.coverage)
-        mag = f"   mx {e.mx:6.1f}  my {e.my:6.1f} µT" if e.mx is not None else ""
-        return [f"  ring  [{ring.as_text(e.yaw_deg)}]  {ring.covered_deg:3.0f}/360°",
-                f"  yaw {e.yaw_deg:7.1f}°   rate {e.rate_dps:5.1f}°/s   tilt {e.tilt_deg:4.1f}°{mag}"]
+        text = ring.as_text(e.yaw_deg)
+        if width < len(text) + 22:  # two sectors per character: the ring still fits a 40-column terminal
+            text = "".join(">" if ">" in text[i:i + 2] else "#" if text[i:i + 2] == "##" else
+                           "+" if "#" in text[i:i + 2] else "." for i in range(0, len(text), 2))
+        # The ring counts the sectors swept, which a turn that first went back a little fills before the yaw
+        # reads 360: show the sweep beside the yaw, so 360/360 and "yaw 340" do not seem to disagree.
+        swept = f" swept {e.swept_deg:3.0f}°" if e.swept_deg is not None else ""
+        if width < 60:
+            return [f"  [{text}] {ring.covered_deg:3.0f}°",
+                    f"  yaw {e.yaw_deg:6.1f}°{swept}",
+                    f"  {e.rate_dps:4.1f}°/s  tilt {e.tilt_deg:4.1f}°"]
+        mag = f"   mx {e.mx:6.1f}  my {e.my:6.1f} µT" if e.mx is not None and width >= 90 else ""
+        return [f"  ring  [{text}]  {ring.covered_deg:3.0f}/360°",
+                f"  yaw {e.yaw_deg:7.1f}°{swept}   rate {e.rate_dps:5.1f}°/s   tilt {e.tilt_deg:4.1f}°{mag}"]
     return []
 
 
@@ -187,6 +219,8 @@ def step_summary(e: StepDone) -> str:
         return (f"heading {s['heading_start_deg']:.1f}° -> {s['heading_end_deg']:.1f}° while the gyro turned "
                 f"{s['turned_deg']:+.1f}°; heading follows the gyro to {rms:.1f}° RMS ({s['calibration']})")
     if e.step == "confirm":
+        if s.get("by"):
+            return f"confirmed by {s['by']}"
         return "confirmed" if s.get("confirmed") else "not confirmed: nothing written"
     return ""
 

@@ -77,6 +77,11 @@ def board_identity(board) -> dict:
     return {"name": info.name, "kind": info.kind, "firmware": info.firmware, "uid": info.uid}
 
 
+def board_label(board) -> str:
+    """What files about a board are named after: its uid, else its kind (never the port it happens to be on)."""
+    return _safe(board.info.uid or board.info.kind or "board")
+
+
 def read_calibration(board, which: str = "active") -> Calibration | None:
     """The calibration the board holds ("active", "staged" or "stored"), or None when it holds none there."""
     with _device_errors():
@@ -122,7 +127,7 @@ def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        path = _free_name(directory, f"backup-{_safe(board.info.uid or board.info.name)}-"
+        path = _free_name(directory, f"backup-{board_label(board)}-"
                                      f"{now.strftime('%Y%m%dT%H%M%SZ')}")
         cal.save(path)
     except OSError as exc:

@@ -38,7 +38,7 @@ PACKET_SIZE = 68
 SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factory_reset",
-                "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps")
+                "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps", "no_dip")
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
@@ -284,6 +284,13 @@ class MotionCalBoard(PendingReader, Board):
         hard, soft = _chip_to_body_calibration(self.axis_map, cal1[6:9], cal2)
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(hard.tolist()),
                                  soft_iron=tuple(soft.ravel().tolist()), field_uT=float(cal1[9]))
+
+    def imu_offsets(self) -> dict:
+        """The accelerometer and gyro offsets the sketch holds (Cal1's first six values, in its own units and chip
+        axes: Adafruit_Sensor_Calibration keeps accel_zerog in m/s² and gyro_zerorate in rad/s)."""
+        cal1, _ = self._echo()
+        return {"accel": list(cal1[0:3]), "gyro": list(cal1[3:6]), "accel_unit": "m/s²", "gyro_unit": "rad/s",
+                "axes": "chip"}
 
     def set_calibration(self, record: CalibrationRecord) -> None:
         """Send the record's hard iron, soft iron and field, keeping the board's accel/gyro offsets; confirm."""

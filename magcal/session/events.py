@@ -64,6 +64,7 @@ class Progress:
     mx: float | None = None               # latest raw horizontal magnetometer point, µT
     my: float | None = None
     heading_deg: float | None = None      # verify: corrected heading with the new calibration
+    swept_deg: float | None = None        # turn: the span of yaw so far (max - min), which the ring's sectors show
 
 
 @dataclass

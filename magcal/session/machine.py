@@ -255,7 +255,7 @@ class CalibrationMachine:
 
     def _turn_progress(self, step: str, t: float) -> Progress:
         return Progress(step, t, yaw_deg=self._yaw, coverage=tuple(self._ring.filled), rate_dps=self._rate,
-                        tilt_deg=self._tilt, mx=self._mxy[0], my=self._mxy[1])
+                        tilt_deg=self._tilt, mx=self._mxy[0], my=self._mxy[1], swept_deg=self._yaw_max - self._yaw_min)
 
     def _on_turn(self, chunk) -> list:
         s = self.settings

@@ -193,8 +193,9 @@ class GuidedSession:
         self._emit(StepDone("identify", {"board": info.name, "firmware": info.firmware, "uid": info.uid}))
 
     def _stem(self, kind: str) -> str:
-        uid = "".join(c if c.isalnum() or c in "-_." else "_" for c in (self.board.info.uid or "board"))
-        return f"{kind}-{uid}-{self.stamp}"
+        from magcal.writeback import board_label
+
+        return f"{kind}-{board_label(self.board)}-{self.stamp}"
 
     def _open_recording(self) -> None:
         from magcal.recording import RecordingWriter
@@ -320,7 +321,9 @@ class GuidedSession:
             self.result.write = {"written": False, "why": "dry run"}
             self._emit(StepDone("write", self.result.write))
             return
-        if not o.yes:
+        if o.yes:
+            self._emit(StepDone("confirm", {"confirmed": True, "by": "--yes"}))
+        else:
             self._emit(Prompt("confirm", "confirm", f"Write this {fit.method} calibration to "
                               f"{self.board.info.name}?", fit.attempt))
             if not self.confirm(fit):
@@ -328,7 +331,17 @@ class GuidedSession:
                 self._emit(StepDone("confirm", {"confirmed": False}))
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
-        done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
+        from devices.errors import DeviceTimeout
+
+        try:
+            done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
+        except Exception as exc:
+            if not isinstance(exc, DeviceTimeout) and not isinstance(exc.__cause__, DeviceTimeout):
+                raise
+            # It identified and streamed minutes ago, so "is it the right firmware?" is the wrong question now.
+            raise DeviceError(f"{self.board.info.name} stopped answering after it had identified and streamed; "
+                              "nothing was written; check its cable and power (reset it if it froze) and "
+                              "start again") from None
         self.result.written = True
         self.result.write = {"written": True, "committed": done.committed, "verified": done.verified,
                              "attempts": done.attempts, "backup": str(done.backup_path)}

@@ -126,6 +126,8 @@ def test_calibrate_a_motioncal_sketch_opened_after_30_s_of_lines_and_re_read_the
     assert error <= 1.3 * oracle + 0.5
     assert abs(result.fit.quality.get("turn_deg", 360.0)) > 0
     assert result.steps["turn"]["swept_deg"] < 400  # the gyro saw one turn, not the pre-roll squeezed in
+    # files named after the board (a sketch has no uid: its kind), not after the port it was on
+    assert result.recording_path.name.startswith("session-motioncal-") and "pts" not in result.write["backup"]
     for command in (("fit", result.recording_path), ("compare", result.recording_path)):
         out = run_cli(*command)
         assert out.exit_code == 0, out.output

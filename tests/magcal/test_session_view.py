@@ -1,0 +1,114 @@
+"""The terminal view of `magcal calibrate` and the smaller defects found on real boards, each with its test."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from devices import open_board
+from devices.fakes.motioncal_board import FakeMotionCalBoard
+from devices.simulated.board import RecordingSource
+from devices.simulated.simulate import simulate
+from magcal.calibration import Calibration
+from magcal.cli_calibrate import COMMAND, describe_calibration, progress_lines
+from magcal.errors import DeviceError
+from magcal.session import GuidedSession, Progress, SessionOptions, virtual_hand_for
+
+
+def calibrate(*args):
+    return CliRunner().invoke(COMMAND, [str(a) for a in args])
+
+
+def test_step_6_is_shown_with_yes_and_the_files_are_named_after_the_board(tmp_path):
+    result = calibrate("sim://?place=A&seed=1", "--yes", "--out", tmp_path, "--verify-time", "1")
+    assert result.exit_code == 0, result.output
+    assert "Step 6/8  confirm\n  ok confirmed by --yes\nStep 7/8  write to the board" in result.stdout
+    uid = "53494d3030303031"   # the simulated board's uid, not the address it was opened by
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert len(names) >= 3 and all(f"-{uid}-" in name for name in names), names
+
+
+def test_the_final_failure_sentence_is_printed_once(tmp_path):
+    result = calibrate("sim://?place=A&seed=1", "--yes", "--out", tmp_path,
+                       "--sim-hand", "rate_dps=120;rate_dps=120;rate_dps=120")
+    assert result.exit_code == 1
+    assert (result.stdout + result.stderr).count("No calibration was made after 3 attempts") == 1
+    assert result.stderr.startswith("magcal: The turn was too fast")
+
+
+def test_holds_now_an_external_calibration():
+    cal = Calibration.identity()
+    cal.method = "external"
+    assert describe_calibration(cal).startswith("an external calibration")
+    cal.method = "joint"
+    assert describe_calibration(cal).startswith("a joint calibration")
+
+
+def test_a_full_ring_at_yaw_340_shows_the_sweep_that_filled_it():
+    e = Progress("turn", 20.0, yaw_deg=340.6, coverage=(True,) * 36, rate_dps=13.1, tilt_deg=2.1, mx=1.0, my=2.0,
+                 swept_deg=360.4)
+    for width in (80, 40):
+        lines = progress_lines(e, width)
+        assert any("360" in line and "ring" in line or "360°" in line for line in lines)
+        assert any("yaw  340.6°" in line.replace("yaw   ", "yaw  ") and "swept 360°" in line for line in lines)
+        assert all(len(line) < width for line in lines)
+
+
+def test_a_board_frozen_at_the_confirm_prompt_is_not_called_the_wrong_firmware(tmp_path):
+    board = open_board("sim://?place=A&seed=1")
+    board.request_timeout = 0.05
+
+    def freeze(fit):
+        board.firmware.receive = lambda data: None   # the board stops answering while the user reads the table
+        return True
+
+    result = GuidedSession(board, SessionOptions(out_dir=tmp_path, plot=False), confirm=freeze,
+                           hand=virtual_hand_for(board)).run()
+    board.close()
+    assert result.exit_code == DeviceError.exit_code
+    assert "magcal firmware" not in result.message
+    assert result.message.startswith("magcal sim stopped answering after it had identified and streamed; nothing "
+                                     "was written")
+
+
+def test_read_on_a_motioncal_board_shows_its_imu_offsets_and_an_unknown_dip(run_cli):
+    sim = simulate("A", seed=3, still_s=3.0, turn_s=5.0)
+    columns = {k: sim.columns[k] for k in ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")}
+    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=200.0) as fake:
+        result = run_cli("read", f"serial://{fake.port}?protocol=motioncal")
+    assert result.exit_code == 0, result.output
+    assert "dip unknown" in result.stdout and "dip 0.00" not in result.stdout
+    assert "accel          0.120    -0.050     0.200 m/s²" in result.stdout
+    assert "gyro           0.004    -0.002     0.001 rad/s" in result.stdout
+
+
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
+def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
+    """A real terminal 40 columns wide (tmux): the turn's live lines are overwritten, not scrolled."""
+    socket = f"magcal-test-{uuid.uuid4().hex[:8]}"
+    command = (f"{sys.executable} -m magcal calibrate 'sim://?place=A&seed=1' --yes --verify-time 1 "
+               f"--out {tmp_path}; echo EXIT=$?; sleep 60")
+    tmux = ["tmux", "-L", socket]
+    subprocess.run(tmux + ["new-session", "-d", "-x", "40", "-y", "30", command], check=True,
+                   env={**os.environ, "TERM": "xterm"})
+    try:
+        screen = ""
+        deadline = time.monotonic() + 120
+        while "EXIT=" not in screen and time.monotonic() < deadline:
+            time.sleep(0.5)
+            screen = subprocess.run(tmux + ["capture-pane", "-p", "-S", "-", "-E", "-"], capture_output=True,
+                                    text=True).stdout
+    finally:
+        subprocess.run(tmux + ["kill-server"], capture_output=True)
+    assert "EXIT=0" in screen, screen
+    lines = screen.splitlines()
+    assert sum(1 for line in lines if line.lstrip().startswith("yaw ")) == 1, screen
+    assert sum(1 for line in lines if "still  [" in line) == 2, screen
+    assert all(len(line) <= 40 for line in lines)
