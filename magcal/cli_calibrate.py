@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from magcal.errors import MagcalError, UsageError
 from magcal.session.coverage import CoverageRing
@@ -35,6 +36,7 @@ class TerminalView:
         self._last_redraw = -math.inf
         self._last_plain = {}
         self._pending = None
+        self._fit = None   # the FitDone, for the offsets shown at the confirm step
 
     # --- output primitives --------------------------------------------------------------------------------
 
@@ -85,7 +87,13 @@ class TerminalView:
     def _on_prompt(self, e: Prompt) -> None:
         again = f" (attempt {e.attempt})" if e.attempt > 1 and e.step in ("hold_still", "turn") else ""
         self.line(f"{_step_header(e.step)}{again}")
+        if e.step == "confirm":
+            self._offsets()
         self.line(f"  >> {e.text}")
+
+    def _offsets(self) -> None:
+        for text in offsets_lines(self._fit):
+            self.line(text)
 
     def _on_progress(self, e: Progress) -> None:
         lines = progress_lines(e, self._columns() if self.live else 80)
@@ -128,9 +136,12 @@ class TerminalView:
             self._flush_pending()
             if e.step == "write" or (e.step == "confirm" and s_by_option(e)):  # steps without a prompt of their own
                 self.line(_step_header(e.step))
+                if e.step == "confirm":
+                    self._offsets()
             self.line(f"  ok {text}")
 
     def _on_fitdone(self, e: FitDone) -> None:
+        self._fit = e
         for text in fit_table(e):
             self.line(text)
 
@@ -226,15 +237,41 @@ def step_summary(e: StepDone) -> str:
 
 
 def fit_table(e: FitDone) -> list[str]:
-    lines = [_step_header("fit"), f"  {'method':<13}{'est. heading':>13}{'fit residual':>15}"]
+    """Every method's figures, each unit in a column of its own (the residuals are in µT or in degrees)."""
+    lines = [_step_header("fit"), f"  {'method':<13}{'heading error':>14} {'':<3}{'fit residual':>13} {'':<4}"]
     for row in e.table:
-        est = f"{row['est_heading_rms_deg']:.1f}°" if row.get("est_heading_rms_deg") is not None else "-"
-        res = (f"{row['fit_residual']:.2f} {row['fit_residual_unit']}" if row.get("fit_residual") is not None
-               else "no calibration")
+        est, est_unit = (f"{row['est_heading_rms_deg']:.1f}", "°") if row.get("est_heading_rms_deg") is not None \
+            else ("-", "")
+        if row.get("fit_residual") is not None:
+            res, res_unit = f"{row['fit_residual']:.2f}", _unit(row.get("fit_residual_unit"))
+        else:
+            res, res_unit = "none", ""
         note = ("  <- chosen" if row["chosen"] else "  the board cannot hold it" if not row["board_can_hold"]
                 else "  refused by a gate" if row["refused"] else "")
-        lines.append(f"  {row['method']:<13}{est:>13}{res:>15}{note}")
+        lines.append(f"  {row['method']:<13}{est:>14} {est_unit:<3}{res:>13} {res_unit:<4}{note}".rstrip())
     lines.append(f"  auto picked {e.reason}" if e.reason else f"  method {e.method}, as asked")
+    if e.verdict is not None:
+        lines.append(f"  verdict    {e.verdict.label}: {e.verdict.reason}")
+    return lines
+
+
+def _unit(text) -> str:
+    return {"uT": "µT", "deg": "°"}.get(text or "", text or "")
+
+
+def offsets_lines(fit: FitDone | None) -> list[str]:
+    """What will be written: hard iron, soft iron and field of the chosen calibration."""
+    if fit is None:
+        return []
+    cal = fit.calibration
+    lines = ["  to write   hard iron " + " ".join(f"{v:7.2f}" for v in cal.hard_iron) + " µT"]
+    for i, row in enumerate(cal.soft_iron):
+        lines.append(f"  {'':<10} {'soft iron' if i == 0 else '':<9} " + " ".join(f"{v:7.4f}" for v in row))
+    field = getattr(cal, "field_uT", None)
+    if field is not None and math.isfinite(field):
+        lines.append(f"  {'':<10} field     {field:7.2f} µT")
+    if np.any(np.asarray(getattr(cal, "deviation", ()), dtype=float)):
+        lines.append(f"  {'':<10} deviation " + " ".join(f"{v:.2f}" for v in cal.deviation) + " °")
     return lines
 
 

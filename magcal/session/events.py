@@ -106,6 +106,7 @@ class FitDone:
     attempt: int
     fit_result: object = None   # the magcal.fit FitResult behind it (for plots)
     step: str = "fit"
+    verdict: object = None      # magcal.session.verdict.Verdict: good / acceptable / poor, with the thresholds
 
 
 @dataclass

@@ -369,9 +369,13 @@ class CalibrationMachine:
                 "refused": row["refused"], "chosen": row["method"] == result.method,
                 "board_can_hold": self.candidates is None or row["method"] in self.candidates,
             })
+        from magcal.session.verdict import verdict
+
         self.state = "fitted"
-        self.result = FitDone(result.calibration, result.method, result.reason, dict(result.quality), table,
-                              self.attempt, fit_result=result)
+        quality = dict(result.quality)
+        self.result = FitDone(result.calibration, result.method, result.reason, quality, table,
+                              self.attempt, fit_result=result,
+                              verdict=verdict(quality.get("est_heading_rms_deg"), quality.get("fit_rms_uT")))
         return [StepDone("fit", {"method": result.method, "reason": result.reason}), self.result]
 
     def recording(self):

@@ -84,6 +84,7 @@ class SessionResult:
             "attempts": fit.attempt if fit else len(self.retries) + (0 if self.interrupted else 1),
             "calibration": fit.calibration.to_dict() if fit else None,
             "quality": _json_ready(fit.quality) if fit else None,
+            "verdict": fit.verdict.to_dict() if fit and fit.verdict else None,
             "methods": _json_ready(fit.table) if fit else None,
             "written": self.written, "write": self.write, "verify": _json_ready(self.verify),
             "steps": _json_ready(self.steps), "retries": self.retries, "warnings": self.warnings,
@@ -432,7 +433,8 @@ class GuidedSession:
         r = self.result
         fit = r.fit
         est = fit.quality.get("est_heading_rms_deg")
-        quality = f", estimated heading error {est:.1f}° RMS" if est is not None else ""
+        label = f" ({fit.verdict.label})" if fit.verdict is not None and fit.verdict.label != "unknown" else ""
+        quality = f", estimated heading error {est:.1f}° RMS{label}" if est is not None else ""
         if r.write and r.write.get("written"):
             where = "committed to the board" if r.write["committed"] else "staged on the board (not committed)"
         else:

@@ -29,7 +29,10 @@ def calibrate(*args):
 def test_step_6_is_shown_with_yes_and_the_files_are_named_after_the_board(tmp_path):
     result = calibrate("sim://?place=A&seed=1", "--yes", "--out", tmp_path, "--verify-time", "1")
     assert result.exit_code == 0, result.output
-    assert "Step 6/8  confirm\n  ok confirmed by --yes\nStep 7/8  write to the board" in result.stdout
+    out = result.stdout
+    assert "Step 6/8  confirm\n  to write   hard iron" in out   # the offsets being written, at the confirm step
+    assert "  ok confirmed by --yes\nStep 7/8  write to the board" in out
+    assert "\n  verdict    " in out and "good ≤ 2°, acceptable ≤ 5°" in out
     uid = "53494d3030303031"   # the simulated board's uid, not the address it was opened by
     names = sorted(p.name for p in tmp_path.iterdir())
     assert len(names) >= 3 and all(f"-{uid}-" in name for name in names), names
@@ -112,3 +115,32 @@ def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
     assert sum(1 for line in lines if line.lstrip().startswith("yaw ")) == 1, screen
     assert sum(1 for line in lines if "still  [" in line) == 2, screen
     assert all(len(line) <= 40 for line in lines)
+
+
+def test_verdict_thresholds():
+    from magcal.session.verdict import verdict
+
+    assert verdict(1.5).label == "good" and verdict(3.0).label == "acceptable" and verdict(7.2).label == "poor"
+    assert verdict(1.5, 2.0).label == "acceptable" and "ArduPilot" in verdict(1.5, 2.0).reason
+    assert verdict(None).label == "unknown" and verdict(float("nan")).label == "unknown"
+    assert "good ≤ 2°, acceptable ≤ 5°" in verdict(3.0).reason
+
+
+def test_the_method_table_puts_units_in_their_own_columns():
+    from magcal.cli_calibrate import fit_table
+    from magcal.session import FitDone
+    from magcal.session.verdict import verdict
+
+    rows = [{"method": "joint", "est_heading_rms_deg": 3.3, "fit_residual": 2.3, "fit_residual_unit": "uT",
+             "refused": False, "chosen": True, "board_can_hold": True},
+            {"method": "linear", "est_heading_rms_deg": 5.1, "fit_residual": 15.33, "fit_residual_unit": "deg",
+             "refused": False, "chosen": False, "board_can_hold": True},
+            {"method": "ellipsoid", "est_heading_rms_deg": None, "fit_residual": None, "fit_residual_unit": None,
+             "refused": True, "chosen": False, "board_can_hold": True}]
+    lines = fit_table(FitDone(Calibration.identity(), "joint", "why", {}, rows, 1, verdict=verdict(3.3, 2.3)))
+    header, joint, linear, ellipsoid = lines[1:5]
+    unit_col = joint.index("°")
+    assert linear.index("°") == unit_col and joint[unit_col - 1] == " " and joint[unit_col - 4:unit_col - 1] == "3.3"
+    assert joint.split()[1:5] == ["3.3", "°", "2.30", "µT"] and linear.split()[1:5] == ["5.1", "°", "15.33", "°"]
+    assert joint.index("µT") == linear.rindex("°")        # the residual's unit column lines up too
+    assert "uT" not in "\n".join(lines) and lines[-1].startswith("  verdict    acceptable")

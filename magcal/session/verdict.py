@@ -1,0 +1,52 @@
+"""good / acceptable / poor for a calibration, from its estimated heading error and its fit residual.
+
+The thresholds are stated with the verdict, so the user sees what it rests on:
+- the estimated heading error (RMS over the turn, degrees): good up to GOOD_DEG, acceptable up to ACCEPTABLE_DEG;
+  a hand-held compass reads to about a degree or two, and beyond five degrees a heading is a rough direction;
+- the fit residual (RMS, µT), where the method has one in µT: above ArduPilot's default compass-calibration fitness
+  (AP_COMPASS_CALIBRATION_FITNESS_DEFAULT, 16 mGauss = 1.6 µT, libraries/AP_Compass/AP_Compass.h) the field did not
+  fit one ellipsoid, so the verdict is at most acceptable.
+How well the estimate tracks the true error is measured elsewhere (the README); this module only applies the limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+GOOD_DEG = 2.0
+ACCEPTABLE_DEG = 5.0
+FIT_RESIDUAL_LIMIT_UT = 1.6
+
+
+@dataclass(frozen=True)
+class Verdict:
+    label: str          # "good", "acceptable", "poor" or "unknown"
+    reason: str         # why, with the thresholds
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "reason": self.reason, "good_deg": GOOD_DEG, "acceptable_deg": ACCEPTABLE_DEG,
+                "fit_residual_limit_uT": FIT_RESIDUAL_LIMIT_UT}
+
+
+def verdict(est_heading_deg, fit_residual_uT=None) -> Verdict:
+    est = _number(est_heading_deg)
+    residual = _number(fit_residual_uT)
+    limits = f"good ≤ {GOOD_DEG:g}°, acceptable ≤ {ACCEPTABLE_DEG:g}° estimated heading error"
+    if est is None:
+        return Verdict("unknown", f"no estimated heading error ({limits})")
+    label = "good" if est <= GOOD_DEG else "acceptable" if est <= ACCEPTABLE_DEG else "poor"
+    reason = f"estimated heading error {est:.1f}° RMS ({limits})"
+    if residual is not None and residual > FIT_RESIDUAL_LIMIT_UT and label == "good":
+        label = "acceptable"
+        reason += (f"; fit residual {residual:.2f} µT is above {FIT_RESIDUAL_LIMIT_UT:g} µT (ArduPilot's default "
+                   "fitness), so the field is not one clean ellipsoid")
+    return Verdict(label, reason)
+
+
+def _number(value):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
