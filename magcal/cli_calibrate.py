@@ -193,16 +193,16 @@ def progress_lines(e: Progress, width: int = 80) -> list[str]:
         if width < len(text) + 22:  # two sectors per character: the ring still fits a 40-column terminal
             text = "".join(">" if ">" in text[i:i + 2] else "#" if text[i:i + 2] == "##" else
                            "+" if "#" in text[i:i + 2] else "." for i in range(0, len(text), 2))
-        # The ring counts the sectors swept, which a turn that first went back a little fills before the yaw
-        # reads 360: show the sweep beside the yaw, so 360/360 and "yaw 340" do not seem to disagree.
-        swept = f" swept {e.swept_deg:3.0f}°" if e.swept_deg is not None else ""
+        # A sector counts once one reading falls in it, so a turn of 342° from yaw -1° already touches all 36
+        # (the turn ends there: within close_deg of the start). Say how far it turned, which the yaw shows too.
+        covered = ring.covered_deg if e.swept_deg is None else min(ring.covered_deg, e.swept_deg)
         if width < 60:
-            return [f"  [{text}] {ring.covered_deg:3.0f}°",
-                    f"  yaw {e.yaw_deg:6.1f}°{swept}",
+            return [f"  [{text}] {covered:3.0f}°",
+                    f"  yaw {e.yaw_deg:6.1f}°",
                     f"  {e.rate_dps:4.1f}°/s  tilt {e.tilt_deg:4.1f}°"]
         mag = f"   mx {e.mx:6.1f}  my {e.my:6.1f} µT" if e.mx is not None and width >= 90 else ""
-        return [f"  ring  [{text}]  {ring.covered_deg:3.0f}/360°",
-                f"  yaw {e.yaw_deg:7.1f}°{swept}   rate {e.rate_dps:5.1f}°/s   tilt {e.tilt_deg:4.1f}°{mag}"]
+        return [f"  ring  [{text}]  {covered:3.0f}/360°",
+                f"  yaw {e.yaw_deg:7.1f}°   rate {e.rate_dps:5.1f}°/s   tilt {e.tilt_deg:4.1f}°{mag}"]
     return []
 
 

@@ -44,7 +44,7 @@ CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factor
 NOMINAL_RATE_HZ = 100.0
 CAUGHT_UP_READS = 3      # this many reads in a row of at most CAUGHT_UP_LINES: the buffer is drained
 CAUGHT_UP_LINES = 4
-DISCARD_LIMIT_S = 10.0   # never spend longer than this discarding (a board printing faster than we read)
+DISCARD_LIMIT_S = 3.0    # never spend longer than this discarding (a 30 s backlog drains in well under 1 s)
 
 
 def crc16_modbus(data: bytes, crc: int = 0xFFFF) -> int:

@@ -32,7 +32,7 @@ class Verdict:
 def verdict(est_heading_deg, fit_residual_uT=None) -> Verdict:
     est = _number(est_heading_deg)
     residual = _number(fit_residual_uT)
-    limits = f"good ≤ {GOOD_DEG:g}°, acceptable ≤ {ACCEPTABLE_DEG:g}° estimated heading error"
+    limits = f"good ≤ {GOOD_DEG:g}°, acceptable ≤ {ACCEPTABLE_DEG:g}°, else poor"
     if est is None:
         return Verdict("unknown", f"no estimated heading error ({limits})")
     label = "good" if est <= GOOD_DEG else "acceptable" if est <= ACCEPTABLE_DEG else "poor"

@@ -54,14 +54,15 @@ def test_holds_now_an_external_calibration():
     assert describe_calibration(cal).startswith("a joint calibration")
 
 
-def test_a_full_ring_at_yaw_340_shows_the_sweep_that_filled_it():
+def test_a_full_ring_at_yaw_340_says_how_far_the_board_turned():
+    """342° of turn from yaw -1° touches all 36 ten-degree sectors; the figure beside the ring is the turn's."""
     e = Progress("turn", 20.0, yaw_deg=340.6, coverage=(True,) * 36, rate_dps=13.1, tilt_deg=2.1, mx=1.0, my=2.0,
-                 swept_deg=360.4)
-    for width in (80, 40):
-        lines = progress_lines(e, width)
-        assert any("360" in line and "ring" in line or "360°" in line for line in lines)
-        assert any("yaw  340.6°" in line.replace("yaw   ", "yaw  ") and "swept 360°" in line for line in lines)
-        assert all(len(line) < width for line in lines)
+                 swept_deg=341.6)
+    for width in (100, 80, 40):
+        text = "\n".join(progress_lines(e, width))
+        assert "342" in text and "360/360" not in text and " 360°" not in text
+        assert "340.6°" in text
+        assert all(len(line) < width for line in text.splitlines())
 
 
 def test_a_board_frozen_at_the_confirm_prompt_is_not_called_the_wrong_firmware(tmp_path):
