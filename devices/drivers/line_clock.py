@@ -102,15 +102,15 @@ class LineClock:
     def _gap_position(self) -> int:
         """Index of the first held read after the gap.
 
-        The lag alone cannot place it. A buffer that filled while nobody read comes back as a burst of reads, back
-        to back, each with far more lines than the board prints meanwhile: what was dropped came after that burst.
+        The lag alone cannot place it. A buffer that filled while nobody read comes back as a burst of reads, each
+        with far more lines than the board printed since the read before: what was dropped came after that burst.
         Otherwise the board (or the link) went quiet before the first held read.
         """
         held, p = self._held, self.period
         end, lines = 1, len(held[0][1])
         while end < len(held):
             dt = held[end][2] - held[end - 1][2]
-            if dt > 2 * p or len(held[end][1]) <= 2 + 2 * dt / p:
+            if len(held[end][1]) <= 2 + 2 * dt / p:  # no more lines than the board printed meanwhile: fresh
                 break
             lines += len(held[end][1])
             end += 1

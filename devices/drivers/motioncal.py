@@ -42,8 +42,8 @@ CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factor
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
-CAUGHT_UP_READS = 3      # this many reads in a row of at most CAUGHT_UP_LINES: the buffer is drained
-CAUGHT_UP_LINES = 4
+CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_FACTOR x the nominal rate
+CAUGHT_UP_FACTOR = 5.0     # (a buffer being drained gives thousands a second)
 DISCARD_LIMIT_S = 3.0    # never spend longer than this discarding (a 30 s backlog drains in well under 1 s)
 
 
@@ -163,19 +163,25 @@ class MotionCalBoard(PendingReader, Board):
     def discard_backlog(self) -> int:
         """Read and drop the Raw: lines the port buffered while nobody read (Cal1/Cal2 echoes are still taken).
 
-        Caught up is when a few reads in a row bring only a line or so each: a buffer being drained gives hundreds
-        per read. Returns the number of Raw: lines dropped.
+        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than a few times the board's nominal
+        rate: a buffer being drained gives thousands a second, however the reads happen to be cut. Returns the
+        number of Raw: lines dropped.
         """
-        dropped, calm = 0, 0
+        dropped = 0
         if not self._discard:
             return 0
-        deadline = time.monotonic() + DISCARD_LIMIT_S
-        while calm < CAUGHT_UP_READS and time.monotonic() < deadline:
+        start = time.monotonic()
+        window_start, window_lines, calm = start, 0, 0
+        while calm < 2 and time.monotonic() - start < DISCARD_LIMIT_S:  # two calm windows: not just a pause
             raws = self._pump(0.5, keep=False)
             if raws is None:
                 break   # quiet: nothing buffered (identify reports a silent board)
             dropped += raws
-            calm = calm + 1 if raws <= CAUGHT_UP_LINES else 0
+            window_lines += raws
+            elapsed = time.monotonic() - window_start
+            if elapsed >= CAUGHT_UP_WINDOW_S:
+                calm = calm + 1 if window_lines <= CAUGHT_UP_FACTOR * NOMINAL_RATE_HZ * elapsed else 0
+                window_start, window_lines = time.monotonic(), 0
         self.discarded_lines += dropped
         return dropped
 
