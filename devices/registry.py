@@ -232,10 +232,13 @@ def detect_protocol(transport, timeout: float = DETECT_TIMEOUT_S, interval: floa
 
 
 def serial_board_on(transport, protocol: str | None = None, profile: str | None = None, axes: str | None = None,
-                    timeout: float | None = None, capture=None, wait_for_boot: bool = True):
+                    timeout: float | None = None, capture=None, wait_for_boot: bool = True,
+                    discard_backlog: bool = True):
     """The board driver for an open serial transport (detecting the protocol when not given).
 
-    wait_for_boot=False trusts a given protocol at once (a replay, whose capture starts after detection)."""
+    wait_for_boot=False trusts a given protocol at once (a replay, whose capture starts after detection).
+    discard_backlog: a MotionCal board drops the lines buffered before it was opened (not for a replay).
+    """
     if protocol is not None and protocol not in PROTOCOLS:
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORMS['serial']}.")
@@ -268,7 +271,8 @@ def serial_board_on(transport, protocol: str | None = None, profile: str | None 
             from devices.drivers.profiles import motioncal_profile
 
             board = MotionCalBoard(transport, motioncal_profile(profile, axes),  # Raw: lines come after any boot
-                                   open_timeout=timeout or (DETECT_TIMEOUT_S if wait_for_boot else 3.0))
+                                   open_timeout=timeout or (DETECT_TIMEOUT_S if wait_for_boot else 3.0),
+                                   discard=discard_backlog)
     except BaseException:
         transport.close()
         raise
@@ -326,6 +330,11 @@ def open_i2c(bus, **options):
         if not bus.strip("/").isdigit():
             raise AddressError(f"An I2C address names a bus number, like i2c://1, not i2c://{bus}.")
         bus = int(bus.strip("/"))
+    axes = options.get("axes")
+    if isinstance(axes, str) and ":" not in axes:  # one map, in the one axes= syntax (per-sensor maps: the driver)
+        from devices.axes import parse_axes
+
+        options["axes"] = tuple(tuple(row) for row in parse_axes(axes).tolist())
     try:
         i2c = importlib.import_module("devices.i2c")
     except ImportError as exc:

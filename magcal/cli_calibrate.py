@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from magcal.confirmation import confirm_write
 from magcal.errors import Declined, MagcalError, UsageError
@@ -28,13 +30,15 @@ REDRAW_EVERY_S = 0.05   # wall seconds between redraws of the live lines on a te
 class TerminalView:
     """Draws session events on `out`; `live` (a terminal) redraws the progress lines in place."""
 
-    def __init__(self, out, live: bool):
+    def __init__(self, out, live: bool, width: int | None = None):
         self.out = out
         self.live = live
+        self.width = width  # None: ask the terminal at each redraw (it may be resized)
         self._live_lines = 0
         self._last_redraw = -math.inf
         self._last_plain = {}
         self._pending = None
+        self._fit = None   # the FitDone, for the offsets shown at the confirm step
 
     # --- output primitives --------------------------------------------------------------------------------
 
@@ -52,9 +56,15 @@ class TerminalView:
         self._clear_live()
         self._write(text + "\n")
 
+    def _columns(self) -> int:
+        return self.width or shutil.get_terminal_size((80, 24)).columns
+
     def _draw_live(self, lines: list[str]) -> None:
+        # A line longer than the terminal wraps onto two rows, and moving up by the number of lines would then
+        # leave the top row behind on every redraw (the view scrolls): keep each live line within one row.
+        width = max(10, self._columns() - 1)
         self._clear_live()
-        self._write("".join(line + "\x1b[K\n" for line in lines))
+        self._write("".join(line[:width] + "\x1b[K\n" for line in lines))
         self._live_lines = len(lines)
 
     def close(self) -> None:
@@ -79,10 +89,16 @@ class TerminalView:
     def _on_prompt(self, e: Prompt) -> None:
         again = f" (attempt {e.attempt})" if e.attempt > 1 and e.step in ("hold_still", "turn") else ""
         self.line(f"{_step_header(e.step)}{again}")
+        if e.step == "confirm":
+            self._offsets()
         self.line(f"  >> {e.text}")
 
+    def _offsets(self) -> None:
+        for text in offsets_lines(self._fit):
+            self.line(text)
+
     def _on_progress(self, e: Progress) -> None:
-        lines = progress_lines(e)
+        lines = progress_lines(e, self._columns() if self.live else 80)
         if not lines:
             return
         if self.live:
@@ -120,16 +136,29 @@ class TerminalView:
         text = step_summary(e)
         if text:
             self._flush_pending()
-            if e.step == "write":   # the one step without a prompt of its own
-                self.line(_step_header("write"))
+            if e.step == "write" or (e.step == "confirm" and s_by_option(e)):  # steps without a prompt of their own
+                self.line(_step_header(e.step))
+                if e.step == "confirm":
+                    self._offsets()
             self.line(f"  ok {text}")
 
     def _on_fitdone(self, e: FitDone) -> None:
+        self._fit = e
         for text in fit_table(e):
             self.line(text)
 
     def _on_failed(self, e: Failed) -> None:
-        self.line(f"  x  {e.message}")
+        """Nothing here: the failure's sentence ends the session (`magcal: ...` on stderr), once."""
+        self._flush_pending()
+
+
+def s_by_option(e: StepDone) -> bool:
+    """A confirm step that an option answered (--yes): no prompt was shown, so its header is drawn here."""
+    return bool(e.summary.get("by"))
+
+
+def _article(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
 
 
 def _step_header(step: str) -> str:
@@ -143,24 +172,38 @@ def describe_calibration(cal) -> str:
         return "no correction (identity calibration)"
     est = cal.quality.get("est_heading_rms_deg")
     when = cal.created[:10] if not cal.created.startswith("1970") else ""
-    return (f"a {cal.method} calibration" + (f" from {when}" if when else "")
+    return (f"{_article(cal.method)} {cal.method} calibration" + (f" from {when}" if when else "")
             + (f", estimated {est:.1f}° RMS" if est else "")
             + ", hard iron " + " ".join(f"{v:.1f}" for v in cal.hard_iron) + " µT")
 
 
-def progress_lines(e: Progress) -> list[str]:
+def progress_lines(e: Progress, width: int = 80) -> list[str]:
+    """The live lines of a step, laid out for a terminal `width` columns wide (narrow ones get a shorter ring)."""
     if e.still_s is not None:
         need = e.still_needed_s or 1.0
-        n = 20
+        n = 20 if width >= 50 else 10
         filled = min(n, round(n * e.still_s / need))
         return [f"  still  [{'#' * filled}{'.' * (n - filled)}]  {e.still_s:4.1f} / {need:.1f} s"]
     if e.step == "verify" and e.heading_deg is not None:
+        if width < 50:
+            return [f"  heading {e.heading_deg:6.1f}°  gyro {e.yaw_deg:+6.1f}°"]
         return [f"  heading {e.heading_deg:6.1f}°   (turned {e.yaw_deg:+6.1f}° by the gyro)"]
     if e.coverage:
         ring = CoverageRing(len(e.coverage))
         ring.filled = list(e.coverage)
-        mag = f"   mx {e.mx:6.1f}  my {e.my:6.1f} µT" if e.mx is not None else ""
-        return [f"  ring  [{ring.as_text(e.yaw_deg)}]  {ring.covered_deg:3.0f}/360°",
+        text = ring.as_text(e.yaw_deg)
+        if width < len(text) + 22:  # two sectors per character: the ring still fits a 40-column terminal
+            text = "".join(">" if ">" in text[i:i + 2] else "#" if text[i:i + 2] == "##" else
+                           "+" if "#" in text[i:i + 2] else "." for i in range(0, len(text), 2))
+        # A sector counts once one reading falls in it, so a turn of 342° from yaw -1° already touches all 36
+        # (the turn ends there: within close_deg of the start). Say how far it turned, which the yaw shows too.
+        covered = ring.covered_deg if e.swept_deg is None else min(ring.covered_deg, e.swept_deg)
+        if width < 60:
+            return [f"  [{text}] {covered:3.0f}°",
+                    f"  yaw {e.yaw_deg:6.1f}°",
+                    f"  {e.rate_dps:4.1f}°/s  tilt {e.tilt_deg:4.1f}°"]
+        mag = f"   mx {e.mx:6.1f}  my {e.my:6.1f} µT" if e.mx is not None and width >= 90 else ""
+        return [f"  ring  [{text}]  {covered:3.0f}/360°",
                 f"  yaw {e.yaw_deg:7.1f}°   rate {e.rate_dps:5.1f}°/s   tilt {e.tilt_deg:4.1f}°{mag}"]
     return []
 
@@ -189,20 +232,48 @@ def step_summary(e: StepDone) -> str:
         return (f"heading {s['heading_start_deg']:.1f}° -> {s['heading_end_deg']:.1f}° while the gyro turned "
                 f"{s['turned_deg']:+.1f}°; heading follows the gyro to {rms:.1f}° RMS ({s['calibration']})")
     if e.step == "confirm":
+        if s.get("by"):
+            return f"confirmed by {s['by']}"
         return "confirmed" if s.get("confirmed") else "not confirmed: nothing written"
     return ""
 
 
 def fit_table(e: FitDone) -> list[str]:
-    lines = [_step_header("fit"), f"  {'method':<13}{'est. heading':>13}{'fit residual':>15}"]
+    """Every method's figures, each unit in a column of its own (the residuals are in µT or in degrees)."""
+    lines = [_step_header("fit"), f"  {'method':<13}{'heading error':>14} {'':<3}{'fit residual':>13} {'':<4}"]
     for row in e.table:
-        est = f"{row['est_heading_rms_deg']:.1f}°" if row.get("est_heading_rms_deg") is not None else "-"
-        res = (f"{row['fit_residual']:.2f} {row['fit_residual_unit']}" if row.get("fit_residual") is not None
-               else "no calibration")
+        est, est_unit = (f"{row['est_heading_rms_deg']:.1f}", "°") if row.get("est_heading_rms_deg") is not None \
+            else ("-", "")
+        if row.get("fit_residual") is not None:
+            res, res_unit = f"{row['fit_residual']:.2f}", _unit(row.get("fit_residual_unit"))
+        else:
+            res, res_unit = "none", ""
         note = ("  <- chosen" if row["chosen"] else "  the board cannot hold it" if not row["board_can_hold"]
                 else "  refused by a gate" if row["refused"] else "")
-        lines.append(f"  {row['method']:<13}{est:>13}{res:>15}{note}")
+        lines.append(f"  {row['method']:<13}{est:>14} {est_unit:<3}{res:>13} {res_unit:<4}{note}".rstrip())
     lines.append(f"  auto picked {e.reason}" if e.reason else f"  method {e.method}, as asked")
+    if e.verdict is not None:
+        lines.append(f"  verdict    {e.verdict.label}: {e.verdict.reason}")
+    return lines
+
+
+def _unit(text) -> str:
+    return {"uT": "µT", "deg": "°"}.get(text or "", text or "")
+
+
+def offsets_lines(fit: FitDone | None) -> list[str]:
+    """What will be written: hard iron, soft iron and field of the chosen calibration."""
+    if fit is None:
+        return []
+    cal = fit.calibration
+    lines = ["  to write   hard iron " + " ".join(f"{v:7.2f}" for v in cal.hard_iron) + " µT"]
+    for i, row in enumerate(cal.soft_iron):
+        lines.append(f"  {'':<10} {'soft iron' if i == 0 else '':<9} " + " ".join(f"{v:7.4f}" for v in row))
+    field = getattr(cal, "field_uT", None)
+    if field is not None and math.isfinite(field):
+        lines.append(f"  {'':<10} field     {field:7.2f} µT")
+    if np.any(np.asarray(getattr(cal, "deviation", ()), dtype=float)):
+        lines.append(f"  {'':<10} deviation " + " ".join(f"{v:.2f}" for v in cal.deviation) + " °")
     return lines
 
 

@@ -11,8 +11,11 @@ field, soft iron [0][0], [1][1], [2][2], [0][1], [0][2], [1][2]), then CRC-16/MO
 What such a board cannot do, and how this driver says so (BoardInfo.capabilities): it has no staging (the sketch
 stores a packet the moment it arrives, so set_calibration writes and commit() has nothing left to do), no factory
 reset, only a symmetric soft-iron matrix and no heading-deviation terms. revert() re-sends the calibration the board
-echoed before the last set_calibration (at the echo's 3- and 4-decimal precision). Samples carry no device clock:
-times are host arrival times, spread evenly over each batch; the link cannot tell dropped lines.
+echoed before the last set_calibration (at the echo's 3- and 4-decimal precision).
+
+Samples carry no device clock. What the port buffered while nobody read is discarded when the board is opened and
+when a stream starts (read until lines come no faster than a board prints them), and the lines are stamped from the
+board's rate by devices.drivers.line_clock (anchored to arrival, gaps bridged and counted in dropped_samples).
 
 The packet also carries the accelerometer and gyroscope offsets, which the echo prints with 3 decimals only
 (Adafruit stores gyro_zerorate in rad/s, so a rounded echo sent back moves the gyro bias by up to 0.03 °/s). So the
@@ -33,6 +36,7 @@ import numpy as np
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 from devices.board import Board, BoardInfo, Sample
+from devices.drivers.line_clock import LineClock
 from devices.drivers.pending import PendingReader
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
@@ -49,7 +53,13 @@ ECHO_LOOPS = 150  # Cal1 and Cal2 come every 100 loops: wait this many loops' ti
 SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factory_reset",
-                "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps")
+                "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps", "no_dip")
+# The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
+# so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
+NOMINAL_RATE_HZ = 100.0
+CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_FACTOR x the nominal rate
+CAUGHT_UP_FACTOR = 5.0     # (a buffer being drained gives thousands a second)
+DISCARD_LIMIT_S = 3.0    # never spend longer than this discarding (a 30 s backlog drains in well under 1 s)
 
 
 def crc16_modbus(data: bytes, crc: int = 0xFFFF) -> int:
@@ -121,41 +131,8 @@ class LineSplitter:
         return [line for line in lines if line]
 
 
-class ArrivalClock:
-    """Sample times from host arrival: each batch is spread back from its arrival at the running sample period."""
-
-    def __init__(self, nominal_rate_hz: float = 100.0):
-        self._start = None
-        self._last = None
-        self._period = 1.0 / nominal_rate_hz
-
-    @property
-    def period(self) -> float:
-        """The running estimate of the time between samples (one sketch loop), s."""
-        return self._period
-
-    def times(self, count: int, arrival: float) -> list[float]:
-        if self._start is None:
-            self._start = arrival - (count - 1) * self._period
-            self._last = None
-        t_arr = arrival - self._start
-        if self._last is not None and count:
-            observed = (t_arr - self._last) / count
-            if observed > 0:
-                self._period += 0.05 * (min(observed, 10 * self._period) - self._period)
-        out = []
-        for i in range(count):
-            t = t_arr - (count - 1 - i) * self._period
-            if self._last is not None and t <= self._last:
-                t = self._last + 1e-6
-            out.append(t)
-            self._last = t
-        return out
-
-
-def _chip_to_body_calibration(profile: MotionCalProfile, hard_iron_chip, soft_chip) -> tuple:
-    """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T (P: the mag map)."""
-    p = profile.mag_matrix
+def _chip_to_body_calibration(p, hard_iron_chip, soft_chip) -> tuple:
+    """corrected = S_c (raw_c - h_c) with raw_b = P raw_c gives h_b = P h_c and S_b = P S_c P^T."""
     return p @ np.asarray(hard_iron_chip, float), p @ np.asarray(soft_chip, float).reshape(3, 3) @ p.T
 
 
@@ -163,7 +140,8 @@ class MotionCalBoard(PendingReader, Board):
     """A board running a MotionCal-compatible sketch over a serial transport."""
 
     def __init__(self, transport, profile: MotionCalProfile | None = None, *, open_timeout: float = 3.0,
-                 echo_timeout: float = 4.0, retries: int = 2, identify: bool = True):
+                 echo_timeout: float = 4.0, retries: int = 2, identify: bool = True, discard: bool = True):
+        """discard: drop what the port buffered before now (False for a replayed capture, which is all buffer)."""
         self.transport = transport
         self.profile = profile or motioncal_profile()
         self.open_timeout = open_timeout
@@ -176,7 +154,8 @@ class MotionCalBoard(PendingReader, Board):
         self._pending = []
         self._cal1 = None
         self._cal2 = None
-        self._clock = ArrivalClock()
+        self._clock = LineClock(NOMINAL_RATE_HZ)
+        self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
         self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
@@ -185,8 +164,12 @@ class MotionCalBoard(PendingReader, Board):
         self._measured = set()                         # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
         self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
+        self._mount = np.eye(3)  # a quarter-turn the session found from gravity (set_mount), after the profile's map
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
+        self.discarded_lines = 0
+        self._discard = discard
+        self.discard_backlog()
         if identify:
             self.identify()
 
@@ -196,10 +179,40 @@ class MotionCalBoard(PendingReader, Board):
 
     # --- the line stream ----------------------------------------------------------------------------------
 
-    def _pump(self, timeout: float) -> bool:
+    @property
+    def dropped_samples(self) -> int:
+        return self._lost_before + self._clock.lost_lines
+
+    def discard_backlog(self) -> int:
+        """Read and drop the Raw: lines the port buffered while nobody read (Cal1/Cal2 echoes are still taken).
+
+        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than a few times the board's nominal
+        rate: a buffer being drained gives thousands a second, however the reads happen to be cut. Returns the
+        number of Raw: lines dropped.
+        """
+        dropped = 0
+        if not self._discard:
+            return 0
+        start = time.monotonic()
+        window_start, window_lines, calm = start, 0, 0
+        while calm < 2 and time.monotonic() - start < DISCARD_LIMIT_S:  # two calm windows: not just a pause
+            raws = self._pump(0.5, keep=False)
+            if raws is None:
+                break   # quiet: nothing buffered (identify reports a silent board)
+            dropped += raws
+            window_lines += raws
+            elapsed = time.monotonic() - window_start
+            if elapsed >= CAUGHT_UP_WINDOW_S:
+                calm = calm + 1 if window_lines <= CAUGHT_UP_FACTOR * NOMINAL_RATE_HZ * elapsed else 0
+                window_start, window_lines = time.monotonic(), 0
+        self.discarded_lines += dropped
+        return dropped
+
+    def _pump(self, timeout: float, keep: bool = True):
+        """Read once; parse the lines. Returns the number of Raw: lines (None when nothing came)."""
         data = self.transport.read(timeout)
         if not data:
-            return False
+            return None
         arrival = time.monotonic()
         raws = []
         for line in self._lines.feed(data):
@@ -217,14 +230,17 @@ class MotionCalBoard(PendingReader, Board):
                 self._cal2 = values
             elif len(self.text_lines) < 100:
                 self.text_lines.append(values)
-        if raws and self._streaming:
-            self._add_samples(raws, arrival)
-        return True
+        if raws and keep and self._streaming:
+            self._add_samples(self._clock.feed(raws, arrival))
+        return len(raws)
 
-    def _add_samples(self, raws, arrival):
-        si = np.asarray(raws, dtype=np.float64) * self._scales
-        body = np.concatenate([si[:, k:k + 3] @ p.T for k, p in zip((0, 3, 6), self._axes)], axis=1).tolist()
-        for t, row in zip(self._clock.times(len(body), arrival), body):
+    def _add_samples(self, stamped):
+        if not stamped:
+            return
+        si = np.asarray([raw for _, raw in stamped], dtype=np.float64) * self._scales
+        maps = (self.axis_map, self.axis_map, self.mag_axis_map)  # accel, gyro, mag
+        body = np.concatenate([si[:, k:k + 3] @ p.T for k, p in zip((0, 3, 6), maps)], axis=1).tolist()
+        for (t, _), row in zip(stamped, body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
                                         (row[6], row[7], row[8])))
 
@@ -245,12 +261,39 @@ class MotionCalBoard(PendingReader, Board):
         return self.info
 
     def start_stream(self, rate_hz: float | None = None) -> None:
+        """Drop what came while nobody streamed (and what the port buffered meanwhile); a new clock from here."""
         self._pending.clear()
-        self._clock = ArrivalClock()
+        self._streaming = False
+        self.discard_backlog()
+        self._lost_before += self._clock.lost_lines
+        self._clock = LineClock(NOMINAL_RATE_HZ)
         self._streaming = True
 
     def stop_stream(self) -> None:
+        self._add_samples(self._clock.flush())
         self._streaming = False
+
+    @property
+    def axis_map(self) -> np.ndarray:
+        """body = axis_map @ chip for the accelerometer and gyro: the profile's map (the axes= option), then the
+        mount set by set_mount."""
+        return self._mount @ self._axes[0]
+
+    @property
+    def mag_axis_map(self) -> np.ndarray:
+        """The same for the magnetometer, whose chip may sit in other axes (axes=imu:MAP;mag:MAP)."""
+        return self._mount @ self._axes[2]
+
+    def set_mount(self, rotation) -> None:
+        """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far); samples not yet
+        handed out are dropped, as they are in the old frame. Calibrations read and written follow the new frame."""
+        self._mount = np.asarray(rotation, dtype=float) @ self._mount
+        self._pending.clear()
+
+    @property
+    def gaps(self):
+        """The gaps the clock bridged in the current stream (devices.drivers.line_clock.Gap)."""
+        return list(self._clock.gaps)
 
     def read_samples(self, timeout: float = 0.5) -> list[Sample]:
         return self._take_pending(timeout)
@@ -303,9 +346,16 @@ class MotionCalBoard(PendingReader, Board):
         cal1, cal2 = self._echo()
         if not any(cal2):
             return None  # NXPMotionSense begin() with no stored calibration: nothing in force
-        hard, soft = _chip_to_body_calibration(self.profile, cal1[6:9], cal2)
+        hard, soft = _chip_to_body_calibration(self.mag_axis_map, cal1[6:9], cal2)
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(hard.tolist()),
                                  soft_iron=tuple(soft.ravel().tolist()), field_uT=float(cal1[9]))
+
+    def imu_offsets(self) -> dict:
+        """The accelerometer and gyro offsets the sketch holds (Cal1's first six values, in its own units and chip
+        axes: Adafruit_Sensor_Calibration keeps accel_zerog in m/s² and gyro_zerorate in rad/s)."""
+        cal1, _ = self._echo()
+        return {"accel": list(cal1[0:3]), "gyro": list(cal1[3:6]), "accel_unit": "m/s²", "gyro_unit": "rad/s",
+                "axes": "chip"}
 
     def set_calibration(self, record: CalibrationRecord) -> None:
         """Send the record's hard iron, soft iron and field, keeping the board's accel/gyro offsets; confirm."""
@@ -316,7 +366,7 @@ class MotionCalBoard(PendingReader, Board):
         if any(abs(c) > 1e-9 for c in record.deviation_deg):
             raise DeviceError("A MotionCal sketch cannot store heading-deviation terms; write a calibration "
                               "without them (deviation all zero) to this board.")
-        p = self.profile.mag_matrix
+        p = self.mag_axis_map
         hard_c = p.T @ np.asarray(record.hard_iron_uT, dtype=float)
         soft_c = p.T @ soft_b @ p
         cal1, cal2 = self._echo()  # keep the offsets the board has for its accelerometer and gyro

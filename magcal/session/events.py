@@ -64,6 +64,7 @@ class Progress:
     mx: float | None = None               # latest raw horizontal magnetometer point, µT
     my: float | None = None
     heading_deg: float | None = None      # verify: corrected heading with the new calibration
+    swept_deg: float | None = None        # turn: the span of yaw so far (max - min), which the ring's sectors show
 
 
 @dataclass
@@ -105,6 +106,7 @@ class FitDone:
     attempt: int
     fit_result: object = None   # the magcal.fit FitResult behind it (for plots)
     step: str = "fit"
+    verdict: object = None      # magcal.session.verdict.Verdict: good / acceptable / poor, with the thresholds
 
 
 @dataclass
@@ -114,3 +116,14 @@ class Failed:
     step: str
     message: str
     exit_code: int
+
+
+@dataclass
+class Remount:
+    """The first still showed the board lying another way than its axis map says: from now on the board's samples
+    should come through `matrix` (level body = matrix @ board body). The session applies it; the still restarts."""
+
+    step: str
+    matrix: object         # 3x3 signed permutation (numpy array)
+    description: str       # "lies face down"
+    text: str              # the sentence shown

@@ -31,7 +31,7 @@ import numpy as np
 
 import magcal
 from magcal.errors import DeviceError, MagcalError, UsageError
-from magcal.session.events import (STEPS, FitDone, Identified, Progress, Prompt, StepDone, Warning,
+from magcal.session.events import (STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
 from magcal.session.machine import CalibrationMachine, SessionSettings
 
@@ -85,6 +85,7 @@ class SessionResult:
             "attempts": fit.attempt if fit else len(self.retries) + (0 if self.interrupted else 1),
             "calibration": fit.calibration.to_dict() if fit else None,
             "quality": _json_ready(fit.quality) if fit else None,
+            "verdict": fit.verdict.to_dict() if fit and fit.verdict else None,
             "methods": _json_ready(fit.table) if fit else None,
             "written": self.written, "write": self.write, "verify": _json_ready(self.verify),
             "steps": _json_ready(self.steps), "retries": self.retries, "warnings": self.warnings,
@@ -121,12 +122,17 @@ class GuidedSession:
         self.machine = CalibrationMachine(self.options.method, self.options.settings,
                                           candidates=methods_the_board_can_hold(board.info),
                                           deviation=board_holds_deviation(board.info),
-                                          earth_field=self.options.earth_field)
+                                          earth_field=self.options.earth_field,
+                                          axis_map=lambda: getattr(board, "axis_map", None))
         self.result = SessionResult(exit_code=0, message="")
         self.stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer = None
         self._last_t = -math.inf
         self._t_shift = 0.0
+        self._dropped = 0
+        self._gap_steps = set()
+        self._early = []        # (sample, step, attempt) recorded before a remount, rewritten in the level frame
+        self._meta = {}
 
     # --- the whole session --------------------------------------------------------------------------------
 
@@ -195,8 +201,9 @@ class GuidedSession:
         self._emit(StepDone("identify", {"board": info.name, "firmware": info.firmware, "uid": info.uid}))
 
     def _stem(self, kind: str) -> str:
-        uid = "".join(c if c.isalnum() or c in "-_." else "_" for c in (self.board.info.uid or "board"))
-        return f"{kind}-{uid}-{self.stamp}"
+        from magcal.writeback import board_label
+
+        return f"{kind}-{board_label(self.board)}-{self.stamp}"
 
     def _open_recording(self) -> None:
         from magcal.recording import RecordingWriter
@@ -209,6 +216,7 @@ class GuidedSession:
         if hasattr(self.board, "metadata"):  # the simulated board knows its true calibration
             meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})
         path = self.options.out_dir / f"{self._stem('session')}.csv"
+        self._meta = meta
         try:
             self._writer = RecordingWriter(path, extra_columns=("step", "attempt"), metadata=meta)
         except OSError as exc:
@@ -218,6 +226,8 @@ class GuidedSession:
 
     def _record(self, samples, step: str, attempt: int) -> None:
         number = step_number(step) if step in STEPS else 0
+        if self.machine.auto_mount and self.machine.mount is None:
+            self._early += [(s, step, attempt) for s in samples]
         for s in samples:
             t = s.t + self._t_shift
             if t <= self._last_t:
@@ -236,10 +246,21 @@ class GuidedSession:
             except DeviceDisconnected as exc:
                 raise DeviceError(f"{self.board.info.name} went away in the middle of the session ({exc})") from None
             if batch:
+                self._report_gap(batch[0].t)
                 return batch
             if time.monotonic() > deadline:
                 raise DeviceError(f"{self.board.info.name} stopped sending samples ({self.options.no_data_s:g} s "
                                   "without data); check the cable and the board, then start again")
+
+    def _report_gap(self, t: float) -> None:
+        """Samples the board lost in transit: say so (the driver's clock bridges them, so yaw keeps going)."""
+        dropped = self.board.dropped_samples
+        step = self.machine.state if self.machine.running else "verify"
+        if dropped > self._dropped and step not in self._gap_steps:  # once per step: a lossy link is one fact
+            self._emit(Warning(step, "gap", f"{dropped - self._dropped} samples from the board were lost in "
+                               f"transit near t = {t:.1f} s; the gap is bridged in time."))
+            self._gap_steps.add(step)
+        self._dropped = dropped
 
     # --- steps 2-5 ----------------------------------------------------------------------------------------
 
@@ -254,6 +275,8 @@ class GuidedSession:
             events = machine.feed(batch)
             self._record(batch, step, attempt)
             for event in events:
+                if isinstance(event, Remount):
+                    self._remount(event)
                 self._emit(event)
         self.board.stop_stream()
         self._writer.flush()
@@ -262,6 +285,30 @@ class GuidedSession:
             return None
         self.result.fit = machine.result
         return machine.result
+
+    def _remount(self, event: Remount) -> None:
+        """Turn the board's axes by the machine's quarter-turn map, and the rows recorded so far with them."""
+        from devices.axes import format_axes
+
+        from magcal.recording import RecordingWriter
+
+        set_mount = getattr(self.board, "set_mount", None)
+        if set_mount is None:
+            current = getattr(self.board, "axis_map", None)
+            hint = (f"axes={format_axes(event.matrix @ current)}" if current is not None
+                    else "the axes= map of its address, if it takes one")
+            raise UsageError(f"The board {event.description} and its driver cannot turn its axes; lay it face up, "
+                             f"or open it with {hint}.")
+        set_mount(event.matrix)
+        r = np.asarray(event.matrix, dtype=float)
+        self._writer.close()
+        meta = {**self._meta, "mount": f"{event.description} (axes turned by {format_axes(r)})"}
+        self._writer = RecordingWriter(self.result.recording_path, extra_columns=("step", "attempt"), metadata=meta)
+        self._last_t = -math.inf
+        early, self._early = self._early, []
+        for s, step, attempt in early:
+            turned = type(s)(s.t, tuple(r @ s.accel), tuple(r @ s.gyro), None if s.mag is None else tuple(r @ s.mag))
+            self._record([turned], step, attempt)
 
     def _save_calibration(self, fit: FitDone) -> None:
         from magcal.writeback import board_identity
@@ -282,7 +329,9 @@ class GuidedSession:
             self.result.write = {"written": False, "why": "dry run"}
             self._emit(StepDone("write", self.result.write))
             return
-        if not o.yes:
+        if o.yes:
+            self._emit(StepDone("confirm", {"confirmed": True, "by": "--yes"}))
+        else:
             self._emit(Prompt("confirm", "confirm", f"Write this {fit.method} calibration to "
                               f"{self.board.info.name}?", fit.attempt))
             if not self.confirm(fit):
@@ -290,7 +339,17 @@ class GuidedSession:
                 self._emit(StepDone("confirm", {"confirmed": False}))
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
-        done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
+        from devices.errors import DeviceTimeout
+
+        try:
+            done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
+        except Exception as exc:
+            if not isinstance(exc, DeviceTimeout) and not isinstance(exc.__cause__, DeviceTimeout):
+                raise
+            # It identified and streamed minutes ago, so "is it the right firmware?" is the wrong question now.
+            raise DeviceError(f"{self.board.info.name} stopped answering after it had identified and streamed; "
+                              "nothing was written; check its cable and power (reset it if it froze) and "
+                              "start again") from None
         self.result.written = True
         self.result.write = {"written": True, "committed": done.committed, "verified": done.verified,
                              "attempts": done.attempts, "backup": str(done.backup_path)}
@@ -381,7 +440,8 @@ class GuidedSession:
         r = self.result
         fit = r.fit
         est = fit.quality.get("est_heading_rms_deg")
-        quality = f", estimated heading error {est:.1f}° RMS" if est is not None else ""
+        label = f" ({fit.verdict.label})" if fit.verdict is not None and fit.verdict.label != "unknown" else ""
+        quality = f", estimated heading error {est:.1f}° RMS{label}" if est is not None else ""
         if r.write and r.write.get("written"):
             where = "committed to the board" if r.write["committed"] else "staged on the board (not committed)"
         else:

@@ -92,12 +92,59 @@ def test_killing_the_emulator_mid_turn_is_exit_3_with_the_recording_kept(emulato
     assert rec.t.size > 500 and 3 in set(rec.extra["step"].astype(int))
 
 
-def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
+def pre_rolled_turn(pre_roll_s=30.0, still_s=2.5, turn_s=11.0, end_still_s=6.0):
+    """A simulated recording that starts with `pre_roll_s` of turning nobody read, then a still, a turn, a still."""
+    from devices.simulated.hand import Still, Turn
+    from devices.simulated.simulate import BoardSimulator, SimulatedRecording
+
+    board = BoardSimulator("A", seed=3, hand=Hand(rate_variation=0.1))
+    board.script.extend([Turn(-540.0, duration_s=pre_roll_s), Still(still_s), Turn(360.0, duration_s=turn_s),
+                         Still(end_still_s)])
+    columns = board.read()
+    sim = SimulatedRecording(columns, board.metadata(), board.sensors.true_calibration, board.script.segments)
+    return sim, {k: columns[k] for k in REQUIRED}
+
+
+def _check_motioncal_session(result, fake, sim, run_cli):
+    assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
+    cal = result.fit.calibration
+    # the sketch holds the hard iron in its chip axes (x forward, y left, z up): body (x, -y, -z)
+    assert np.allclose(fake.cal["hard_iron"], cal.hard_iron * (1, -1, -1), atol=2e-3)
+    error, oracle = heading_error(cal, sim)
+    assert error <= 1.3 * oracle + 0.5
+    assert result.steps["turn"]["swept_deg"] < 400  # the gyro saw one turn, not the pre-roll squeezed in
+    # files named after the board (a sketch has no uid: its kind), not after the port it was on
+    assert result.recording_path.name.startswith("session-motioncal-") and "pts" not in result.write["backup"]
+    for command in (("fit", result.recording_path), ("compare", result.recording_path)):
+        out = run_cli(*command)
+        assert out.exit_code == 0, out.output
+
+
+def test_calibrate_a_motioncal_sketch_opened_after_30_s_of_lines_and_re_read_the_recording(tmp_path, run_cli):
+    """The sketch printed 30 s of a turn before the port was opened: those lines are dropped, the session's lines
+    are stamped from the sketch's rate, and the session recording fits and compares offline."""
     # real time: a short recording (brisk but steady turn) and short still spells keep this test to ~15 s
-    sim, columns = turn_recording(still_s=2.5, turn_s=11.0, hand=Hand(rate_variation=0.1))
+    sim, columns = pre_rolled_turn()
     settings = SessionSettings(still_s=1.0, settle_s=0.5)
-    # an AVR board with the Adafruit sketch: reset by the open (boot window, banner), one byte per loop, 63-byte
-    # UART buffer, Cal1/Cal2 only every 100 loops
+    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True, backlog_s=30.0) as fake:
+        board = open_board(fake.port)
+        assert board.info.kind == "motioncal"
+        warnings = []
+        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                     settings=settings),
+                               listener=lambda e: warnings.append(e.text) if e.__class__.__name__ == "Warning" else 0
+                               ).run()
+        board.close()
+    assert result.exit_code == 0, result.message
+    assert board.discarded_lines >= 2900 and not any("moving" in w for w in warnings), warnings
+    _check_motioncal_session(result, fake, sim, run_cli)
+
+
+def test_calibrate_a_motioncal_sketch_on_an_avr_board_reset_by_the_open(tmp_path, run_cli):
+    """An AVR board with the Adafruit sketch: reset by the open (boot window, banner), one byte per loop, a
+    63-byte UART buffer, Cal1/Cal2 only every 100 loops: the paced packet arrives whole."""
+    sim, columns = pre_rolled_turn(pre_roll_s=0.5)
+    settings = SessionSettings(still_s=1.0, settle_s=0.5)
     fake = FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, bytes_per_loop_limit=1, rx_buffer_size=63)
     try:
         with ResetOnOpen(fake.port, boot_s=1.0, on_boot=fake.start) as port:  # the sketch runs once booted
@@ -109,13 +156,8 @@ def test_calibrate_a_motioncal_sketch_on_a_pty(tmp_path):
     finally:
         fake.stop()
     assert result.exit_code == 0, result.message
-    assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
     assert port.resets == 1 and fake.rx_overruns == 0
-    cal = result.fit.calibration
-    # the sketch holds the hard iron in its chip axes (x forward, y left, z up): body (x, -y, -z)
-    assert np.allclose(fake.cal["hard_iron"], cal.hard_iron * (1, -1, -1), atol=2e-3)
-    error, oracle = heading_error(cal, sim)
-    assert error <= 1.3 * oracle + 0.5
+    _check_motioncal_session(result, fake, sim, run_cli)
 
 
 def test_calibrate_over_hid_reports(tmp_path):
@@ -150,3 +192,30 @@ def test_calibrate_an_i2c_board_read_by_the_host(tmp_path):
         held = read_calibration(board, "stored")
     error, oracle = heading_error(held, sim)
     assert error <= 1.3 * oracle + 0.5
+
+
+def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
+    """The sketch's chip lies face down (its z up is the board's down): the first still shows gravity along the
+    driver's -z, the session turns the axes by x,-y,-z and calibrates; the packet is in the chip's own axes."""
+    from devices.drivers.profiles import motioncal_profile
+
+    sim, columns = turn_recording(still_s=5.0, turn_s=11.0, hand=Hand(rate_variation=0.1))
+    settings = SessionSettings(still_s=1.0, settle_s=0.5)
+    events = []
+    with FakeMotionCalBoard(RecordingSource(columns), profile=motioncal_profile("adafruit", "x,y,z"),
+                            rate_hz=100.0, echo_on_receipt=True) as fake:
+        board = open_board(fake.port)   # the driver assumes the usual chip face up: x,-y,-z
+        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                     settings=settings), listener=events.append).run()
+        board.close()
+    assert result.exit_code == 0, result.message
+    remounts = [e for e in events if type(e).__name__ == "Remount"]
+    assert len(remounts) == 1 and remounts[0].description == "lies face down"
+    assert result.steps["turn"]["tilt_p95_deg"] < 10
+    cal = result.fit.calibration
+    assert np.allclose(fake.cal["hard_iron"], cal.hard_iron, atol=2e-3)  # chip axes = true body axes here
+    error, oracle = heading_error(cal, sim)
+    assert error <= 1.3 * oracle + 0.5
+    rec = read_recording(result.recording_path)
+    assert np.all(rec.accel[:, 2] < -5.0)   # every row, the first still's too, in the level frame
+    assert "face down" in rec.metadata["mount"]
