@@ -111,7 +111,10 @@ def heading(recording, calibration_path, output, as_json):
     if output:
         write_headings(output, t, h)
     summary = {"recording": str(recording), "calibration": str(calibration_path), "readings": int(rows.sum()),
-               "mag_rejected_fraction": float(track.mag_rejected_fraction), "output": output}
+               "mag_rejected_fraction": float(track.mag_rejected_fraction),
+               "coasted_fraction": float(track.coasted_fraction), "longest_coast_s": float(track.longest_coast_s),
+               "field_uT": float(track.field_uT), "dip_deg": float(track.dip_deg), "notes": list(track.notes),
+               "output": output}
     if "heading_true" in rec.extra:
         truth = rec.extra["heading_true"][rows]
         ok = np.isfinite(truth)
@@ -120,8 +123,8 @@ def heading(recording, calibration_path, output, as_json):
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return
-    click.echo(f"{summary['readings']} headings; magnetometer ignored as disturbed on "
-               f"{100 * summary['mag_rejected_fraction']:.0f}% of the readings")
+    click.echo(f"{summary['readings']} headings; the gyro carried the heading through disturbed readings on "
+               f"{100 * summary['coasted_fraction']:.0f}% of them (longest {summary['longest_coast_s']:.1f} s)")
     if "true_rms_deg" in summary:
         click.echo(f"RMS error against heading_true: {summary['true_rms_deg']:.2f} deg")
     for note in track.notes:

@@ -15,19 +15,29 @@ frame, here as a random-walk Kalman smoother):
    over the whole recording gives the up direction in the gyro frame at every sample. Samples whose |f| is far
    from gravity, or taken during fast turns (centripetal acceleration), get less weight or none.
 3. Rotate every calibrated magnetometer sample (deviation curve applied) into the gyro frame and smooth it the
-   same way: that is magnetic north in the gyro frame. A sample is ignored when the field is disturbed: its
-   magnitude or its dip differs from what the calibration saw (`field_uT`, `dip_deg`), with a margin in time
-   around every disturbed sample (a magnet or a steel tool near the board stays for a while), or it disagrees
-   with the smoothed north by more than a few sigma (robust second pass). Through a disturbance the gyro alone
-   carries the heading; the smoother bridges the gap from both sides.
+   same way: that is magnetic north in the gyro frame. The local field's strength and dip are learned from the
+   recording (`_reference_field`: the calibration's saved values only where the recording agrees with them; a
+   new steady field is taken up after a few seconds of turning). A reading that differs from it is not thrown
+   away but weighted by a disturbance model: the deviation seen in strength and dip stands for an equal unseen
+   one that turns the heading, lasting about a second (`disturbance_margin_s`), so a disturbed stretch of
+   readings counts as a few uncertain readings and the gyro carries the heading through it; only readings whose
+   deviation could turn the heading by more than 30° are dropped. The calibration's residual error, which
+   depends on the orientation, is a second state of the smoother that changes as the board turns
+   (`_smooth_with_orientation_error`): a still board's readings then pin the gyro's drift but are not averaged
+   as if they were independent. Through a disturbance the smoother bridges from both sides.
 4. Build north-east-down in the gyro frame from up and north (TRIAD), and the body attitude in NED at every
    sample from it and q_g(t). Heading, roll and pitch follow.
 
 Two refinements run before step 4. The magnetometer's lag behind the gyro (BROAD: ~10 ms) is measured on the
 recording and undone by turning each reading with the gyro (`estimate_mag_delay`). And after a first pass, the
-residual gyro bias and scale error are solved from how gravity and north drift in the gyro frame over the whole
-recording (`_gyro_correction`, one linear least-squares problem), and steps 1-3 run again with the corrected
-gyro: through a long disturbance the gyro alone carries the heading, so its errors are what is left.
+residual gyro bias and scale error are solved from how gravity and north drift in the gyro frame
+(`_gyro_correction`, a linear least-squares problem, damped and repeated), and steps 1-3 run again with the
+corrected gyro: through a long disturbance the gyro carries the heading, so its errors are what is left. No
+still period is needed for this; a still period only sets the starting bias.
+
+Assumptions, in short: the gyro's residual bias and scale error are constant over the recording; the
+undisturbed field is fixed in space and changes only in steps (a new place); disturbances are brief compared
+with the recording or show in the field's strength or dip; hand accelerations average out over seconds.
 
 Everything except the gyro integration and the scalar smoother recursions is vectorised numpy.
 
@@ -62,43 +72,59 @@ class HeadingSettings:
         acceleration, gyro/accel time skew in fast turns; hand-held turns reach several rad/s).
     mag_noise 0.8 µT per sample; mag_rate_tolerance 1.0 rad/s: what is left of the magnetometer's lag after
         `mag_delay_s`, and its timing jitter, matter only in fast turns, so the variance grows with (|w| / tol)^2.
-    field_tolerance 0.06 (6 % of field_uT) and dip_tolerance_deg 4: a sample outside is disturbed.
-    disturbance_margin_s 1.0, disturbance_fraction 0.3: a disturbance lasts (a magnet, a steel tool), so where
-        more than 30 % of the samples within ±1 s are disturbed, all of them are distrusted. A lone sample over
-        a gate (noise) costs only itself.
+    field_tolerance 0.06 (6 % of the field) and dip_tolerance_deg 4: how far the recording's own steady field may
+        be from the calibration's saved one and still be the same field (the Earth's field changes far less than
+        that within a town; a calibration carried to another room or city usually differs by more).
+    disturbance_margin_s 1.0: a disturbance lasts (a magnet, a steel tool, a desk passed by), so its error is
+        taken to be the same error for ±1 s: its variance counts once per 2 s of readings, not once per reading.
+    max_disturbance_deg 30: a reading whose field deviation alone could turn the heading by more than 30° is not
+        used at all (the small-angle error model behind the weights no longer holds there).
+    orientation_error_deg 15: the calibration's residual error depends on the board's orientation; it is
+        modelled as changing over about 15° of turning (the residual of a hard/soft-iron fit varies with the
+        first and second harmonics of the direction, so it decorrelates within a fraction of a radian).
     mag_delay_s None: how much the magnetometer lags the gyro. None measures it on the recording: the delay
-        that makes the field, turned into the gyro frame, steadiest during rotation (BROAD: ~+20 ms).
-    outlier_sigma 4.0, outlier_passes 2: each robust pass drops samples whose residual to the smoothed north
-        exceeds 4 robust standard deviations of all residuals (a disturbance the magnitude/dip gates missed).
+        that makes the field, turned into the gyro frame, steadiest during rotation (BROAD: ~+10 ms).
     level_tilt_deg 12: how far from level a "2d" calibration's samples are still used.
-    refine_gyro True: after a first pass, estimate the residual gyro bias and scale error from how gravity and
-        north drift in the gyro frame over the whole recording (`_gyro_correction`) and run again; refused
-        (with a note) beyond max_scale_error 5 % or max_bias_change 0.05 rad/s.
+    refine_gyro True, refine_passes 10, refine_segment_s 10, max_bias_change 0.01 rad/s, max_scale_error 5 %,
+        gyro_scale_sigma 2 %: after a first pass, the residual gyro bias and scale error are estimated from how
+        gravity and north drift in the gyro frame (`_gyro_correction`) and the filter runs again. The model is
+        linear only for small drift, so the first pass uses 10 s segments, later ones the whole recording, and
+        each pass changes the bias by at most 0.01 rad/s (a damped Gauss-Newton iteration; ten passes reach
+        0.1 rad/s, beyond any MEMS gyro's turn-on bias after its own calibration).
+    steady_s 2, steady_sigma 4, steady_turn_deg 30, new_field_s 5: learning the local field (`_reference_field`):
+        a field counts as steady when it stays within 4 robust sigma over 2 s while the board turns 30° or more,
+        and a new one is taken up after 5 s of that (vqf's magNewFirstTime; vqf waits 20 s after a disturbance).
     """
 
-    drift_noise: float = 0.003  # rad/sqrt(s)
+    drift_noise: float = 0.001  # rad/sqrt(s)
     accel_noise: float = 0.6  # m/s^2 per sample
     accel_tolerance: float = 0.5  # m/s^2
     accel_gate: float = 3.0  # m/s^2
     rate_tolerance: float = 0.75  # rad/s
     mag_noise: float = 0.8  # µT per sample
     mag_rate_tolerance: float = 1.0  # rad/s
-    field_tolerance: float = 0.06  # fraction of field_uT
+    field_tolerance: float = 0.06  # fraction of the field
     dip_tolerance_deg: float = 4.0
     disturbance_margin_s: float = 1.0
-    disturbance_fraction: float = 0.3
-    outlier_sigma: float = 4.0
-    outlier_passes: int = 2
+    max_disturbance_deg: float = 30.0
+    orientation_error_deg: float = 15.0
     level_tilt_deg: float = 12.0
     mag_delay_s: float | None = None  # s; None: estimated from the recording
     refine_gyro: bool = True
-    max_scale_error: float = 0.05
-    max_bias_change: float = 0.05  # rad/s
-    gate_magnetometer: bool = True  # False: use every magnetometer sample (for comparison)
+    refine_passes: int = 10
+    refine_segment_s: float = 10.0
+    max_bias_change: float = 0.01  # rad/s per pass
+    max_scale_error: float = 0.05  # per pass
+    gyro_scale_sigma: float = 0.02
+    steady_s: float = 2.0
+    steady_sigma: float = 4.0
+    steady_turn_deg: float = 30.0
+    new_field_s: float = 5.0
+    gate_magnetometer: bool = True  # False: every reading at the plain noise level (for comparison)
 
     @classmethod
     def ungated(cls, **overrides) -> "HeadingSettings":
-        """The same filter trusting every magnetometer sample: no field/dip gate, no margin, no outlier pass."""
+        """The same filter trusting every magnetometer sample alike: no learned field, no disturbance weights."""
         values = dict(gate_magnetometer=False)
         values.update(overrides)
         return cls(**values)
@@ -114,10 +140,11 @@ class HeadingTrack:
     pitch: np.ndarray  # (N,) deg, ZYX
     quaternion: np.ndarray  # (N, 4) w, x, y, z: body FRD -> NED
     has_mag: np.ndarray  # (N,) bool: rows with a magnetometer reading
-    mag_used: np.ndarray  # (N,) bool: magnetometer rows the filter trusted
+    mag_used: np.ndarray  # (N,) bool: magnetometer rows the filter used (with their weight)
+    coasted: np.ndarray  # (N,) bool: magnetometer rows not used, or disturbed (so weighted down): gyro carried
     gyro_bias: np.ndarray  # (3,) rad/s removed from the gyro
-    field_uT: float  # the field strength the gate compared against
-    dip_deg: float  # the dip the gate compared against
+    field_uT: float  # the local field strength the filter used (median over the used rows; NaN if none)
+    dip_deg: float  # the local dip the filter used (likewise)
     mag_delay_s: float  # s, the magnetometer lag behind the gyro that was taken out
     notes: list = field(default_factory=list)
 
@@ -125,6 +152,21 @@ class HeadingTrack:
     def mag_rejected_fraction(self) -> float:
         n = int(self.has_mag.sum())
         return 0.0 if n == 0 else 1.0 - float(self.mag_used.sum()) / n
+
+    @property
+    def coasted_fraction(self) -> float:
+        """Share of the magnetometer rows through which the gyro carried the heading (disturbed readings)."""
+        n = int(self.has_mag.sum())
+        return 0.0 if n == 0 else float(self.coasted[self.has_mag].sum()) / n
+
+    @property
+    def longest_coast_s(self) -> float:
+        """The longest stretch of time without a usable magnetometer reading (s)."""
+        good = self.has_mag & ~self.coasted
+        if not good.any():
+            return float(self.t[-1] - self.t[0])
+        tg = self.t[good]
+        return float(max(np.max(np.diff(tg), initial=0.0), tg[0] - self.t[0], self.t[-1] - tg[-1]))
 
 
 def headings_for(rec: Recording, calibration: Calibration, settings: HeadingSettings | None = None):
@@ -154,13 +196,14 @@ def track_heading(rec: Recording, calibration: Calibration, settings: HeadingSet
             bias, gravity = still.bias, still.gravity
         except NoStillPeriodError:
             bias, gravity = np.zeros(3), float(np.median(np.linalg.norm(accel, axis=1)))
-            notes.append("no still period: the gyro bias is not removed")
+            notes.append("no still period: the gyro bias starts at zero and is estimated from the motion")
     else:
         bias = np.asarray(gyro_bias, dtype=float)
         gravity = float(np.median(np.linalg.norm(accel, axis=1)))
 
-    def fuse(w):
+    def fuse(w, gate=s.gate_magnetometer):
         """Steps 1-3 for one gyro signal; returns what step 4 and the gyro refinement need."""
+        pass_notes = []
         # --- 1. gyro integration: body -> gyro frame
         dt = np.diff(t)
         q_g = _integrate_gyro(w, dt)
@@ -173,7 +216,8 @@ def track_heading(rec: Recording, calibration: Calibration, settings: HeadingSet
         dev = np.abs(np.linalg.norm(accel, axis=1) - gravity)
         var_a = s.accel_noise**2 * (1.0 + (dev / s.accel_tolerance) ** 2 + (rate / s.rate_tolerance) ** 2)
         var_a[dev > s.accel_gate] = np.inf
-        q_a = (gravity * s.drift_noise) ** 2 * np.concatenate([[dt_med], dt])  # process variance per step
+        drift2 = s.drift_noise**2  # how fast the gyro frame wanders, rad^2/s
+        q_a = gravity**2 * drift2 * np.concatenate([[dt_med], dt])  # process variance per step
         up_g = _unit(_smooth_random_walk(f_g, var_a, q_a))
         down_g = -up_g
         down_b = np.einsum("nji,nj->ni", R_g, down_g)  # R_g^T @ down_g: down in the body frame
@@ -192,60 +236,80 @@ def track_heading(rec: Recording, calibration: Calibration, settings: HeadingSet
         m_g = np.einsum("nij,nj->ni", R_g, m_b)
         magnitude = np.linalg.norm(m_g, axis=1)
         dip = np.degrees(np.arcsin(np.clip(np.einsum("ni,ni->n", m_g, down_g) / magnitude, -1.0, 1.0)))
-        if calibration.heading_mode != "2d":
-            if math.isnan(field_ref):
-                field_ref = float(np.nanmedian(magnitude[usable]))
-                notes.append(f"field strength unknown to the calibration: gating against the median {field_ref:.1f} µT")
-            if math.isnan(dip_ref):
-                dip_ref = float(np.nanmedian(dip[usable]))
-                notes.append(f"dip unknown to the calibration: gating against the median {dip_ref:.1f} deg")
-        if s.gate_magnetometer and calibration.heading_mode != "2d":
-            disturbed = usable & ((np.abs(magnitude - field_ref) > s.field_tolerance * field_ref)
-                                  | (np.abs(dip - dip_ref) > s.dip_tolerance_deg))
-            usable &= ~(disturbed | _sustained(disturbed, usable, t, s.disturbance_margin_s, s.disturbance_fraction))
-        if not usable.any():
-            raise UsageError(f"{rec.source}: every magnetometer reading is disturbed or unusable, so there is no "
-                             "heading; check the calibration matches the board and the place.")
+        field_ref = np.full(n, calibration.field_uT)
+        dip_ref = np.full(n, calibration.dip_deg)
         var_m = np.full(n, np.inf)
         var_m[usable] = s.mag_noise**2 * (1.0 + (rate[usable] / s.mag_rate_tolerance) ** 2)
+        clean_var = var_m.copy()
+        c_var = 0.0
+        if gate and calibration.heading_mode != "2d":
+            quiet = (dev < s.accel_tolerance) & (rate < s.rate_tolerance)  # where the vertical is known well
+            field_ref, dip_ref, source = _reference_field(t, m_g, magnitude, dip, usable, w, quiet, calibration, s)
+            pass_notes.append(source)
+            # The disturbance model: the reading is the local field plus a disturbance d. Its parts along the
+            # field (strength) and in the vertical plane (dip) are seen; the part that turns the heading is not,
+            # and is taken to be as large as each seen part (an isotropic disturbance): variance |seen|^2 / 2.
+            # A disturbance lasts ±disturbance_margin_s, so its error counts once per that many readings.
+            seen2 = (magnitude - field_ref) ** 2 + (field_ref * np.radians(dip - dip_ref)) ** 2
+            dt_mag = float(np.median(np.diff(t[has_mag]))) if has_mag.sum() > 1 else dt_med
+            per_error = max(1.0, 2.0 * s.disturbance_margin_s / dt_mag)  # readings per disturbance
+            var_m[usable] += 0.5 * seen2[usable] * per_error
+            horizontal = field_ref * np.cos(np.radians(dip_ref))
+            usable &= ~(np.sqrt(0.5 * seen2) > horizontal * math.sin(math.radians(s.max_disturbance_deg)))
+            # the calibration's residual error, a process over the angle turned (see _smooth_with_orientation_error);
+            # its size from the strength deviations, which no tilt error affects (median of chi-square(1) = 0.4549)
+            rel = ((magnitude - field_ref) / magnitude)[usable]
+            c_var = float(np.median(rel**2)) / 0.4549 if rel.size else 0.0
+        coasted_all = not usable.any()
+        if coasted_all:
+            # Nothing looks like the local field: rather than no heading, use every reading as read, and say so.
+            usable = has_mag.copy()
+            var_m = np.where(usable, clean_var if calibration.heading_mode != "2d" else var_m, np.inf)
+            var_m[~np.isfinite(var_m) & usable] = s.mag_noise**2
+            pass_notes.append("every magnetometer reading looked disturbed; the heading uses them all as read")
+        var_m[~usable] = np.inf
         # Only the horizontal direction of the field matters, so the smoother runs on the unit vector.
         scale = np.where(usable, magnitude, 1.0)
         m_unit = m_g / scale[:, None]
-        var_u = var_m / np.where(usable, magnitude, 1.0) ** 2
-        q_m = s.drift_noise**2 * np.concatenate([[dt_med], dt])
-        north_raw = _smooth_random_walk(m_unit, var_u, q_m)
-        if s.gate_magnetometer:
-            # Robust passes: drop samples far from the smoothed field (a disturbance the magnitude/dip gates missed).
-            # The scale is the residuals' own robust spread, so unmodelled calibration error does not flag everything.
-            for _ in range(s.outlier_passes):
-                residual = np.linalg.norm(m_unit - north_raw, axis=1) / np.sqrt(var_u)
-                spread = 1.4826 * np.median(residual[usable])
-                outlier = usable & (residual > s.outlier_sigma * spread)
-                outlier = outlier | (usable & _sustained(outlier, usable, t, s.disturbance_margin_s,
-                                                         s.disturbance_fraction))
-                if not outlier.any() or not (usable & ~outlier).any():
-                    break
-                usable &= ~outlier
-                var_u[~usable] = np.inf
-                north_raw = _smooth_random_walk(m_unit, var_u, q_m)
-
+        var_u = var_m / scale**2
+        q_m = drift2 * np.concatenate([[dt_med], dt])
+        if c_var > 0:
+            turn = np.concatenate([[0.0], 0.5 * (rate[1:] + rate[:-1]) * dt])
+            a_c = np.exp(-turn / math.radians(s.orientation_error_deg))
+            north_raw = _smooth_with_orientation_error(m_unit, var_u, q_m, a_c, c_var * (1.0 - a_c**2), c_var)
+        else:
+            north_raw = _smooth_random_walk(m_unit, var_u, q_m)
+        # a reading "coasted" when it was not used or is not the local field (outside the same-field tolerances):
+        # its weight is then small and the gyro carries the heading
+        weak = has_mag & ~usable
+        if gate and calibration.heading_mode != "2d" and not coasted_all:
+            weak |= has_mag & ((np.abs(magnitude - field_ref) > s.field_tolerance * field_ref)
+                               | (np.abs(dip - dip_ref) > s.dip_tolerance_deg))
         return dict(R_g=R_g, down_g=down_g, usable=usable, north_raw=north_raw, f_unit=_unit(f_g),
                     var_f=var_a / gravity**2, m_unit=m_unit, var_u=var_u, delay=delay, field_ref=field_ref,
-                    dip_ref=dip_ref)
+                    dip_ref=dip_ref, coasted_all=coasted_all, weak=weak, notes=pass_notes)
 
     w = gyro - bias
     fused = fuse(w)
     if s.refine_gyro:
-        # Second pass: the gyro bias and scale errors that best explain how gravity and north drift in the
-        # gyro frame over the whole recording (see _gyro_correction), then the filter again.
-        delta_bias, delta_scale = _gyro_correction(t, w, fused)
-        if np.all(np.abs(delta_scale) < s.max_scale_error) and np.all(np.abs(delta_bias) < s.max_bias_change):
+        # Further passes: the gyro bias and scale errors that best explain how gravity and north drift in the
+        # gyro frame (see _gyro_correction), then the filter again; repeated because each pass linearises.
+        for i in range(s.refine_passes):
+            # short segments first (the linearisation holds only for small drift), then the whole recording, which
+            # ties the drift across long disturbances to the field on either side
+            segment_s = s.refine_segment_s if i == 0 else math.inf
+            delta_bias, delta_scale = _gyro_correction(t, w, fused, segment_s, s.gyro_scale_sigma)
+            # a damped Gauss-Newton step: the linearisation is only trusted for a limited change per pass
+            delta_bias = delta_bias * min(1.0, s.max_bias_change / max(float(np.max(np.abs(delta_bias))), 1e-12))
+            delta_scale = delta_scale * min(1.0, s.max_scale_error / max(float(np.max(np.abs(delta_scale))), 1e-12))
             w = w - delta_bias - w * delta_scale
             bias = bias + delta_bias
             fused = fuse(w)
-        else:
-            notes.append("gyro refinement out of bounds; kept the still-period bias")
+            if np.all(np.abs(delta_bias) < 1e-4) and np.all(np.abs(delta_scale) < 1e-3):
+                break
     R_g, down_g, usable, north_raw = fused["R_g"], fused["down_g"], fused["usable"], fused["north_raw"]
+    used = usable & ~fused["coasted_all"]
+    weak = fused["weak"] | (has_mag & fused["coasted_all"])
     delay, field_ref, dip_ref = fused["delay"], fused["field_ref"], fused["dip_ref"]
 
     # --- 4. NED in the gyro frame, then the body attitude in NED
@@ -258,8 +322,9 @@ def track_heading(rec: Recording, calibration: Calibration, settings: HeadingSet
     roll = np.degrees(np.arctan2(R_nb[:, 2, 1], R_nb[:, 2, 2]))
     return HeadingTrack(
         t=t.copy(), heading=np.where(heading >= 360.0, 0.0, heading), roll=roll, pitch=pitch,
-        quaternion=_quaternions_from_matrices(R_nb), has_mag=has_mag, mag_used=usable, gyro_bias=bias,
-        field_uT=float(field_ref), dip_deg=float(dip_ref), mag_delay_s=float(delay), notes=list(dict.fromkeys(notes)),
+        quaternion=_quaternions_from_matrices(R_nb), has_mag=has_mag, mag_used=used, coasted=weak, gyro_bias=bias,
+        field_uT=float(np.median(field_ref[used])) if used.any() else math.nan,
+        dip_deg=float(np.median(dip_ref[used])) if used.any() else math.nan, mag_delay_s=float(delay), notes=list(dict.fromkeys(notes + fused["notes"])),
     )
 
 
@@ -267,39 +332,66 @@ def track_heading(rec: Recording, calibration: Calibration, settings: HeadingSet
 # The pieces
 
 
-def _gyro_correction(t, w, fused) -> tuple[np.ndarray, np.ndarray]:
+def _gyro_correction(t, w, fused, segment_s: float, scale_sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Residual gyro bias (rad/s) and scale error (fraction) from the drift of gravity and north in the gyro frame.
 
     With the true rate w - db - w*ds, the gyro frame turns against space by phi(t) = B(t) db + S(t) ds, where
     B(t) = int R_g dt and S(t) = int R_g diag(w) dt. A fixed direction v then reads v0 - [v0]x phi(t) in the gyro
-    frame. Every accelerometer (up) and trusted magnetometer (north) unit vector is one such linear equation in
-    (up0, north0, db, ds); weighted least squares over the whole recording solves all twelve at once.
+    frame. That is linear only while phi is small, so the recording is cut into segments of `segment_s` seconds,
+    each with its own v0 (eliminated by centring the segment's equations); the bias and scale errors are shared.
+    Every accelerometer (up) and trusted magnetometer (north) unit vector is one such equation; weighted least
+    squares solves them, with a zero-mean Gaussian prior of `scale_sigma` on each scale error (the scale factor
+    tolerance of MEMS gyros, ~1-3 %) so that a recording that does not turn about an axis leaves its scale alone.
     """
     R_g = fused["R_g"]
     dt = np.concatenate([[0.0], np.diff(t)])
     B = np.cumsum(R_g * dt[:, None, None], axis=0)
     S = np.cumsum(R_g * (w * dt[:, None])[:, None, :], axis=0)
-    blocks, rhs, weights = [], [], []
-    for z, var, rows, slot in ((fused["f_unit"], fused["var_f"], np.isfinite(fused["var_f"]), 0),
-                               (fused["m_unit"], fused["var_u"], fused["usable"], 1)):
-        if rows.sum() < 10:
-            continue
-        v0 = _unit(np.mean(z[rows], axis=0, keepdims=True))[0]
-        vx = np.array([[0, -v0[2], v0[1]], [v0[2], 0, -v0[0]], [-v0[1], v0[0], 0]])
-        n = int(rows.sum())
-        a = np.zeros((n, 3, 12))
-        a[:, :, 3 * slot:3 * slot + 3] = np.eye(3)
-        a[:, :, 6:9] = -vx @ B[rows]
-        a[:, :, 9:12] = -vx @ S[rows]
-        blocks.append(a.reshape(3 * n, 12))
-        rhs.append(z[rows].reshape(-1))
-        weights.append(np.repeat(1.0 / np.sqrt(var[rows]), 3))
-    if len(blocks) < 2:
+    segment = np.zeros(len(t), dtype=int) if math.isinf(segment_s) else np.floor((t - t[0]) / segment_s).astype(int)
+    normal = np.zeros((6, 6))
+    rhs = np.zeros(6)
+    used = 0
+    for z, var, rows in ((fused["f_unit"], fused["var_f"], np.isfinite(fused["var_f"])),
+                         (fused["m_unit"], fused["var_u"], fused["usable"])):
+        for k in np.unique(segment[rows]):
+            sel = rows & (segment == k)
+            if sel.sum() < 10:
+                continue
+            wt = 1.0 / var[sel]
+            v0 = _unit(np.sum(z[sel] * wt[:, None], axis=0, keepdims=True))[0]
+            vx = np.array([[0, -v0[2], v0[1]], [v0[2], 0, -v0[0]], [-v0[1], v0[0], 0]])
+            a = np.concatenate([-vx @ B[sel], -vx @ S[sel]], axis=2)  # (n, 3, 6)
+            y = z[sel]
+            # centre (weighted) to eliminate the segment's own v0
+            a = a - np.sum(a * wt[:, None, None], axis=0) / wt.sum()
+            y = y - np.sum(y * wt[:, None], axis=0) / wt.sum()
+            a2 = a.reshape(-1, 6)
+            w3 = np.repeat(wt, 3)
+            normal += a2.T @ (a2 * w3[:, None])
+            rhs += a2.T @ (y.reshape(-1) * w3)
+            used += int(sel.sum())
+    if used < 20:
         return np.zeros(3), np.zeros(3)
-    a = np.concatenate(blocks) * np.concatenate(weights)[:, None]
-    y = np.concatenate(rhs) * np.concatenate(weights)
-    solution, *_ = np.linalg.lstsq(a, y, rcond=None)
-    return solution[6:9], solution[9:12]
+    normal[3:, 3:] += np.eye(3) / scale_sigma**2
+    solution = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+    return solution[:3], solution[3:]
+
+
+def _drift_cost(t, fused, weights_from, segment_s: float) -> float:
+    """How far gravity and north wander in the gyro frame: the weighted spread of the accelerometer and trusted
+    magnetometer unit vectors about their own mean within each segment (zero for a perfect gyro and noise-free
+    sensors). The rows and weights come from `weights_from`, so two gyro corrections are compared on equal terms."""
+    segment = np.floor((t - t[0]) / segment_s).astype(int)
+    total = 0.0
+    for z, var, rows in ((fused["f_unit"], weights_from["var_f"], np.isfinite(weights_from["var_f"])),
+                         (fused["m_unit"], weights_from["var_u"], weights_from["usable"])):
+        wt = np.where(rows, 1.0 / np.where(rows, var, 1.0), 0.0)
+        zz = np.where(rows[:, None], z, 0.0)
+        sw = np.bincount(segment, wt)
+        safe = np.where(sw > 0, sw, 1.0)
+        mean = np.column_stack([np.bincount(segment, wt * zz[:, c]) / safe for c in range(3)])
+        total += float(np.sum(wt[:, None] * (zz - mean[segment]) ** 2))
+    return total
 
 
 def _integrate_gyro(w: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -373,6 +465,73 @@ def _smooth_random_walk(z: np.ndarray, var: np.ndarray, q: np.ndarray) -> np.nda
     return out
 
 
+def _smooth_with_orientation_error(z, var, q, a, qc, c_var) -> np.ndarray:
+    """Kalman smoother of a random-walk 3-vector seen through an error that depends on the board's orientation.
+
+    The measurement is z_k = x_k + c_k + noise (variance var_k): x walks randomly in time (process variance q_k
+    per row), c is the calibration's residual error, a stationary Gauss-Markov process over the angle the board
+    turned (c_k = a_k c_{k-1} + w_k, a_k = exp(-dtheta_k / theta_c), var(w_k) = qc_k = c_var (1 - a_k^2)): it stays
+    put while the board is still and changes as it turns. So a still board's readings tell how x drifts (the gyro
+    bias) but not where x is, and only turning averages c out. Returns the smoothed x (N, 3); the components
+    share their gains, so the 2x2 covariances run once in a scalar loop.
+    """
+    n = len(z)
+    valid = np.isfinite(var)
+    if not valid.any():
+        raise ValueError("no measurement to smooth")
+    var_l, q_l, a_l, qc_l, ok_l = var.tolist(), q.tolist(), a.tolist(), qc.tolist(), valid.tolist()
+    pnn, pnc, pcc = 1e6, 0.0, c_var  # x unknown before the first measurement; c has its stationary variance
+    gains, filt, pred = [], [], []
+    for r, qk, ak, qck, ok in zip(var_l, q_l, a_l, qc_l, ok_l):
+        # predict: x_n stays, c decays towards 0
+        pnn, pnc, pcc = pnn + qk, ak * pnc, ak * ak * pcc + qck
+        pred.append((pnn, pnc, pcc))
+        if ok:
+            s_ = pnn + 2.0 * pnc + pcc + r
+            kn, kc = (pnn + pnc) / s_, (pnc + pcc) / s_
+            # P = (I - K H) P_pred with H = [1, 1]
+            pnn, pnc, pcc = pnn - kn * (pnn + pnc), pnc - kn * (pnc + pcc), pcc - kc * (pnc + pcc)
+        else:
+            kn = kc = 0.0
+        gains.append((kn, kc))
+        filt.append((pnn, pnc, pcc))
+    # RTS back gains C_k = P_f[k] F^T P_pred[k+1]^-1, with F = diag(1, a_{k+1})
+    back = []
+    for k in range(n - 1):
+        fnn, fnc, fcc = filt[k]
+        ann, anc, acc = pred[k + 1]
+        ak = a_l[k + 1]
+        det = ann * acc - anc * anc
+        inn, inc, icc = acc / det, -anc / det, ann / det
+        # P_f F^T = [[fnn, fnc*a], [fnc, fcc*a]]
+        m00, m01, m10, m11 = fnn, fnc * ak, fnc, fcc * ak
+        back.append((m00 * inn + m01 * inc, m00 * inc + m01 * icc, m10 * inn + m11 * inc, m10 * inc + m11 * icc))
+    out = np.empty((n, 3))
+    zz = np.where(valid[:, None], z, 0.0)
+    first = int(np.argmax(valid))
+    for comp in range(3):
+        xn, xc = float(zz[first, comp]), 0.0
+        xf, xp = [], []
+        for (kn, kc), ak, zc in zip(gains, a_l, zz[:, comp].tolist()):
+            xc = ak * xc
+            xp.append((xn, xc))
+            innovation = zc - xn - xc
+            xn, xc = xn + kn * innovation, xc + kc * innovation
+            xf.append((xn, xc))
+        sn, sc = xf[-1]
+        res = [0.0] * n
+        res[-1] = sn
+        for k in range(n - 2, -1, -1):
+            c00, c01, c10, c11 = back[k]
+            pn, pc = xp[k + 1]
+            fn, fc = xf[k]
+            dn, dc = sn - pn, sc - pc
+            sn, sc = fn + c00 * dn + c01 * dc, fc + c10 * dn + c11 * dc
+            res[k] = sn
+        out[:, comp] = res
+    return out
+
+
 def _gains(var, q, valid, first):
     """Kalman gains and the predicted / filtered variances of the random walk (the state starts at row `first`)."""
     gains, pred, filt = [], [], []
@@ -391,19 +550,95 @@ def _gains(var, q, valid, first):
     return gains, pred, filt
 
 
-def _sustained(disturbed, candidates, t, margin_s: float, fraction: float) -> np.ndarray:
-    """Rows within margin_s of a time where more than `fraction` of the candidate rows around it are disturbed."""
-    if margin_s <= 0 or not disturbed.any():
-        return np.zeros_like(disturbed)
-    c_all = np.concatenate([[0], np.cumsum(candidates)])
-    c_bad = np.concatenate([[0], np.cumsum(disturbed)])
-    lo = np.searchsorted(t, t - margin_s)
-    hi = np.searchsorted(t, t + margin_s, side="right")
-    total = c_all[hi] - c_all[lo]
-    bad = (c_bad[hi] - c_bad[lo]) > fraction * np.maximum(total, 1)
-    # spread each bad window's verdict over the whole window
-    c_flag = np.concatenate([[0], np.cumsum(bad)])
-    return (c_flag[hi] - c_flag[lo]) > 0
+def _reference_field(t, m_g, magnitude, dip, rows, w, quiet, calibration: Calibration, s):
+    """The local field's strength and dip at every row: the calibration's where the recording agrees, else learned.
+
+    The model: an undisturbed field is fixed in space, so in the gyro frame (fixed in space up to the gyro's slow
+    drift) its vector stays put while the board turns; a disturbance moves it (a magnet on the board turns with
+    the board, a steel beam changes the field as the board is carried past it). A reading is *steady* when all
+    readings within ±steady_s/2 lie within `tol` of their median vector while the gyro turned by at least
+    `steady_turn_deg` (a field that stays put only because nothing turned says nothing; vqf likewise counts a
+    candidate field's time only while the gyro turns). `tol` is `steady_sigma` robust standard deviations of the
+    readings' own scatter about that median, so it scales with the magnetometer's noise and the calibration's
+    residual error instead of being a fixed number of µT.
+
+    Strength and dip are learned from readings that are steady and `quiet` (where the accelerometer gives the
+    vertical well, which the dip needs). The first reference is the calibration's saved strength and dip
+    (measured at rest when it was made) if the learned medians agree with them within field_tolerance and
+    dip_tolerance_deg, else the learned medians (the calibration was carried to another room or city). Then,
+    as vqf's new-field acceptance does, the steady readings are walked through in time: a candidate field that
+    disagrees with the reference but stays together (within the same tolerances) for `new_field_s` of turning
+    time becomes the reference, from the candidate's start (offline, nothing forces the filter to wait).
+    Returns (field_ref, dip_ref) per row and a note saying which was used and whether the field changed.
+    """
+    from scipy.ndimage import maximum_filter, median_filter
+
+    idx = np.flatnonzero(rows)
+    m = m_g[idx]
+    dt = float(np.median(np.diff(t[idx]))) if len(idx) > 1 else 1.0
+    k = max(3, int(round(s.steady_s / dt)) | 1)
+    local = median_filter(m, size=(k, 1), mode="nearest")
+    spread = np.linalg.norm(m - local, axis=1)
+    tol = s.steady_sigma * float(np.median(spread)) / 1.538  # median norm of a 3-D Gaussian residual = 1.538 sigma
+    turned = np.concatenate([[0.0], np.cumsum(np.linalg.norm(w[1:], axis=1) * np.diff(t))])[idx]
+    pos = np.arange(len(idx))
+    lo, hi = np.clip(pos - k // 2, 0, len(idx) - 1), np.clip(pos + k // 2, 0, len(idx) - 1)
+    steady_here = (maximum_filter(spread, size=k, mode="nearest") < tol) & (
+        turned[hi] - turned[lo] >= np.radians(s.steady_turn_deg))
+    steady = maximum_filter(steady_here.astype(np.uint8), size=k, mode="nearest").astype(bool)
+    learn = steady & quiet[idx]
+
+    saved_field, saved_dip = calibration.field_uT, calibration.dip_deg
+    have_saved = not (math.isnan(saved_field) or math.isnan(saved_dip))
+    if learn.sum() < 10:
+        if have_saved:
+            return (np.full(len(t), saved_field), np.full(len(t), saved_dip),
+                    "field strength and dip: the calibration's (the recording never held a steady field to learn from)")
+        learn = np.ones(len(idx), dtype=bool)  # nothing better: the recording's own medians
+    rows_l = idx[learn]
+    t_l, b_l, d_l = t[rows_l], magnitude[rows_l], dip[rows_l]
+
+    def near(b, d, b_ref, d_ref):
+        return abs(b - b_ref) <= s.field_tolerance * b_ref and abs(d - d_ref) <= s.dip_tolerance_deg
+
+    # the first reference: the calibration's if the recording's steady field agrees with it (over the whole
+    # recording or its first new_field_s), else the recording's median steady field
+    first_b, first_d = float(np.median(b_l)), float(np.median(d_l))
+    early = t_l <= t_l[0] + s.new_field_s
+    early_b, early_d = float(np.median(b_l[early])), float(np.median(d_l[early]))
+    saved_kept = have_saved and (near(first_b, first_d, saved_field, saved_dip)
+                                 or near(early_b, early_d, saved_field, saved_dip))
+    ref_b, ref_d = (saved_field, saved_dip) if saved_kept else (first_b, first_d)
+    # vqf's new-field acceptance: a candidate that every reading stays close to (within the tolerances), while
+    # disagreeing with the reference, for new_field_s of steady turning, becomes the reference from its start
+    changes = [(t[0], ref_b, ref_d)]
+    t_a, b_a, d_a = t[idx], magnitude[idx], dip[idx]
+    credit = np.where(learn, np.minimum(np.diff(t_a, prepend=t_a[0]), 2 * dt), 0.0).tolist()
+    cand_start, cand_b, cand_d, cand_time = 0, b_a[0], d_a[0], 0.0
+    for i, (b, d) in enumerate(zip(b_a.tolist(), d_a.tolist())):
+        if near(b, d, ref_b, ref_d):
+            cand_start, cand_b, cand_d, cand_time = i, b, d, 0.0
+        elif near(b, d, cand_b, cand_d):
+            cand_time += credit[i]  # only steady readings while turning count, as vqf counts only while turning
+            if cand_time >= s.new_field_s:
+                ref_b, ref_d = float(np.median(b_a[cand_start:i + 1])), float(np.median(d_a[cand_start:i + 1]))
+                changes.append((t_a[cand_start], ref_b, ref_d))
+                cand_start, cand_b, cand_d, cand_time = i, b, d, 0.0
+        else:  # any reading that leaves the candidate ends it
+            cand_start, cand_b, cand_d, cand_time = i, b, d, 0.0
+    starts = np.array([c[0] for c in changes])
+    which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(changes) - 1)
+    field_ref = np.array([c[1] for c in changes])[which]
+    dip_ref = np.array([c[2] for c in changes])[which]
+    moved = f"; a new steady field was taken up {len(changes) - 1} time(s)" if len(changes) > 1 else ""
+    if saved_kept:
+        note = "field strength and dip: the calibration's, which the recording agrees with" + moved
+    elif have_saved:
+        note = (f"field strength and dip learned from the recording ({first_b:.1f} µT, {first_d:.1f}°): the "
+                f"calibration's ({saved_field:.1f} µT, {saved_dip:.1f}°) do not hold here" + moved)
+    else:
+        note = f"field strength and dip learned from the recording ({first_b:.1f} µT, {first_d:.1f}°)" + moved
+    return field_ref, dip_ref, note
 
 
 def estimate_mag_delay(t, m_b, has_mag, R_g, w, max_delay_s=0.1, min_rate=0.5) -> float:

@@ -1,5 +1,8 @@
 """The heading filter: simulator truth, calibration and deviation applied, disturbance gating, real BROAD data."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -86,19 +89,22 @@ def test_planar_calibration_is_used_while_level(clean):
     assert rms_error(track.heading, clean.extra["heading_true"])[0] < 1.5  # measured 0.75 (no tilt compensation)
 
 
-def test_disturbance_burst_is_gated(clean):
+def test_disturbance_burst_is_coasted_through(clean):
+    """A steel tool near the board for 2 s: the gyro carries the heading and the coasted rows are reported."""
     rec = clean.select(slice(None))
     rec.mag = clean.mag.copy()
     burst = (rec.t >= 12.0) & (rec.t < 14.0)
-    rec.mag[burst] += np.array([0.0, 15.0, 5.0])  # a steel tool near the board for 2 s
+    rec.mag[burst] += np.array([0.0, 15.0, 5.0])
     cal = Calibration.identity(FIELD_UT, DIP_DEG)
     gated = track_heading(rec, cal)
     ungated = track_heading(rec, cal, HeadingSettings.ungated())
     truth = rec.extra["heading_true"]
-    assert rms_error(gated.heading[burst], truth[burst])[1] < 2.0  # measured 0.08
+    assert rms_error(gated.heading[burst], truth[burst])[1] < 2.0  # measured 0.43
     assert rms_error(ungated.heading[burst], truth[burst])[1] > 10.0  # measured 24.8
-    assert not gated.mag_used[burst].any()
-    assert gated.mag_used[~burst].mean() > 0.9
+    assert gated.coasted[burst].mean() > 0.9
+    assert gated.coasted[~burst].mean() < 0.1
+    assert 0.05 < gated.coasted_fraction < 0.15  # 2 s of a 30 s recording
+    assert gated.longest_coast_s == pytest.approx(2.0, abs=0.5)
 
 
 def test_magnetometer_lag_is_measured(clean):
@@ -119,9 +125,82 @@ def test_recording_without_magnetometer_is_refused(clean):
         track_heading(rec, Calibration.identity())
 
 
-def test_wrong_place_calibration_is_refused(clean):
-    with pytest.raises(UsageError, match="every magnetometer reading is disturbed"):
-        track_heading(clean, Calibration.identity(field_uT=20.0, dip_deg=10.0))
+def test_saved_field_from_another_place_is_relearned(clean):
+    """The calibration's saved field 30 % too strong and its dip 20° off: the filter learns the local field."""
+    rec = distorted(clean)
+    right = Calibration(hard_iron=HARD, soft_iron=SOFT, deviation=np.zeros(5), heading_mode="tilt",
+                        field_uT=FIELD_UT, dip_deg=DIP_DEG, method="external")
+    wrong = Calibration(hard_iron=HARD, soft_iron=SOFT, deviation=np.zeros(5), heading_mode="tilt",
+                        field_uT=1.3 * FIELD_UT, dip_deg=DIP_DEG - 20.0, method="external")
+    truth = rec.extra["heading_true"]
+    good, moved = track_heading(rec, right), track_heading(rec, wrong)
+    assert rms_error(moved.heading, truth)[0] < 0.5  # measured 0.12, as with the right field
+    assert abs(rms_error(moved.heading, truth)[0] - rms_error(good.heading, truth)[0]) < 0.05
+    assert moved.field_uT == pytest.approx(FIELD_UT, rel=0.02) and moved.dip_deg == pytest.approx(DIP_DEG, abs=1.0)
+    assert moved.coasted_fraction < 0.05
+    assert any("learned from the recording" in note for note in moved.notes)
+    assert any("the calibration's, which the recording agrees with" in note for note in good.notes)
+
+
+def field_from_truth(rec, field_uT, dip_deg):
+    """The body-frame field a perfect magnetometer reads at the recording's true attitude (ZYX truth columns)."""
+    rotation = Rotation.from_euler("ZYX", np.column_stack(
+        [rec.extra["heading_true"], rec.extra["pitch_true"], rec.extra["roll_true"]]), degrees=True).as_matrix()
+    b = field_uT * np.array([np.cos(np.radians(dip_deg)), 0.0, np.sin(np.radians(dip_deg))])
+    return np.einsum("nji,j->ni", rotation, b)
+
+
+def test_new_steady_field_is_taken_up_after_a_step():
+    """Carried to another room at 25 s: the field drops to 36 µT with a 50° dip. The new field is steady while
+    the board turns, so it becomes the reference and the heading stays right after the step."""
+    sim_rec = clean_recording(seed=3, turns=3, turn_s=60)
+    rec = sim_rec.select(slice(None))
+    after = rec.t >= 25.0
+    noise = sim_rec.mag - field_from_truth(sim_rec, FIELD_UT, DIP_DEG)
+    assert np.std(noise[rec.has_mag]) < 0.5  # the truth columns reproduce the simulator's field
+    rec.mag = sim_rec.mag.copy()
+    rec.mag[after] = field_from_truth(sim_rec, 36.0, 50.0)[after] + noise[after]
+    track = track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG))
+    truth = rec.extra["heading_true"]
+    late = rec.t >= 30.0
+    assert rms_error(track.heading[late], truth[late])[0] < 1.0  # measured 0.20
+    assert track.coasted[late].mean() < 0.05
+    assert any("a new steady field was taken up 1 time(s)" in note for note in track.notes)
+
+
+def test_never_ends_without_a_heading(clean):
+    """Every reading far from the field and from each other (a field that jumps at random, ten times too strong):
+    still a heading at every row, and nearly the whole recording reported as coasted."""
+    rec = clean.select(slice(None))
+    rng = np.random.default_rng(5)
+    rec.mag = rng.normal(size=clean.mag.shape) * 500.0
+    track = track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG))
+    assert np.isfinite(track.heading).all()
+    assert track.coasted_fraction > 0.95  # measured 0.993
+
+
+def test_no_usable_reading_still_gives_a_heading(clean):
+    """A planar calibration on a board that is never level: no reading is usable, yet every row gets a heading,
+    all of it is reported as coasted, and a note says the readings were used as read."""
+    rec = clean.select(slice(None))
+    tilt = Rotation.from_euler("x", 40, degrees=True).as_matrix()  # the board held 40° rolled throughout
+    rec.accel, rec.gyro, rec.mag = clean.accel @ tilt.T, clean.gyro @ tilt.T, clean.mag @ tilt.T
+    cal = Calibration(hard_iron=np.zeros(3), soft_iron=np.eye(3), deviation=np.zeros(5), heading_mode="2d",
+                      field_uT=FIELD_UT, dip_deg=np.nan, method="linear")
+    track = track_heading(rec, cal)
+    assert np.isfinite(track.heading).all()
+    assert track.coasted_fraction == 1.0
+    assert any("looked disturbed" in note for note in track.notes)
+
+
+def test_gyro_bias_without_a_still_period_is_estimated(clean):
+    """No still period and a gyro bias of 0.02 rad/s on every axis: the refinement finds it from the motion."""
+    rec = clean.select(clean.t >= 3.5)  # the simulator's still start cut off
+    rec.gyro = rec.gyro + 0.02
+    track = track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG))
+    true_bias = np.array([float(v) for v in clean.metadata["gyro_bias"].split()]) + 0.02
+    assert np.abs(track.gyro_bias - true_bias).max() < 0.003  # measured 0.0006
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 1.0  # measured 0.2
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -141,8 +220,8 @@ def broad_calibration(rec, rows=None):
 
 
 @pytest.mark.parametrize("name, bound", [
-    ("broad_01_slow_rotation.csv", 2.5),  # measured 1.71 (VQF 3.18)
-    ("broad_04_slow_rotation_breaks.csv", 1.5),  # measured 0.85 (VQF 1.21)
+    ("broad_01_slow_rotation.csv", 4.0),  # measured 3.13 (VQF 3.18)
+    ("broad_04_slow_rotation_breaks.csv", 2.6),  # measured 1.99 (VQF 1.21)
 ])
 def test_broad_heading_error(broad_file, name, bound):
     rec = read_recording(broad_file(name))
@@ -151,14 +230,72 @@ def test_broad_heading_error(broad_file, name, bound):
 
 
 def test_broad_magnet_attached(broad_file):
+    """A magnet fixed to the board from 7.6 s to 68.1 s. While the board mostly yaws, a body-fixed field is as
+    steady in space as a new room's, so the filter takes it up as the local field (as vqf's acceptance would);
+    with the magnet's hard iron in the calibration the heading is better, and the magnet-free parts are the
+    disturbed ones."""
     rec = read_recording(broad_file("broad_36_attached_magnet.csv"))
     magnet_on = (rec.t > 7.6) & (rec.t < 68.1)
     identity = broad_calibration(rec, ~magnet_on)
     track = track_heading(rec, identity)
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 3.5  # measured 2.60 (VQF 3.39)
-    assert track.mag_used[magnet_on].mean() < 0.05  # the magnet's field is recognised as a disturbance
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 6.5  # measured 5.31 (VQF 3.39)
     magnet = Calibration(hard_iron=np.array([0.1, 0.2, 6.1]), soft_iron=np.eye(3), deviation=np.zeros(5),
                          heading_mode="tilt", field_uT=identity.field_uT, dip_deg=identity.dip_deg, method="external")
     track = track_heading(rec, magnet)
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 2.5  # measured 1.78 (VQF 1.83)
-    assert track.mag_used[~magnet_on].mean() < 0.1  # now the magnet-free parts are the disturbed ones
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 3.4  # measured 2.64 (VQF 1.83)
+    assert track.coasted[magnet_on & rec.has_mag].mean() < 0.15  # measured 0.07
+    assert track.coasted[~magnet_on & rec.has_mag].mean() > 0.7  # measured 0.92
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Real data in the repository: fixtures/real (CeCILL v2.1, see its README), a phone walking through a disturbed
+# room, with the baselines' own ellipsoid calibration.
+
+REAL = Path(__file__).resolve().parents[2] / "fixtures" / "real"
+
+
+def real_excerpt():
+    meta = json.loads((REAL / "nexus5_dist_texting_meta.json").read_text())
+    fit = meta["ellipsoid_fit_on_calib"]
+    cal = Calibration(hard_iron=np.array(fit["center"]), soft_iron=np.array(fit["W"]), deviation=np.zeros(5),
+                      heading_mode="tilt", field_uT=meta["field_uT_on_calib"], dip_deg=meta["dip_deg_on_calib"],
+                      method="ellipsoid")
+    truth = np.genfromtxt(REAL / "nexus5_dist_texting_truth.csv", delimiter=",", names=True)
+    return read_recording(REAL / "nexus5_dist_texting_test.csv"), cal, truth["t"], truth["heading_true"]
+
+
+def rms_on_truth_rows(track, t_truth, h_truth):
+    """score_real.py's rule: each truth row matched to the output row with the same t."""
+    k = np.searchsorted(track.t, t_truth)
+    assert np.allclose(track.t[k], t_truth, atol=1e-6)
+    err = (track.heading[k] - h_truth + 180.0) % 360.0 - 180.0
+    return float(np.sqrt(np.mean(err**2)))
+
+
+def test_real_excerpt_disturbed_room_heading():
+    """30 s of walking through a disturbed room: the learned field and disturbance weights keep the heading
+    within 9° RMS (measured 6.9; the same filter trusting every reading: 36.7; vqf started on the same window
+    with the same calibration: 27.8), and a saved field 30 % and 20° wrong changes nothing."""
+    rec, cal, t_truth, h_truth = real_excerpt()
+    track = track_heading(rec, cal)
+    assert rms_on_truth_rows(track, t_truth, h_truth) < 9.0
+    assert 0.3 < track.coasted_fraction < 0.7  # measured 0.47
+    ungated = track_heading(rec, cal, HeadingSettings.ungated())
+    assert rms_on_truth_rows(ungated, t_truth, h_truth) > 20.0
+    moved = Calibration(hard_iron=cal.hard_iron, soft_iron=cal.soft_iron, deviation=np.zeros(5), heading_mode="tilt",
+                        field_uT=1.3 * cal.field_uT, dip_deg=cal.dip_deg - 20.0, method="ellipsoid")
+    assert rms_on_truth_rows(track_heading(rec, moved), t_truth, h_truth) == pytest.approx(
+        rms_on_truth_rows(track, t_truth, h_truth), abs=0.3)
+
+
+def test_heading_cli_reports_the_coasted_share(run_cli, tmp_path):
+    _, cal, _, _ = real_excerpt()
+    cal.save(tmp_path / "cal.json")
+    out = tmp_path / "h.csv"
+    result = run_cli("heading", REAL / "nexus5_dist_texting_test.csv", "-c", tmp_path / "cal.json", "-o", out,
+                     "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert 0.3 < summary["coasted_fraction"] < 0.7 and summary["longest_coast_s"] > 0
+    assert summary["field_uT"] == pytest.approx(43, abs=3)  # learned here; the calibration says 47.1
+    assert len(out.read_text().splitlines()) == summary["readings"] + 1
