@@ -82,7 +82,7 @@ def cases(data_dir: Path):
 
 def main(argv):
     data_dir = Path(argv[1]) if len(argv) > 1 else DATA
-    print(f"{'file':36s} {'calibration':17s} {'field':>6s} {'dip':>5s} {'magcal':>7s} {'vqf':>6s}  mag used")
+    print(f"{'file':36s} {'calibration':17s} {'field':>6s} {'dip':>5s} {'magcal':>7s} {'vqf':>6s}  coasted")
     rows = 0
     elapsed = 0.0
     for name, label, rec, cal in cases(data_dir):
@@ -93,7 +93,7 @@ def main(argv):
         truth = rec.extra["heading_true"]
         ours, theirs = rms_error(track.heading, truth), rms_error(vqf_heading(rec, cal), truth)
         print(f"{name:36s} {label:17s} {cal.field_uT:6.1f} {cal.dip_deg:5.1f} {ours:7.2f} {theirs:6.2f}  "
-              f"{1 - track.mag_rejected_fraction:.0%}")
+              f"{track.coasted_fraction:.0%}")
     if rows == 0:
         print(f"no BROAD files in {data_dir}")
         return 1
