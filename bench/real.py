@@ -7,7 +7,8 @@ baselines). For each case: `magcal fit` (method auto) on calib.csv, then `magcal
 calibration, RMS heading error (deg, wrapped) against truth_test.csv, rows matched by time as
 shared/tools/score_real.py matches them. Beside it: the same heading filter with an identity calibration (what
 the board does with no new calibration) and with the baselines' own ellipsoid calibration (meta.json
-fits_on_calib), against vqf given that same ellipsoid calibration (f_vqf_ellipsoid). The ratio is ours over the
+fits_on_calib; its sphere where it has no ellipsoid), against vqf given that same ellipsoid calibration
+(f_vqf_ellipsoid). The ratio is ours over the
 best baseline; the last lines are the median ratio and the worst.
 """
 
@@ -15,55 +16,34 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.errors import MagcalError
 from magcal.fit import fit
 from magcal.heading import track_heading
 from magcal.recording import read_recording
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_heading import meta_calibration, read_truth, rms_against_truth  # noqa: E402  (bench/real_heading.py)
+
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 BASELINES = ("a_raw", "b_os", "c_sphere", "d_ellipsoid", "e_vqf_os", "f_vqf_ellipsoid")
 
 
-def truth_rms(rec, cal: Calibration, truth: np.ndarray) -> float:
-    """RMS (deg) of `magcal heading` with `cal` on `rec` against truth rows (t, heading), matched by time; NaN
-    when the filter gives no heading."""
+def truth_rms(rec, cal: Calibration, t_truth, h_truth) -> float:
+    """RMS (deg) of `magcal heading` with `cal` on `rec` against the truth, matched by time as score_real.py does;
+    NaN when the filter gives no heading."""
     try:
         track = track_heading(rec, cal)
     except MagcalError:
         return float("nan")
     rows = rec.has_mag
-    t, h = track.t[rows], track.heading[rows]
-    idx = np.clip(np.searchsorted(t, truth[:, 0]), 0, len(t) - 1)
-    near = np.abs(t[idx] - truth[:, 0]) < 1e-6
-    err = wrap_180(h[idx[near]] - truth[near, 1])
-    return float(np.sqrt(np.mean(err[np.isfinite(err)] ** 2)))
-
-
-def baseline_ellipsoid(meta: dict, calib) -> Calibration | None:
-    """The baselines' ellipsoid (m_cal = W (m - center)) as a magcal calibration, field and dip measured on calib."""
-    fit_ = meta.get("fits_on_calib", {}).get("ellipsoid")
-    if not fit_:
-        return None
-    cal = Calibration(hard_iron=np.array(fit_["center"], dtype=float), soft_iron=np.array(fit_["W"], dtype=float),
-                      deviation=np.zeros(5), heading_mode="tilt", field_uT=math.nan, dip_deg=math.nan,
-                      method="ellipsoid")
-    rows = calib.has_mag
-    corrected = cal.correct(calib.mag[rows])
-    accel = calib.accel[rows]
-    norm = np.linalg.norm(corrected, axis=1)
-    down = -accel / np.linalg.norm(accel, axis=1, keepdims=True)
-    cal.field_uT = float(np.median(norm))
-    cal.dip_deg = float(np.median(np.degrees(np.arcsin(np.clip(np.sum(corrected * down, axis=1) / norm, -1, 1)))))
-    return cal
+    return rms_against_truth(track.t[rows], track.heading[rows], t_truth, h_truth)
 
 
 def main(argv) -> int:
@@ -83,16 +63,15 @@ def main(argv) -> int:
         folder = root / case
         meta = json.loads((folder / "meta.json").read_text())
         calib, test = read_recording(folder / "calib.csv"), read_recording(folder / "test.csv")
-        truth = np.loadtxt(folder / "truth_test.csv", delimiter=",", skiprows=1, comments="#", ndmin=2)
+        truth = read_truth(folder)
         start = time.perf_counter()
         result = fit(calib, method="auto")
         fit_s = time.perf_counter() - start
-        ours = truth_rms(test, result.calibration, truth)
+        ours = truth_rms(test, result.calibration, *truth)
         known = [meta["baselines"][k]["rms"] for k in BASELINES if meta["baselines"].get(k, {}).get("rms") is not None]
         best = min(known)
-        identity = truth_rms(test, Calibration.identity(), truth)
-        ell = baseline_ellipsoid(meta, calib)
-        ell_ours = truth_rms(test, ell, truth) if ell is not None else float("nan")
+        identity = truth_rms(test, Calibration.identity(), *truth)
+        ell_ours = truth_rms(test, meta_calibration(folder)[0], *truth)
         ell_vqf = (meta["baselines"].get("f_vqf_ellipsoid") or {}).get("rms")
         ratios.append(ours / best)
         print(f"{case:40s} {result.method:10s} {ours:6.2f} {best:6.2f} {ours / best:6.2f} {identity:6.2f} "

@@ -30,8 +30,8 @@ from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused
 from magcal.fit import evidence
-from magcal.fit.common import FitData, FitResult, calibration_heading, evenly_spaced, gyro_offset_deg, prepare
-from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, spread_ratio
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, gyro_offset_deg,
+                               prepare, spread_ratio)
 
 CV_BLOCKS = 24  # 15° of a single turn per block
 CV_READINGS = 20000  # cross-validation uses at most this many readings, evenly spaced
@@ -131,14 +131,13 @@ def clearly_better(candidate: Scored, current: Scored) -> tuple[bool, float]:
 
 
 def keep_current(current: Calibration, data: FitData, reason: str) -> FitResult:
-    """The result that leaves the board on its current calibration (its field and dip measured here when it
-    does not carry them, as an identity calibration does not)."""
+    """The result that leaves the board on its current calibration, unchanged; the field strength and dip it
+    gives on this recording go into the quality figures (the heading filter learns them anyway)."""
     name = "identity" if current.method == "identity" else "current"
     kept = Calibration.from_dict(current.to_dict())
-    if not np.isfinite(kept.field_uT) or not np.isfinite(kept.dip_deg):
-        kept.field_uT, kept.dip_deg = evidence.field_and_dip(kept, data)
+    field, dip = evidence.field_and_dip(kept, data)
     return FitResult(kept, data.t, calibration_heading(kept, data), name, reason=reason,
-                     quality={"kept_current": 1.0})
+                     quality={"kept_current": 1.0, "measured_field_uT": field, "measured_dip_deg": dip})
 
 
 def report_evidence(result: FitResult, data: FitData, flat: bool, held_out_rms: float) -> None:

@@ -16,6 +16,7 @@ from magcal.calibration import Calibration
 from magcal.errors import UsageError
 
 WEIGHT_BIN_DEG = 5.0
+MIN_SPREAD_RATIO = 0.25  # smallest / largest principal spread of the readings; a flat turn gives ~0.05
 OUTLIER_DEG = 45.0  # a reading this far off the fitted deviation curve is a glitch, not deviation
 
 
@@ -66,7 +67,7 @@ class FitData:
 
     @classmethod
     def build(cls, t, mag, roll, pitch, yaw) -> "FitData":
-        return cls(t, mag, roll, pitch, yaw, direction_weights(yaw))
+        return cls(t, mag, roll, pitch, yaw, direction_weights(yaw, mag))
 
 
 def prepare(rec, attitude=None, gyro_bias=None) -> FitData:
@@ -131,14 +132,44 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                             aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
 
 
-def direction_weights(yaw_rad: np.ndarray) -> np.ndarray:
-    """Weights that make every WEIGHT_BIN_DEG-wide direction of the turn count the same (mean weight 1)."""
+def direction_weights(yaw_rad: np.ndarray, mag: np.ndarray | None = None) -> np.ndarray:
+    """Weights that make every direction count the same (mean weight 1): every WEIGHT_BIN_DEG of a level turn,
+    or, when the readings span 3-D (`spread_ratio`), every one of the 26 direction cells the field was seen from
+    (a yaw angle means little for a board tumbled in the hand)."""
     if len(yaw_rad) == 0:
         return np.ones(0)
-    bins = np.floor(wrap_360(np.degrees(yaw_rad)) / WEIGHT_BIN_DEG).astype(int)
-    counts = np.bincount(bins, minlength=int(360 / WEIGHT_BIN_DEG) + 1)
+    if mag is not None and len(mag) > 3 and spread_ratio(mag) >= MIN_SPREAD_RATIO:
+        bins = direction_cell(mag)
+    else:
+        bins = np.floor(wrap_360(np.degrees(yaw_rad)) / WEIGHT_BIN_DEG).astype(int)
+    counts = np.bincount(bins)
     w = 1.0 / counts[bins]
     return w * (len(w) / w.sum())
+
+
+def spread_ratio(mag: np.ndarray) -> float:
+    """sqrt(smallest / largest eigenvalue) of the readings' covariance: 1 for a covered sphere, ~0 for a flat turn."""
+    vals = np.linalg.eigvalsh(np.cov(mag.T))
+    return float(np.sqrt(max(vals[0], 0.0) / vals[-1])) if vals[-1] > 0 else 0.0
+
+
+def _direction_cells() -> np.ndarray:
+    """26 unit directions (the faces, edges and corners of a cube)."""
+    cells = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
+                     dtype=float)
+    return cells / np.linalg.norm(cells, axis=1, keepdims=True)
+
+
+DIRECTION_CELLS = _direction_cells()
+
+
+def direction_cell(mag: np.ndarray) -> np.ndarray:
+    """Which of the 26 direction cells each reading lies in, seen from the centre of the readings' bounding box
+    (which stands in for the hard iron, not known yet)."""
+    centre = (mag.max(axis=0) + mag.min(axis=0)) / 2.0
+    d = mag - centre
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return np.argmax(d @ DIRECTION_CELLS.T, axis=1)
 
 
 def evenly_spaced(n: int, limit: int) -> np.ndarray:

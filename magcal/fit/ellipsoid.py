@@ -17,15 +17,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from magcal.fit.common import (FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
-                               heading_rms_vs_gyro, horizontal, make_calibration, prepare)
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
+                               heading_rms_vs_gyro, horizontal, make_calibration, prepare, spread_ratio)
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 
 REFINE_READINGS = 4000
 NOISE_REL = 0.01  # expected residual relative to the radius (0.5 µT in 50 µT); scales the data against the priors
 PRIOR_HARD_UT = 50.0
 PRIOR_SOFT = 0.2
-MIN_SPREAD_RATIO = 0.25  # smallest / largest principal spread of the readings; a flat turn gives ~0.05
 
 
 class QuadricFitError(ValueError):
@@ -116,12 +115,6 @@ def flat_turn_fit(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.n
     soft[:2, :2] = w2
     hard = np.array([centre[0], centre[1], 0.0])
     return hard, soft / float(np.mean(np.linalg.norm((mag - hard) @ soft.T, axis=1)))
-
-
-def spread_ratio(mag: np.ndarray) -> float:
-    """sqrt(smallest / largest eigenvalue) of the readings' covariance: 1 for a covered sphere, ~0 for a flat turn."""
-    vals = np.linalg.eigvalsh(np.cov(mag.T))
-    return float(np.sqrt(max(vals[0], 0.0) / vals[-1])) if vals[-1] > 0 else 0.0
 
 
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:

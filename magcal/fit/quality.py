@@ -10,6 +10,7 @@ import numpy as np
 
 from magcal.angles import wrap_360
 from magcal.errors import CalibrationRefused
+from magcal.fit.common import DIRECTION_CELLS, MIN_SPREAD_RATIO, direction_cell, spread_ratio
 
 MIN_READINGS = 100  # the paper samples the turn every degree (360 readings); 100 still gives a reading per 4°
 MIN_COVERAGE_DEG = 330.0
@@ -63,8 +64,6 @@ class Gates:
     def motion(self, data) -> dict:
         """Judge the information the motion holds, not a script: readings spread in 3-D (a board tumbled in the
         hand) need no full yaw turn; readings in one plane (a level turn) are judged by the turn's coverage."""
-        from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, spread_ratio
-
         figures = {"spread_ratio": spread_ratio(data.mag), "sphere_coverage": sphere_coverage(data.mag)}
         if figures["spread_ratio"] < MIN_SPREAD_RATIO:
             figures["coverage_deg"], figures["max_gap_deg"] = self.coverage(data.yaw)
@@ -109,27 +108,11 @@ def turn_coverage(yaw_rad: np.ndarray) -> tuple[float, float]:
     return swept, float(gaps.max())
 
 
-def _direction_cells() -> np.ndarray:
-    """26 unit directions (the faces, edges and corners of a cube), for counting which parts of the sphere the
-    field was seen from."""
-    cells = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
-                     dtype=float)
-    return cells / np.linalg.norm(cells, axis=1, keepdims=True)
-
-
-DIRECTION_CELLS = _direction_cells()
-
-
 def sphere_coverage(mag: np.ndarray) -> float:
-    """Share of the 26 direction cells around the readings' centre that hold at least 0.5 % of the readings
-    (the centre of the bounding box stands in for the hard iron, which is not known yet)."""
+    """Share of the 26 direction cells (`common.direction_cell`) that hold at least 0.5 % of the readings."""
     if len(mag) == 0:
         return 0.0
-    centre = (mag.max(axis=0) + mag.min(axis=0)) / 2.0
-    d = mag - centre
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    cell = np.argmax(d @ DIRECTION_CELLS.T, axis=1)
-    counts = np.bincount(cell, minlength=len(DIRECTION_CELLS))
+    counts = np.bincount(direction_cell(mag), minlength=len(DIRECTION_CELLS))
     return float(np.mean(counts >= 0.005 * len(mag)))
 
 

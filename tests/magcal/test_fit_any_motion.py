@@ -83,7 +83,8 @@ def test_an_already_calibrated_board_keeps_its_calibration(tmp_path):
     result = fit(rec)
     assert result.method == "identity" and result.quality["kept_current"] == 1.0
     assert np.array_equal(result.calibration.hard_iron, np.zeros(3))
-    assert abs(result.calibration.field_uT - 48.0) < 1.0  # measured, since identity carries none
+    assert np.isnan(result.calibration.field_uT)  # the current calibration, unchanged
+    assert abs(result.quality["measured_field_uT"] - 48.0) < 1.0
     path = tmp_path / "rec.csv"
     write_recording(path, rec)
     run = CliRunner().invoke(main, ["fit", str(path), "-o", str(tmp_path / "cal.json")])
