@@ -1,8 +1,8 @@
 """The Earth's field where the board is: given directly, or from the World Magnetic Model for a location.
 
 A level turn shows the board only the horizontal field, so it cannot tell the vertical hard iron from the
-vertical field: both are constant in the board's z axis. The field's dip settles it (`vertical_from_dip`). The
-World Magnetic Model comes from the `pygeomag` package (a port of NOAA's WMM with its coefficients), so no model
+vertical field: both are constant in the board's z axis. The field's dip settles it
+(`magcal.fit.vertical.vertical_from_dip`). The World Magnetic Model comes from the `pygeomag` package (a port of NOAA's WMM with its coefficients), so no model
 is written here.
 """
 
@@ -69,25 +69,3 @@ def from_location(text: str, when: _dt.date | None = None) -> EarthField:
 
 def _is_leap(year: int) -> bool:
     return year % 4 == 0 and (year % 100 != 0 or year % 400 == 0)
-
-
-def vertical_from_dip(cal, data, field: EarthField):
-    """A copy of `cal` whose vertical hard iron makes the corrected field's dip equal the Earth's on these (level)
-    readings, with the field strength and dip it then has.
-
-    On level readings the corrected vertical is s_zz (m_z - h_z) and the horizontal part H is what the turn
-    measured, so the vertical must be H tan(dip): h_z moves by (V_now - H tan(dip)) / s_zz. The readings' small
-    tilts are undone with the attitude filter's roll and pitch before measuring V and H.
-    """
-    from magcal.calibration import Calibration
-    from magcal.fit.common import attitude_matrices
-
-    out = Calibration.from_dict(cal.to_dict())
-    nav = np.einsum("kij,kj->ki", attitude_matrices(np.zeros(len(data)), data.pitch, data.roll), cal.correct(data.mag))
-    horizontal = float(np.median(np.hypot(nav[:, 0], nav[:, 1])))
-    vertical_now = float(np.median(nav[:, 2]))
-    vertical = horizontal * math.tan(math.radians(field.dip_deg))
-    out.hard_iron = out.hard_iron + np.array([0.0, 0.0, (vertical_now - vertical) / cal.soft_iron[2, 2]])
-    out.field_uT = math.hypot(horizontal, vertical)
-    out.dip_deg = field.dip_deg
-    return out

@@ -155,7 +155,7 @@ def report_evidence(result: FitResult, data: FitData, flat: bool, held_out_rms: 
 
 def with_earth_field(fit_from_data, field):
     """`fit_from_data` whose calibration takes its vertical hard iron from the Earth's dip (level turns only)."""
-    from magcal.earth_field import vertical_from_dip
+    from magcal.fit.vertical import vertical_from_dip
 
     def fit_level_turn(data: FitData, force: bool = False) -> FitResult:
         result = fit_from_data(data, force=force)

@@ -9,10 +9,12 @@ from dataclasses import dataclass, field
 
 # The steps of a session, in the order the user meets them (the numbering, 1-based).
 STEPS = ("identify", "hold_still", "turn", "hold_still_end", "fit", "confirm", "write", "verify")
+PART_OF = {"tilted_turn": "turn"}  # a second circle, asked for when a level turn leaves the vertical undetermined
 STEP_TITLES = {
     "identify": "connect and identify",
     "hold_still": "hold still",
     "turn": "turn slowly one full circle",
+    "tilted_turn": "one more circle, the board tipped up on one edge",
     "hold_still_end": "hold still again",
     "fit": "fit",
     "confirm": "confirm",
@@ -22,7 +24,7 @@ STEP_TITLES = {
 
 
 def step_number(step: str) -> int:
-    return STEPS.index(step) + 1
+    return STEPS.index(PART_OF.get(step, step)) + 1
 
 
 @dataclass

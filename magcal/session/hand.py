@@ -36,6 +36,12 @@ class SimulatedHand:
                 self._do("level", seconds=1.0)
                 self._tilted = False
             self._do("turn", **plan)
+        elif prompt.action == "tilted_turn":  # tip up on one edge and turn again (machine.TILTED_TURN_DEG)
+            from magcal.session.machine import TILTED_TURN_DEG
+
+            self._do("tilt", roll=TILTED_TURN_DEG, pitch=0.0, seconds=1.5)
+            self._tilted = True
+            self._do("turn", **GOOD_TURN)
         elif prompt.action == "verify" and self.verify_turn:
             self._do("turn", **self.verify_turn)
 

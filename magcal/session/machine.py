@@ -36,6 +36,13 @@ from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Re
 from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
 from magcal.session.stillness import StillDetector, StillLimits
 
+def result_attitude(rec):
+    from magcal.ekf import track_attitude
+
+    return track_attitude(rec.t, rec.accel, rec.gyro)
+
+
+TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
 CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
 
 
@@ -52,6 +59,10 @@ class SessionSettings:
         board held like a compass seldom needs more than a few degrees. too_tilted_fraction as above.
     close_deg 20: "back near the start" once the rotation is within this of a full circle.
     stop_s 3: still this long in the middle of the turn means the user stopped before the circle was complete.
+    tilted_turn: without the Earth's field, a level turn cannot tell the vertical hard iron from the vertical field,
+        so one more circle with the board tipped up on an edge (TILTED_TURN_DEG) is asked for; extra_wait_s 8: a
+        user (or a recorded board) that does not start it within this much board time gets the level-turn fit,
+        with the vertical left undetermined and said so.
     """
 
     still_s: float = 2.0
@@ -68,6 +79,8 @@ class SessionSettings:
     max_attempts: int = 3
     progress_every_s: float = 0.1
     rate_window_s: float = 0.5
+    tilted_turn: bool = True
+    extra_wait_s: float = 8.0
     limits: StillLimits = StillLimits()
 
 
@@ -94,6 +107,8 @@ class CalibrationMachine:
         self.candidates = tuple(candidates) if candidates is not None else None
         self.deviation = deviation
         self.earth_field = earth_field
+        self.current = None        # the calibration the board holds (set by the session): kept unless beaten
+        self.tilted_done = False   # the second, tilted circle was turned (or skipped) in this attempt
         self.settings = settings or SessionSettings()
         self.state = "idle"
         self.attempt = 1
@@ -109,7 +124,7 @@ class CalibrationMachine:
 
     @property
     def running(self) -> bool:
-        return self.state in ("hold_still", "turn", "hold_still_end")
+        return self.state in ("hold_still", "turn", "tilted_turn", "hold_still_end")
 
     # --- driving ------------------------------------------------------------------------------------------
 
@@ -136,9 +151,11 @@ class CalibrationMachine:
     def _feed_chunk(self, chunk) -> list:
         if not self.running:
             return []
+        self._last_chunk = chunk
         self.samples += chunk
         self._still.add(chunk)
-        handler = {"hold_still": self._on_hold_still, "turn": self._on_turn, "hold_still_end": self._on_hold_still_end}
+        handler = {"hold_still": self._on_hold_still, "turn": self._on_turn, "tilted_turn": self._on_turn,
+                   "hold_still_end": self._on_hold_still_end}
         return handler[self.state](chunk)
 
     def _progress_due(self, t: float) -> bool:
@@ -152,6 +169,7 @@ class CalibrationMachine:
     def _enter_hold_still(self) -> list:
         self.state = "hold_still"
         self.samples = []
+        self.tilted_done = False
         self._still.reset()
         self._step_t0 = None
         self._last_progress = -math.inf
@@ -213,7 +231,7 @@ class CalibrationMachine:
         self._ring = CoverageRing()
         self.turn_t0 = last.t
         self._t_prev = last.t
-        self._yaw = self._yaw_min = self._yaw_max = 0.0
+        self._yaw = self._yaw_min = self._yaw_max = self._yaw_start = 0.0
         self._roll = self._pitch = 0.0
         self._recent = deque([(last.t, 0.0)])
         self._rate = 0.0
@@ -263,26 +281,29 @@ class CalibrationMachine:
 
     def _on_turn(self, chunk) -> list:
         s = self.settings
+        step = self.state  # "turn", or "tilted_turn" (which is meant to be tilted)
         self._track(chunk, count_readings=True)
         t = chunk[-1].t
         events = []
-        for kind, bad, calm, text in (
-            ("too_fast", self._rate > s.max_rate_dps, self._rate < 0.8 * s.max_rate_dps,
-             f"Too fast ({self._rate:.0f}°/s): slow down, keep below {s.max_rate_dps:.0f}°/s."),
-            ("too_tilted", self._tilt > s.max_tilt_deg, self._tilt < 0.8 * s.max_tilt_deg,
-             f"Too tilted ({self._tilt:.0f}°): hold the board level, within {s.max_tilt_deg:.0f}°."),
-        ):
+        checks = [("too_fast", self._rate > s.max_rate_dps, self._rate < 0.8 * s.max_rate_dps,
+                   f"Too fast ({self._rate:.0f}°/s): slow down, keep below {s.max_rate_dps:.0f}°/s.")]
+        if step == "turn":
+            checks.append(("too_tilted", self._tilt > s.max_tilt_deg, self._tilt < 0.8 * s.max_tilt_deg,
+                           f"Too tilted ({self._tilt:.0f}°): hold the board level, within {s.max_tilt_deg:.0f}°."))
+        for kind, bad, calm, text in checks:
             if bad and not self._warned[kind]:
-                events.append(Warning("turn", kind, text))
+                events.append(Warning(step, kind, text))
                 self._warned[kind] = True
             elif calm:
                 self._warned[kind] = False
         if self._progress_due(t):
-            events.append(self._turn_progress("turn", t))
+            events.append(self._turn_progress(step, t))
         swept = self._yaw_max - self._yaw_min
-        back_near_start = swept >= 360.0 - s.close_deg and abs(wrap_180(self._yaw)) <= s.close_deg
+        back_near_start = swept >= 360.0 - s.close_deg and abs(wrap_180(self._yaw - self._yaw_start)) <= s.close_deg
         if self._ring.complete and back_near_start:
-            return events + [self._turn_progress("turn", t)] + self._end_turn(t)  # the full ring, drawn once
+            return events + [self._turn_progress(step, t)] + self._end_turn(t)  # the full ring, drawn once
+        if step == "tilted_turn" and swept < 30.0 and t - self.turn_t0 > s.extra_wait_s:
+            return events + self._skip_tilted_turn()
         stopped = swept > 30.0 and self._still.still_for >= s.stop_s
         if stopped or t - self.turn_t0 > s.turn_timeout_s:
             missing = len(self._ring.missing())
@@ -297,6 +318,12 @@ class CalibrationMachine:
         s = self.settings
         n = max(self._n_mag, 1)
         fast, tilted = self._n_fast / n, self._n_tilted / n
+        if self.state == "tilted_turn":
+            self.tilted_done = True
+            summary = {"duration_s": round(t - self.turn_t0, 3), "swept_deg": round(self._yaw_max - self._yaw_min, 2),
+                       "mag_readings": self._n_mag,
+                       "tilt_median_deg": round(float(np.median(self._tilts)), 2) if self._tilts else None}
+            return [StepDone("tilted_turn", summary)] + self._enter_hold_still_end(t)
         if fast > s.too_fast_fraction:
             return self._retry(
                 "turn", f"The turn was too fast: {100 * fast:.0f}% of the readings were taken above "
@@ -316,13 +343,54 @@ class CalibrationMachine:
             "tilt_p95_deg": round(float(np.percentile(self._tilts, 95)), 2) if self._tilts else None,
             "tilted_fraction": round(tilted, 4),
         }
+        return [StepDone("turn", summary)] + self._enter_hold_still_end(t)
+
+    def _enter_hold_still_end(self, t: float) -> list:
         self.state = "hold_still_end"
         self._step_t0 = None
         self._moving_warned = False
         self._last_progress = -math.inf
         self._end_t0 = t
-        return [StepDone("turn", summary),
-                Prompt("hold_still_end", "hold_still", "Stop and hold the board still again.", self.attempt)]
+        return [Prompt("hold_still_end", "hold_still", "Stop and hold the board still again.", self.attempt)]
+
+    # --- step 3b: a tilted circle, when a level turn leaves the vertical undetermined -----------------------
+
+    def _needs_tilted_turn(self) -> bool:
+        if not self.settings.tilted_turn or self.tilted_done or self.earth_field is not None:
+            return False
+        from magcal.fit.common import MIN_SPREAD_RATIO, spread_ratio
+
+        mag = np.array([smp.mag for smp in self.samples if smp.mag is not None], dtype=float)
+        return len(mag) > 10 and spread_ratio(mag) < MIN_SPREAD_RATIO  # the readings lie in one plane
+
+    def _enter_tilted_turn(self, last) -> list:
+        """The second circle: the attitude filter runs on, a new ring is filled, the tilt is what it is for."""
+        self.state = "tilted_turn"
+        self._tilted_from = len(self.samples) - len(self._last_chunk)  # the level part ends with the end still
+        self._ring = CoverageRing()
+        self.turn_t0 = last.t
+        self._yaw_min = self._yaw_max = self._yaw_start = self._yaw
+        self._n_mag = self._n_fast = self._n_tilted = 0
+        self._tilts = []
+        self._warned = {"too_fast": False, "too_tilted": False}
+        self._last_progress = -math.inf
+        return [Prompt("tilted_turn", "tilted_turn",
+                       f"One more circle for the vertical: tip the board up on one edge, about {TILTED_TURN_DEG:.0f}° "
+                       "from level, and turn slowly one full circle like that (or give --earth-field or "
+                       "--location next time).", self.attempt)]
+
+    def skip_tilted_turn(self) -> list:
+        """For the session: the board stopped sending while the tilted circle was awaited (a recording that ends)."""
+        if self.state != "tilted_turn" or self._yaw_max - self._yaw_min >= 30.0:
+            return []
+        return self._skip_tilted_turn()
+
+    def _skip_tilted_turn(self) -> list:
+        """No second circle came: fit the level turn, and say what it leaves undetermined."""
+        self.tilted_done = True
+        return [Warning("tilted_turn", "no_tilted_turn",
+                        "The tilted circle did not come, so the vertical hard iron stays undetermined; the level "
+                        "calibration is used (--earth-field or --location gives the vertical).")] + self._fit()
 
     # --- step 4: hold still again -------------------------------------------------------------------------
 
@@ -341,6 +409,8 @@ class CalibrationMachine:
                 events.append(Warning("hold_still_end", "drift",
                                       f"The gyro's yaw bias changed by {change:.2f}°/s during the turn (more than "
                                       f"{s.max_bias_change_dps:g}°/s); the board may still be warming up."))
+            if self._needs_tilted_turn():
+                return events + self._enter_tilted_turn(chunk[-1])
             return events + self._fit()
         if t - self._end_t0 > s.still_timeout_s:
             return events + self._retry("hold_still_end", f"The board was not held still after the turn for "
@@ -356,16 +426,24 @@ class CalibrationMachine:
 
         self.state = "fit"
         rec = self.recording()
+        tilted = None
+        if self.tilted_done and getattr(self, "_tilted_from", None):  # fit the level part; the tilted circle
+            rows = np.arange(len(rec))                                  # gives its vertical afterwards
+            tilted = rec.select(rows >= self._tilted_from)
+            rec = rec.select(rows < self._tilted_from)
         try:
             if self.method == "auto":
                 result = auto.fit_from_data(prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro)),
                                             candidates=self.candidates, deviation=self.deviation,
-                                            earth_field=self.earth_field)
+                                            earth_field=self.earth_field, current=self.current)
             else:
-                result = fit(rec, self.method, deviation=self.deviation, earth_field=self.earth_field)
+                result = fit(rec, self.method, deviation=self.deviation, earth_field=self.earth_field,
+                             current=self.current)
         except CalibrationRefused as exc:
             return self._retry("fit", f"The {self.method} fit was refused: {exc}",
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")
+        if tilted is not None and not result.quality.get("kept_current"):
+            self._vertical_from_tilted(result, rec, tilted)
         table = []
         for row in compare_methods(rec)["methods"]:
             if row["method"].startswith("current"):
@@ -384,6 +462,21 @@ class CalibrationMachine:
                               self.attempt, fit_result=result,
                               verdict=verdict(quality.get("est_heading_rms_deg"), quality.get("fit_rms_uT")))
         return [StepDone("fit", {"method": result.method, "reason": result.reason}), self.result]
+
+    def _vertical_from_tilted(self, result, level, tilted) -> None:
+        """The level fit's vertical hard iron and gain from the tilted circle (magcal.fit.vertical)."""
+        from magcal.fit.common import calibration_heading, prepare
+        from magcal.fit.vertical import vertical_from_tilted_circle
+
+        better = vertical_from_tilted_circle(result.calibration, level.mag[level.has_mag], tilted.mag[tilted.has_mag])
+        if better is None:
+            result.quality["vertical_undetermined"] = 1.0
+            return
+        result.quality.pop("vertical_undetermined", None)
+        result.quality["vertical_from_tilted_circle"] = 1.0
+        better.quality = dict(result.quality)
+        result.calibration = better
+        result.heading = calibration_heading(better, prepare(level, result_attitude(level)))
 
     def recording(self):
         """The current attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""

@@ -31,7 +31,7 @@ import numpy as np
 
 import magcal
 from magcal.errors import DeviceError, MagcalError, UsageError
-from magcal.session.events import (STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
+from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
 from magcal.session.machine import CalibrationMachine, SessionSettings
 
@@ -110,6 +110,10 @@ def board_holds_deviation(info) -> bool:
     return not ({"no_deviation_terms", "symmetric_soft_iron_only"} & set(info.capabilities))
 
 
+class BoardSilent(DeviceError):
+    """The board sent nothing for no_data_s: it stopped streaming (or a recorded board reached its end)."""
+
+
 class GuidedSession:
     """One guided calibration of one open board (see the module docstring). The board is not closed here."""
 
@@ -144,7 +148,11 @@ class GuidedSession:
             self._identify()
             self._open_recording()
             fit = self._calibrate()
-            if fit is not None:
+            if fit is not None and fit.quality.get("kept_current"):
+                self.result.write = {"written": False, "why": "no new calibration is clearly better"}
+                self._emit(StepDone("write", self.result.write))
+                r.message = (f"{self.board.info.name} keeps its calibration: {fit.reason}; nothing was written.")
+            elif fit is not None:
                 self._save_calibration(fit)
                 self._write(fit)
                 self._verify(fit)
@@ -196,6 +204,7 @@ class GuidedSession:
             current = None
             self._emit(Warning("identify", "calibration", f"The calibration it holds cannot be read: {exc}"))
         self.result.previous = current.to_dict() if current is not None else None
+        self.machine.current = current  # a new calibration must beat it on the session's own evidence
         self._emit(Identified(info.name, info.kind, info.firmware, info.uid, tuple(info.sensors),
                               dict(info.rates_hz), current))
         self._emit(StepDone("identify", {"board": info.name, "firmware": info.firmware, "uid": info.uid}))
@@ -225,7 +234,7 @@ class GuidedSession:
         self.result.recording_path = path
 
     def _record(self, samples, step: str, attempt: int) -> None:
-        number = step_number(step) if step in STEPS else 0
+        number = step_number(step) if step in STEPS or step in PART_OF else 0
         if self.machine.auto_mount and self.machine.mount is None:
             self._early += [(s, step, attempt) for s in samples]
         for s in samples:
@@ -249,7 +258,7 @@ class GuidedSession:
                 self._report_gap(batch[0].t)
                 return batch
             if time.monotonic() > deadline:
-                raise DeviceError(f"{self.board.info.name} stopped sending samples ({self.options.no_data_s:g} s "
+                raise BoardSilent(f"{self.board.info.name} stopped sending samples ({self.options.no_data_s:g} s "
                                   "without data); check the cable and the board, then start again")
 
     def _report_gap(self, t: float) -> None:
@@ -270,7 +279,15 @@ class GuidedSession:
         for event in machine.start():
             self._emit(event)
         while machine.running:
-            batch = self._read()
+            try:
+                batch = self._read()
+            except BoardSilent:
+                skipped = machine.skip_tilted_turn()  # a board (or recording) that ends before the extra circle
+                if not skipped:
+                    raise
+                for event in skipped:
+                    self._emit(event)
+                continue
             step, attempt = machine.state, machine.attempt
             events = machine.feed(batch)
             self._record(batch, step, attempt)

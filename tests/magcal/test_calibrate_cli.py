@@ -46,8 +46,10 @@ def test_plain_output_shows_every_step_the_ring_and_the_summary(tmp_path):
     for n in (1, 2, 3, 4, 5, 8):
         assert f"Step {n}/8" in text
     assert "\x1b[" not in text                      # no cursor moves when the output is not a terminal
-    rings = re.findall(r"ring  \[([#.>]{36})\]", text)
+    level_turn = text[text.index("Step 3/8"):text.index("Step 4/8")]
+    rings = re.findall(r"ring  \[([#.>]{36})\]", level_turn)
     assert rings and rings[-1].count("#") + rings[-1].count(">") == 36   # the ring fills completely
+    assert "one more circle, the board tipped up on one edge" in text  # no --earth-field: the tilted circle
     assert "<- chosen" in text and "auto picked joint" in text
     assert re.search(r"heading follows the gyro to \d+\.\d° RMS \(board\)", text)
     assert "Calibrated with joint" in text and "recording    " in text

@@ -13,7 +13,10 @@ from magcal.errors import UsageError
 from magcal.fit.common import heading_tilt
 from magcal.session import CalibrationMachine, FitDone, Progress, Prompt, Retry, StepDone, Warning
 from magcal.session.coverage import CoverageRing
+from magcal.session.machine import SessionSettings
 from magcal.session.stillness import StillDetector
+
+LEVEL_ONLY = SessionSettings(tilted_turn=False)  # the tests of the level turn alone: no second, tilted circle
 
 
 def board_samples(segments, place="A", seed=1, heading=40.0):
@@ -77,7 +80,7 @@ def test_still_detection_passes_a_held_board_and_refuses_a_turning_one():
 
 def test_a_good_session_runs_every_step_and_gives_a_calibration_that_corrects_the_heading():
     samples, sim, cols = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0)])
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     events = run(machine, samples)
     prompts = [e.action for e in of(events, Prompt)]
     assert prompts == ["hold_still", "turn", "hold_still"]
@@ -116,7 +119,7 @@ def test_a_good_session_runs_every_step_and_gives_a_calibration_that_corrects_th
 
 def test_it_does_not_go_on_while_the_board_moves():
     samples, _, _ = board_samples([Turn(720.0, duration_s=30.0)])
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     events = run(machine, samples)
     assert machine.state == "hold_still" and not of(events, StepDone)
     assert of(events, Warning, "hold_still")[0].kind == "moving"
@@ -125,7 +128,7 @@ def test_it_does_not_go_on_while_the_board_moves():
 
 def test_a_turn_that_stops_halfway_is_incomplete_and_is_retried():
     samples, _, _ = board_samples([Still(4.0), Turn(200.0, duration_s=10.0), Still(5.0)])
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     events = run(machine, samples)
     retry = of(events, Retry)[0]
     assert retry.step == "turn" and "incomplete" in retry.reason and "you stopped" in retry.reason
@@ -140,7 +143,7 @@ def test_a_turn_that_stops_halfway_is_incomplete_and_is_retried():
 ])
 def test_a_fast_or_tilted_turn_is_refused_with_guidance(segments, word):
     samples, _, _ = board_samples(segments)
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     events = run(machine, samples)
     assert of(events, Warning, "turn")[0].kind == word.replace(" ", "_")
     retry = of(events, Retry)[0]
@@ -150,7 +153,7 @@ def test_a_fast_or_tilted_turn_is_refused_with_guidance(segments, word):
 def test_after_the_last_attempt_it_fails_with_exit_code_1():
     one_bad = [Still(4.0), Turn(360.0, duration_s=4.0), Still(1.0)]
     samples, _, _ = board_samples(one_bad * 3 + [Still(4.0)])
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     events = run(machine, samples)
     assert [e.attempt for e in of(events, Retry)] == [1, 2, 3]
     assert machine.state == "failed" and machine.failure.exit_code == 1
@@ -164,7 +167,7 @@ def test_an_unknown_method_is_a_usage_error():
 
 def test_samples_whose_time_does_not_increase_are_skipped():
     samples, _, _ = board_samples([Still(1.0)])
-    machine = CalibrationMachine()
+    machine = CalibrationMachine(settings=LEVEL_ONLY)
     machine.start()
     machine.feed(samples[:50])
     machine.feed(samples[40:60])
@@ -182,8 +185,43 @@ def test_a_board_that_holds_only_hard_and_soft_iron_gets_a_method_it_can_hold():
     with pytest.raises(UsageError, match="cannot hold a linear calibration"):
         CalibrationMachine(method="linear", candidates=candidates)
     samples, _, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0)])
-    machine = CalibrationMachine(candidates=candidates, deviation=False)
+    machine = CalibrationMachine(candidates=candidates, deviation=False, settings=LEVEL_ONLY)
     run(machine, samples)
     fit = machine.result
     assert fit.method == "joint" and not np.any(fit.calibration.deviation)
     assert {row["method"] for row in fit.table if not row["board_can_hold"]} == {"sinusoidal", "linear"}
+
+
+# --- the tilted circle: the vertical a level turn cannot see -------------------------------------------------
+
+
+def test_without_the_earth_field_a_tilted_circle_gives_the_vertical_hard_iron():
+    samples, sim, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0), Tilt(30.0, 0.0, 1.5),
+                                     Turn(360.0, duration_s=20.0), Still(5.0)])
+    machine = CalibrationMachine()
+    events = run(machine, samples)
+    assert [e.action for e in of(events, Prompt)] == ["hold_still", "turn", "hold_still", "tilted_turn", "hold_still"]
+    fit = machine.result
+    assert fit.quality.get("vertical_from_tilted_circle") == 1.0
+    truth = sim.sensors.true_calibration
+    assert abs(fit.calibration.hard_iron[2] - truth.hard_iron[2]) < 3.0
+    field = float(sim.metadata()["field_uT"])
+    assert abs(fit.calibration.field_uT - field) < 0.1 * field
+
+
+def test_a_tilted_circle_that_never_comes_leaves_the_level_calibration_and_says_so():
+    samples, _, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(15.0)])
+    machine = CalibrationMachine()
+    events = run(machine, samples)
+    assert [w.kind for w in of(events, Warning, "tilted_turn")] == ["no_tilted_turn"]
+    assert machine.result is not None and machine.result.quality.get("vertical_undetermined") == 1.0
+
+
+def test_with_the_earth_field_no_tilted_circle_is_asked_for():
+    from magcal.earth_field import EarthField
+
+    samples, sim, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0)])
+    machine = CalibrationMachine(earth_field=EarthField(48.0, 62.0))
+    events = run(machine, samples)
+    assert "tilted_turn" not in [e.action for e in of(events, Prompt)]
+    assert abs(machine.result.calibration.hard_iron[2] - sim.sensors.true_calibration.hard_iron[2]) < 3.0

@@ -104,7 +104,7 @@ def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
                    env={**os.environ, "TERM": "xterm"})
     try:
         screen = ""
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 180
         while "EXIT=" not in screen and time.monotonic() < deadline:
             time.sleep(0.5)
             screen = subprocess.run(tmux + ["capture-pane", "-p", "-S", "-", "-E", "-"], capture_output=True,
@@ -113,8 +113,9 @@ def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
         subprocess.run(tmux + ["kill-server"], capture_output=True)
     assert "EXIT=0" in screen, screen
     lines = screen.splitlines()
-    assert sum(1 for line in lines if line.lstrip().startswith("yaw ")) == 1, screen
-    assert sum(1 for line in lines if "still  [" in line) == 2, screen
+    # one live line per circle (the level one and the tilted one) and per still, each redrawn in place
+    assert sum(1 for line in lines if line.lstrip().startswith("yaw ")) == 2, screen
+    assert sum(1 for line in lines if "still  [" in line) == 3, screen
     assert all(len(line) <= 40 for line in lines)
 
 
