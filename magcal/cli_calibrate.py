@@ -220,6 +220,9 @@ def step_summary(e: StepDone) -> str:
     if e.step == "turn":
         return (f"turned {s['swept_deg']:.0f}° in {s['duration_s']:.1f} s, {s['mag_readings']} readings, "
                 f"up to {s['max_rate_dps']:.0f}°/s, tilt {s['tilt_p95_deg']:.1f}° (95th percentile)")
+    if e.step == "tilted_turn":
+        tilt = f", tipped up {s['tilt_median_deg']:.0f}°" if s.get("tilt_median_deg") is not None else ""
+        return f"turned {s['swept_deg']:.0f}° in {s['duration_s']:.1f} s{tilt}, {s['mag_readings']} readings"
     if e.step == "write":
         if not s.get("written"):
             return f"nothing written to the board ({s.get('why')})"

@@ -91,10 +91,12 @@ def test_export_refuses_a_hard_iron_of_1e30(run_cli, huge, tmp_path):
     assert forced.exit_code == 0 and "warning: " in forced.stderr and "COMPASS_OFS_X" in out.read_text()
 
 
-def test_fit_refuses_a_fit_outside_the_bounds(run_cli, tmp_path):
-    """Place C with every distortion 12 times stronger: a hard iron of about 400 µT (no board has that)."""
+def test_fit_refuses_a_fit_outside_the_bounds(run_cli, tmp_path, monkeypatch):
+    """Place C with every distortion 6 times stronger gives a hard iron of about 180 µT; with the bound lowered to
+    100 µT it is outside (distortion strong enough for the real 600 µT bound breaks the fits themselves first)."""
+    monkeypatch.setattr(bounds, "HARD_IRON_MAX_UT", 100.0)
     rec, cal = tmp_path / "big.csv", tmp_path / "big.json"
-    assert run_cli("simulate", "-o", rec, "--place", "C", "--distortion-scale", "12", "--seed", "1").exit_code == 0
+    assert run_cli("simulate", "-o", rec, "--place", "C", "--distortion-scale", "6", "--seed", "1").exit_code == 0
     result = run_cli("fit", rec, "-o", cal)
     assert result.exit_code == 1 and "outside the physical bounds" in result.stderr and not cal.exists()
     forced = run_cli("fit", rec, "-o", cal, "--force", "--json")
