@@ -219,3 +219,38 @@ def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
     rec = read_recording(result.recording_path)
     assert np.all(rec.accel[:, 2] < -5.0)   # every row, the first still's too, in the level frame
     assert "face down" in rec.metadata["mount"]
+
+
+def test_a_hand_held_level_turn_on_a_motioncal_board_with_the_earth_field_gives_a_3d_calibration(tmp_path):
+    """Issue 11's case: a MotionCal sketch (chip z up), a hand-held level turn wobbling up to about 15°, and
+    `--earth-field 50,53`: the packet written holds the vertical hard iron and the whole field, not its
+    horizontal part."""
+    from devices.simulated.hand import Still, Tilt, Turn
+    from devices.simulated.simulate import BoardSimulator, SimulatedRecording
+
+    board = BoardSimulator("A", seed=3, field_uT=50.0, dip_deg=53.0, hand=Hand(tilt_wobble_deg=2.0))
+    board.script.extend([Still(4.0), Tilt(7.0, -5.0, 1.5), Turn(360.0, duration_s=20.0), Still(6.0)])
+    full = board.read()
+    sim = SimulatedRecording(full, board.metadata(), board.sensors.true_calibration, board.script.segments)
+    columns = {k: full[k] for k in REQUIRED}
+    tilt = np.degrees(np.arccos(np.cos(np.radians(full["roll_true"])) * np.cos(np.radians(full["pitch_true"]))))
+    assert 10.0 < tilt.max() <= 15.0
+    with FakeMotionCalBoard(RecordingSource(columns), rate_hz=100.0, echo_on_receipt=True) as fake:
+        result = CliRunner().invoke(COMMAND, [f"serial://{fake.port}?protocol=motioncal", "--yes", "--json",
+                                              "--earth-field", "50,53", "--out", str(tmp_path),
+                                              "--verify-time", "1"])
+    assert result.exit_code == 0, result.output
+    written = fake.cal  # chip axes (x forward, y left, z up): body (x, -y, -z)
+    hard_body = np.array(written["hard_iron"]) * (1, -1, -1)
+    truth = sim.true_calibration
+    assert abs(hard_body[2] - truth.hard_iron[2]) < 3.0
+    assert abs(written["field"] - 50.0) < 5.0
+    cal = read_calibration_file(tmp_path)
+    error, oracle = heading_error(cal, sim)
+    assert error <= 1.3 * oracle + 0.5
+
+
+def read_calibration_file(folder):
+    from magcal.calibration import Calibration
+
+    return Calibration.load(next(folder.glob("calibration-*.json")))
