@@ -26,6 +26,9 @@ class SimulatedHand:
     def __call__(self, prompt) -> None:
         if prompt.action == "hold_still":
             self._do("hold_still")
+            if self._tilted and prompt.step == "hold_still_end":  # the tilted circle is done: level, then still
+                self._do("level", seconds=1.0)
+                self._tilted = False
         elif prompt.action == "turn":
             plan = {**GOOD_TURN, **(self.turns[prompt.attempt - 1] if prompt.attempt <= len(self.turns) else {})}
             roll, pitch = plan.pop("roll", 0.0), plan.pop("pitch", 0.0)

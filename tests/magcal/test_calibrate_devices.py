@@ -15,6 +15,7 @@ from devices.simulated.board import RecordingSource
 from devices.simulated.hand import Hand
 from devices.simulated.simulate import simulate
 from magcal.angles import wrap_180
+from magcal.earth_field import EarthField
 from magcal.cli_calibrate import COMMAND
 from magcal.fit.common import heading_tilt
 from magcal.recording import Recording, read_recording, write_recording
@@ -170,8 +171,9 @@ def test_calibrate_over_hid_reports(tmp_path):
     sim, columns = turn_recording()
     firmware = ProtocolFirmware(RecordingSource(columns), VirtualClock())
     board = open_board("hid://16c0:0486", hid_module=FakeHidModule(*teensy_rawhid(firmware)))
-    try:
-        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0)).run()
+    try:  # the Earth's field given (place A's), so the recorded level turn needs no tilted circle after it
+        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                     earth_field=EarthField(48.0, 62.0))).run()
         assert result.exit_code == 0, result.to_json()
         held = read_calibration(board, "stored")
     finally:
