@@ -12,8 +12,6 @@ import datetime as _dt
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from magcal.errors import UsageError
 
 

@@ -1,4 +1,4 @@
-"""Shared fixtures: a simulated recording, the real BROAD excerpts, and a CLI runner."""
+"""Shared fixtures: a simulated recording, the real BROAD excerpts, the C board emulator and a CLI runner."""
 
 from pathlib import Path
 
@@ -27,6 +27,17 @@ def broad_file():
         return path
 
     return get
+
+
+@pytest.fixture(scope="session")
+def emulator(tmp_path_factory):
+    """The C board emulator's binary, built once for the whole run; skips when no C compiler is here."""
+    from devices.fakes.emulator import emulator_path
+
+    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
+    if binary is None:
+        pytest.skip("the C board emulator cannot be built here")
+    return binary
 
 
 @pytest.fixture

@@ -19,9 +19,9 @@ from magcal.calibration import Calibration
 from magcal.fit.common import attitude_matrices
 
 
-def vertical_from_dip(cal, data, field: EarthField):
-    """A copy of `cal` whose vertical hard iron makes the corrected field's dip equal the Earth's on these (level)
-    readings, with the field strength and dip it then has.
+def vertical_from_dip(cal, data, field):
+    """A copy of `cal` whose vertical hard iron makes the corrected field's dip equal the Earth's (`field`, a
+    magcal.earth_field.EarthField) on these (level) readings, with the field strength and dip it then has.
 
     On level readings the corrected vertical is s_zz (m_z - h_z) and the horizontal part H is what the turn
     measured, so the vertical must be H tan(dip): h_z moves by (V_now - H tan(dip)) / s_zz. The readings' small

@@ -6,18 +6,10 @@ import pytest
 from firmware_protocol.record import CalibrationRecord
 
 from devices.errors import DeviceDisconnected
-from devices.fakes.emulator import EmulatorProcess, emulator_path
+from devices.fakes.emulator import EmulatorProcess
 from devices.fakes.motioncal_board import FakeMotionCalBoard
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
-
-
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory):
-    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
-    if binary is None:
-        pytest.skip("the C board emulator cannot be built here")
-    return binary
 
 
 def write_csv(path, rows=200, rate=100.0):

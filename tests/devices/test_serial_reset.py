@@ -9,7 +9,6 @@ set before open() take effect as the port opens, flush() waits until all data is
 import time
 
 import pytest
-import serial
 
 from devices.errors import DeviceError, DeviceTimeout
 from devices.fakes.motioncal_board import FakeMotionCalBoard
@@ -49,16 +48,6 @@ def test_a_motioncal_board_reset_by_the_open_is_found_after_its_boot_and_banner(
             assert board.read_samples(timeout=1.0)
         finally:
             board.close()
-
-
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory):
-    from devices.fakes.emulator import emulator_path
-
-    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
-    if binary is None:
-        pytest.skip("the C board emulator cannot be built here")
-    return binary
 
 
 def test_a_protocol_board_reset_by_the_open_answers_a_later_identify(emulator, tmp_path):

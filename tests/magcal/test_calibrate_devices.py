@@ -4,10 +4,9 @@ a simulated calibration turn (a person who did what the prompts asked, recorded)
 import json
 
 import numpy as np
-import pytest
 from click.testing import CliRunner
 
-from devices.fakes.emulator import EmulatorProcess, emulator_path
+from devices.fakes.emulator import EmulatorProcess
 from devices.fakes.motioncal_board import FakeMotionCalBoard
 from devices.fakes.reset_on_open import ResetOnOpen
 from devices.registry import open_board
@@ -23,14 +22,6 @@ from magcal.session import GuidedSession, Progress, SessionOptions, SessionSetti
 from magcal.writeback import read_calibration
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")
-
-
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory):
-    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
-    if binary is None:
-        pytest.skip("the C board emulator cannot be built here")
-    return binary
 
 
 def turn_recording(still_s=4.0, turn_s=20.0, **options):

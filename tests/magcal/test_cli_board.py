@@ -32,16 +32,6 @@ def run(monkeypatch):
     return invoke
 
 
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory):
-    from devices.fakes.emulator import emulator_path
-
-    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
-    if binary is None:
-        pytest.skip("the C board emulator cannot be built here")
-    return binary
-
-
 @pytest.fixture
 def board(emulator, tmp_path):
     """A context manager starting the emulator on the test's flash file; it exits when the command closes it."""

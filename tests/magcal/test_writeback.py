@@ -17,7 +17,7 @@ from devices.errors import BoardRejected, DeviceTimeout
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource, SimulatedBoard
 
-from magcal.calibration import Calibration, CalibrationError
+from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused, DeviceError, UsageError
 from magcal.writeback import (WriteBackError, backup_calibration, calibration_to_record, read_calibration,
                               record_differences, record_to_calibration, restore_calibration, write_calibration)
@@ -402,16 +402,6 @@ def test_motioncal_cannot_stage(motioncal_board, tmp_path):
 
 
 COMMIT_STEPS = 1 + 100 // 4  # the emulator's commit: one sector erase, then 25 word writes (generation last)
-
-
-@pytest.fixture(scope="module")
-def emulator(tmp_path_factory):
-    from devices.fakes.emulator import emulator_path
-
-    binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
-    if binary is None:
-        pytest.skip("the C board emulator cannot be built here")
-    return binary
 
 
 @pytest.mark.parametrize("step", [1, 2, 13, COMMIT_STEPS, COMMIT_STEPS + 1])
