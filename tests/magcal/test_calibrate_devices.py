@@ -247,3 +247,31 @@ def read_calibration_file(folder):
     from magcal.calibration import Calibration
 
     return Calibration.load(next(folder.glob("calibration-*.json")))
+
+
+def test_without_the_earth_field_a_motioncal_board_is_turned_once_more_tipped_up(tmp_path):
+    """No --earth-field or --location: after the level turn the flow asks for a circle with the board tipped up on
+    an edge, the fake sketch's virtual hand does it when asked, and the packet gets the vertical hard iron and the
+    whole field from the two circles."""
+    from devices.simulated.board import SimulatedSource, VirtualHand
+    from devices.simulated.simulate import BoardSimulator
+    from magcal.session.hand import SimulatedHand
+
+    simulator = BoardSimulator("A", seed=3, field_uT=50.0, dip_deg=53.0, hand=Hand(rate_variation=0.1))
+    source = None
+    virtual = VirtualHand(simulator.script, lambda: source.next_time())
+    source = SimulatedSource(simulator, virtual)
+    settings = SessionSettings(still_s=1.0, settle_s=0.5)
+    with FakeMotionCalBoard(source, rate_hz=100.0, echo_on_receipt=True) as fake:
+        board = open_board(f"serial://{fake.port}?protocol=motioncal")
+        hand = SimulatedHand(virtual)
+        result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
+                                                     settings=settings), hand=hand).run()
+        board.close()
+    assert result.exit_code == 0, result.message
+    assert "tilted_turn" in result.steps and result.fit.quality.get("vertical_from_tilted_circle") == 1.0
+    assert ("tilt", {"roll": 30.0, "pitch": 0.0, "seconds": 1.5}) in hand.acted
+    hard_body = np.array(fake.cal["hard_iron"]) * (1, -1, -1)  # chip axes x forward, y left, z up
+    truth = simulator.sensors.true_calibration
+    assert abs(hard_body[2] - truth.hard_iron[2]) < 3.0
+    assert abs(fake.cal["field"] - 50.0) < 5.0
