@@ -376,8 +376,9 @@ class MotionCalBoard(PendingReader, Board):
 
     def set_imu_offsets(self, accel=None, gyro=None) -> None:
         """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame, for the next packet
-        (the sketch subtracts them from its readings); None keeps what the board holds."""
-        p = self.profile.matrix
+        (the sketch subtracts them from its readings); None keeps what the board holds. The body frame is the one
+        samples come in, so a mount set by set_mount is undone too."""
+        p = self.axis_map
         for key, value in (("accel", accel), ("gyro", gyro)):
             if value is not None:
                 chip = p.T @ np.asarray(value, dtype=float).reshape(3)
