@@ -148,7 +148,8 @@ def _wait_for(session, needle, seconds=60):
 def test_interactive_session_in_tmux_answering_the_confirmation(tmp_path):
     session = f"magcal-test-{os.getpid()}"
     script = tmp_path / "run.sh"
-    script.write_text(f"{sys.executable} -c \"{RUN_COMMAND}\" 'sim://?seed=1' --out {tmp_path}; "
+    # a person at a terminal: CI unset (under CI magcal never asks, it refuses with "pass --yes")
+    script.write_text(f"unset CI; {sys.executable} -c \"{RUN_COMMAND}\" 'sim://?seed=1' --out {tmp_path}; "
                       f"echo exit=$?; sleep 30\n")
     started = _tmux("new-session", "-d", "-s", session, "-x", "130", "-y", "60", f"sh {script}")
     assert started.returncode == 0, started.stderr

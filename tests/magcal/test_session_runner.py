@@ -56,7 +56,7 @@ def test_the_calibration_written_to_the_board_corrects_its_heading_afterwards(tm
     t = np.array([s.t for s in samples])
     accel, gyro = np.array([s.accel for s in samples]), np.array([s.gyro for s in samples])
     mag = np.array([s.mag for s in samples], dtype=float)
-    track = track_attitude(t, accel, gyro)
+    track = track_attitude(t, accel, gyro, gyro_bias=np.zeros(3))  # the heading needs only its roll and pitch
     heading = held.heading(mag, track.roll, track.pitch) if held.heading_mode == "tilt" else held.heading(mag)
     true_heading = np.degrees(truth.yaw) % 360.0
     rms = lambda h: float(np.sqrt(np.mean(wrap_180(h - true_heading) ** 2)))  # noqa: E731
