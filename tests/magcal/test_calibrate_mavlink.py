@@ -37,8 +37,9 @@ def calibrated(tmp_path_factory):
     out = tmp_path_factory.mktemp("session")
     vehicle = FakeArduPilotVehicle(link="pty", place=PLACE, seed=SEED, speed=16, script="still:6,turn:360:15")
     start = dict(vehicle.params)
+    # the Earth's field of the simulated place (48 µT, dip 62°) gives the level turn its vertical hard iron
     result = CliRunner().invoke(cli, ["calibrate", f"mavlink://{vehicle.address}", "--yes", "--json",
-                                      "--out", str(out)])
+                                      "--earth-field", "48,62", "--out", str(out)])
     yield vehicle, start, result, out
     vehicle.close()
 
