@@ -199,9 +199,13 @@ def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
                             rate_hz=100.0, echo_on_receipt=True) as fake:
         board = open_board(fake.port)   # the driver assumes the usual chip face up: x,-y,-z
         result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False, verify_s=1.0,
-                                                     settings=settings), listener=events.append).run()
+                                                     settings=settings, earth_field=EarthField(48.0, 62.0)),
+                               listener=events.append).run()
         board.close()
     assert result.exit_code == 0, result.message
+    # the full 3-D calibration, face down as face up: the vertical hard iron and the whole field
+    assert abs(result.fit.calibration.hard_iron[2] - sim.true_calibration.hard_iron[2]) < 3.0
+    assert abs(result.fit.calibration.field_uT - 48.0) < 4.8
     remounts = [e for e in events if type(e).__name__ == "Remount"]
     assert len(remounts) == 1 and remounts[0].description == "lies face down"
     assert result.steps["turn"]["tilt_p95_deg"] < 10
