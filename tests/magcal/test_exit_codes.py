@@ -7,7 +7,6 @@ command's own callback, which is where the group's one mapping applies.
 """
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path

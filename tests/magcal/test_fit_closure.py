@@ -7,7 +7,6 @@ from magcal.angles import wrap_180, wrap_360
 from magcal.evaluate import simulated, turn_mask
 from magcal.fit import joint
 from magcal.fit.closure import drift_rate, end_stills, still_mask
-from magcal.fit.common import prepare
 
 RNG = np.random.default_rng(5)
 

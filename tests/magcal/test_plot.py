@@ -9,7 +9,6 @@ import pytest
 from click.testing import CliRunner
 
 from magcal.angles import wrap_180
-from magcal.calibration import Calibration
 from magcal.errors import UsageError
 from magcal.fit import fit
 from magcal.plot import DPI, FIGURE_SIZE_IN, PlotUnavailableError, plot_recording, save_session_plot

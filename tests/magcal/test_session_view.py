@@ -1,6 +1,5 @@
 """The terminal view of `magcal calibrate` and the smaller defects found on real boards, each with its test."""
 
-import json
 import os
 import shutil
 import subprocess
@@ -8,7 +7,6 @@ import sys
 import time
 import uuid
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 
