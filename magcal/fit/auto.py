@@ -94,8 +94,8 @@ class Judge:
             sub = self.data.subset(part)
             return Scored(_heading_squares(cal, sub), sub.weight, self.block[part])
         pick = self.pair_even if held_out_even else ~self.pair_even
-        d = evidence.pair_errors(cal, self.data, self.pairs)[pick]
-        return Scored(np.minimum(d, evidence.PAIR_CLIP_DEG) ** 2 / 2.0, np.ones(len(d)), self.pairs.block[pick])
+        squares = evidence.reading_squares(cal, self.data, self.pairs)[pick]
+        return Scored(squares, np.ones(len(squares)), self.pairs.block[pick])
 
     def current(self, cal: Calibration) -> Scored:
         return _join(self._score(cal, True), self._score(cal, False))

@@ -117,6 +117,19 @@ def flat_turn_fit(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.n
     return hard, soft / float(np.mean(np.linalg.norm((mag - hard) @ soft.T, axis=1)))
 
 
+def magnetometer_only_fit(mag: np.ndarray, weight: np.ndarray, refined: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(hard iron, S) from the magnetometer alone, as a start for fits that also use the gyro: the ellipsoid
+    (refined by REFINE_READINGS evenly spaced readings when `refined`), or on a flat turn the horizontal ellipse.
+    Raises QuadricFitError or ValueError when the readings determine neither."""
+    if spread_ratio(mag) < MIN_SPREAD_RATIO:
+        return flat_turn_fit(mag, weight)
+    hard, soft = fit_quadric(mag, weight)
+    if refined:
+        pick = evenly_spaced(len(mag), REFINE_READINGS)
+        hard, soft, _ = refine(mag[pick], weight[pick], hard, soft)
+    return hard, soft
+
+
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("ellipsoid", force)
     quality = {"n_mag": gates.readings(len(data))}

@@ -59,7 +59,6 @@ class Evidence:
     field_spread: float  # std / mean of |corrected field|
     dip_spread_deg: float  # robust std of the dip over non-accelerating readings (NaN without accel)
     n_pairs: int
-    squares: np.ndarray  # per-pair squared error, deg^2 (clipped)
 
     def summary(self) -> dict:
         return {"heading_rms_deg": _round(self.heading_rms_deg), "direction_rms_deg": _round(self.direction_rms_deg),
@@ -111,20 +110,24 @@ def pair_errors(cal, data: FitData, pairs: Pairs) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
 
 
+def reading_squares(cal, data: FitData, pairs: Pairs) -> np.ndarray:
+    """Per pair, the squared direction error (deg^2) of one reading: the clipped pair angle squared over 2."""
+    return np.minimum(pair_errors(cal, data, pairs), PAIR_CLIP_DEG) ** 2 / 2.0
+
+
 def score(cal, data: FitData, pairs: Pairs | None = None) -> Evidence:
     """The evidence for `cal` on these readings."""
     pairs = find_pairs(data) if pairs is None else pairs
-    d = pair_errors(cal, data, pairs)
-    squares = np.minimum(d, PAIR_CLIP_DEG) ** 2
+    squares = reading_squares(cal, data, pairs)
     corrected = cal.correct(data.mag)
     norm = np.linalg.norm(corrected, axis=1)
     spread = float(np.std(norm) / np.mean(norm)) if np.mean(norm) > 0 else float("inf")
     dip = _dips(corrected, norm, data)
-    direction = float(np.sqrt(np.mean(squares) / 2.0)) if len(d) >= MIN_PAIRS else float("nan")
+    direction = float(np.sqrt(np.mean(squares))) if len(squares) >= MIN_PAIRS else float("nan")
     cos_dip = np.cos(np.radians(np.median(dip))) if len(dip) else float("nan")
     heading = direction / np.sqrt(2.0) / max(cos_dip, 0.2)
     dip_spread = float(1.4826 * np.median(np.abs(dip - np.median(dip)))) if len(dip) else float("nan")
-    return Evidence(heading, direction, spread, dip_spread, len(d), squares)
+    return Evidence(heading, direction, spread, dip_spread, len(squares))
 
 
 def _dips(corrected, norm, data: FitData) -> np.ndarray:

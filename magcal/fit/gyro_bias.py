@@ -87,14 +87,10 @@ def estimate_gyro_bias(rec, given=None) -> BiasEstimate:
 
 def _magnetometer_only_field(mag):
     """The corrected field of an ellipsoid fit, or of the horizontal ellipse on a flat turn (None if neither)."""
-    from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, spread_ratio
+    from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 
-    weight = np.ones(len(mag))
     try:
-        if spread_ratio(mag) >= MIN_SPREAD_RATIO:
-            hard, soft = fit_quadric(mag, weight)
-        else:
-            hard, soft = flat_turn_fit(mag, weight)
+        hard, soft = magnetometer_only_fit(mag, np.ones(len(mag)), refined=False)
     except (QuadricFitError, ValueError, np.linalg.LinAlgError):
         return None
     return (mag - hard) @ soft.T

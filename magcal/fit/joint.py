@@ -31,7 +31,7 @@ from scipy.optimize import least_squares
 
 from magcal.fit.common import (FitData, FitResult, apply_deviation, attitude_matrices, evenly_spaced, field_spread,
                                fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
-from magcal.fit.ellipsoid import MIN_SPREAD_RATIO, QuadricFitError, fit_quadric, flat_turn_fit, refine, spread_ratio
+from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
 from magcal.fit.quality import Gates, matrix_bound_problems
@@ -158,14 +158,8 @@ class JointModel:
 
 def start_params(data: FitData) -> np.ndarray:
     """Start from the ellipsoid fit (flat-turn version on a flat turn) and the nav-frame mean of its field."""
-    flat = spread_ratio(data.mag) < MIN_SPREAD_RATIO
     try:
-        if flat:
-            hard, soft = flat_turn_fit(data.mag, data.weight)
-        else:
-            hard, soft = fit_quadric(data.mag, data.weight)
-            pick = evenly_spaced(len(data), 4000)
-            hard, soft, _ = refine(data.mag[pick], data.weight[pick], hard, soft)
+        hard, soft = magnetometer_only_fit(data.mag, data.weight)
     except (QuadricFitError, ValueError):
         hard = np.median(data.mag, axis=0)
         soft = np.eye(3) / float(np.median(np.linalg.norm(data.mag - hard, axis=1)))

@@ -36,12 +36,6 @@ from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Re
 from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
 from magcal.session.stillness import StillDetector, StillLimits
 
-def result_attitude(rec):
-    from magcal.ekf import track_attitude
-
-    return track_attitude(rec.t, rec.accel, rec.gyro)
-
-
 TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
 CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
 
@@ -422,7 +416,7 @@ class CalibrationMachine:
     def _fit(self) -> list:
         from magcal.ekf import track_attitude
         from magcal.evaluate import compare_methods
-        from magcal.fit import auto, fit, prepare
+        from magcal.fit import auto, prepare
 
         self.state = "fit"
         rec = self.recording()
@@ -431,19 +425,17 @@ class CalibrationMachine:
             rows = np.arange(len(rec))                                  # gives its vertical afterwards
             tilted = rec.select(rows >= self._tilted_from)
             rec = rec.select(rows < self._tilted_from)
+        data = prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro))
+        named = self.method != "auto"
         try:
-            if self.method == "auto":
-                result = auto.fit_from_data(prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro)),
-                                            candidates=self.candidates, deviation=self.deviation,
-                                            earth_field=self.earth_field, current=self.current)
-            else:
-                result = fit(rec, self.method, deviation=self.deviation, earth_field=self.earth_field,
-                             current=self.current)
+            result = auto.fit_from_data(data, candidates=[self.method] if named else self.candidates,
+                                        refuse_like_the_method=named, deviation=self.deviation,
+                                        earth_field=self.earth_field, current=self.current)
         except CalibrationRefused as exc:
             return self._retry("fit", f"The {self.method} fit was refused: {exc}",
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")
         if tilted is not None and not result.quality.get("kept_current"):
-            self._vertical_from_tilted(result, rec, tilted)
+            self._vertical_from_tilted(result, data, tilted)
         table = []
         for row in compare_methods(rec)["methods"]:
             if row["method"].startswith("current"):
@@ -464,11 +456,12 @@ class CalibrationMachine:
         return [StepDone("fit", {"method": result.method, "reason": result.reason}), self.result]
 
     def _vertical_from_tilted(self, result, level, tilted) -> None:
-        """The level fit's vertical hard iron and gain from the tilted circle (magcal.fit.vertical)."""
-        from magcal.fit.common import calibration_heading, prepare
+        """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
+        part's FitData, `tilted` the tilted circle's Recording."""
+        from magcal.fit.common import calibration_heading
         from magcal.fit.vertical import vertical_from_tilted_circle
 
-        better = vertical_from_tilted_circle(result.calibration, level.mag[level.has_mag], tilted.mag[tilted.has_mag])
+        better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])
         if better is None:
             result.quality["vertical_undetermined"] = 1.0
             return
@@ -476,7 +469,7 @@ class CalibrationMachine:
         result.quality["vertical_from_tilted_circle"] = 1.0
         better.quality = dict(result.quality)
         result.calibration = better
-        result.heading = calibration_heading(better, prepare(level, result_attitude(level)))
+        result.heading = calibration_heading(better, level)
 
     def recording(self):
         """The current attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""
