@@ -30,6 +30,20 @@ def broad_file():
 
 
 @pytest.fixture(scope="session")
+def short_turn_files(tmp_path_factory):
+    """A folder with turn.csv (a short simulated turn at place A) and fit.json (its conventional calibration)."""
+    from magcal.fit import fit
+    from magcal.recording import write_recording
+    from magcal.simulation import simulated_recording
+
+    folder = tmp_path_factory.mktemp("inputs")
+    turn = simulated_recording(place="A", seed=1, still_s=1.0, turn_s=12.0)
+    write_recording(folder / "turn.csv", turn)
+    fit(turn, method="conventional").calibration.save(folder / "fit.json")
+    return folder
+
+
+@pytest.fixture(scope="session")
 def emulator(tmp_path_factory):
     """The C board emulator's binary, built once for the whole run; skips when no C compiler is here."""
     from devices.fakes.emulator import emulator_path

@@ -35,16 +35,8 @@ def needs(writer):
 
 
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory):
-    from magcal.fit import fit
-    from magcal.recording import write_recording
-    from magcal.simulation import simulated_recording
-
-    folder = tmp_path_factory.mktemp("inputs")
-    turn = simulated_recording(place="A", seed=1, still_s=1.0, turn_s=12.0)
-    write_recording(folder / "turn.csv", turn)
-    fit(turn, method="conventional").calibration.save(folder / "fit.json")
-    return folder
+def inputs(short_turn_files):
+    return short_turn_files
 
 
 def run(argv):

@@ -33,16 +33,10 @@ def test_the_readme_table_is_the_contract():
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    """Inputs every case can use: a short simulated turn, a still recording, calibrations, broken files."""
-    from magcal.fit import fit
-    from magcal.recording import write_recording
-    from magcal.simulation import simulated_recording
-
-    d = tmp_path_factory.mktemp("inputs")
-    turn = simulated_recording(place="A", seed=1, still_s=1.0, turn_s=12.0)
-    write_recording(d / "turn.csv", turn)
-    fit(turn, method="conventional").calibration.save(d / "fit.json")
+def files(short_turn_files):
+    """Inputs every case can use: a short simulated turn and its fit (tests/conftest.py), a still recording,
+    calibrations, broken files."""
+    d = short_turn_files
     n = 400  # a board that never turns: no calibration can come of it
     t = np.arange(n) / 100.0
     rows = ["t,ax,ay,az,gx,gy,gz,mx,my,mz"] + [f"{ti:.2f},0,0,-9.81,0,0,0,20,0,40" for ti in t]
