@@ -156,7 +156,11 @@ def test_thirty_seconds_buffered_before_the_port_opens_are_discarded_and_the_res
         board = MotionCalBoard(SerialTransport.open(fake.port))
         samples = read_for(board, 2.0)
         board.close()
-    assert board.discarded_lines >= 2900 and board.dropped_samples == 0
+    # The 3,000 lines printed before the open are dropped: the discard counter sees all but the ones the
+    # identification reads (80-110 on this machine, so a fixed 2,900 failed under load); that none of them
+    # becomes a sample is the truth.min() check below.
+    assert sum(1 for t, _ in fake.sent if t < fake.backlog_s) == 3000
+    assert board.discarded_lines >= 2800 and board.dropped_samples == 0
     truth = loop_times(board, fake, samples)
     stamps = np.array([s.t for s in samples])
     assert truth.min() >= 29.9 and len(samples) >= 150  # only what the board printed after the port opened
