@@ -910,6 +910,11 @@ static void request(rig *r, uint8_t type, const uint8_t *p, size_t len)
     request_v(r, 1, type, p, len);
 }
 
+static void get_cal(rig *r, uint8_t which)
+{
+    request(r, MCP_T_GET_CAL, &which, 1);
+}
+
 static int is_ack(const rig *r, uint8_t type)
 {
     return r->replies == 1 && r->reply.type == MCP_T_ACK && r->reply.len == 2 &&
@@ -935,7 +940,6 @@ static void test_board(void)
     static rig r;
     uint8_t identity[MCR_RECORD_LEN], r1[MCR_RECORD_LEN], r2[MCR_RECORD_LEN], bad[MCR_RECORD_LEN];
     const uint8_t range[2] = {1, 1};
-    uint8_t which;
     mcr_record id;
     int expected_seq;
 
@@ -974,19 +978,15 @@ static void test_board(void)
     end();
 
     begin("board calibration staging, commit, revert, factory reset");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, identity), "active is identity on a fresh board");
-    which = 1;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 1);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_NOTHING_STAGED), "nothing staged");
-    which = 2;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 2);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_NOTHING_STAGED), "nothing stored");
-    which = 3;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 3);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_OUT_OF_RANGE), "which 3");
-    request(&r, MCP_T_GET_CAL, &which, 0);
+    request(&r, MCP_T_GET_CAL, NULL, 0);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_BAD_LENGTH), "GET_CAL without payload");
     request(&r, MCP_T_COMMIT, NULL, 0);
     check(is_nak(&r, MCP_T_COMMIT, MCP_E_NOTHING_STAGED), "commit with nothing staged");
@@ -1017,11 +1017,9 @@ static void test_board(void)
     check(is_nak(&r, MCP_T_SET_CAL, MCP_E_OUT_OF_RANGE), "SET_CAL dip 95");
     request(&r, MCP_T_SET_CAL, r1, 92);
     check(is_ack(&r, MCP_T_SET_CAL), "SET_CAL good");
-    which = 1;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 1);
     check(is_cal(&r, 1, r1), "staged reads back");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, identity), "staging does not change the active record");
 
     r.board.busy = 1;
@@ -1035,42 +1033,33 @@ static void test_board(void)
     request(&r, MCP_T_COMMIT, NULL, 0);
     check(is_ack(&r, MCP_T_COMMIT), "commit after the failure (staging was kept)");
     check(r.events[MCB_EVENT_ACTIVE_CHANGED] == 1, "active-changed hook");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "committed record is active");
-    which = 2;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 2);
     check(is_cal(&r, 2, r1), "committed record is stored");
-    which = 1;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 1);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_NOTHING_STAGED), "commit cleared staging");
 
     request(&r, MCP_T_SET_CAL, r2, 92);
     request(&r, MCP_T_REVERT, NULL, 0);
     check(is_ack(&r, MCP_T_REVERT), "revert");
-    which = 1;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 1);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_NOTHING_STAGED), "revert dropped staging");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "revert: active = stored");
 
     rig_boot(&r); /* power cycle on the same flash */
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "after reboot the stored record is active");
 
     request(&r, MCP_T_FACTORY_RESET, NULL, 0);
     check(is_ack(&r, MCP_T_FACTORY_RESET), "factory reset");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, identity), "factory reset: identity active");
-    which = 2;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 2);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_NOTHING_STAGED), "factory reset: nothing stored");
     rig_boot(&r);
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, identity), "factory reset survives reboot");
     end();
 
@@ -1149,7 +1138,6 @@ static void test_board_edges(void)
     static rig r;
     uint8_t identity[MCR_RECORD_LEN], r1[MCR_RECORD_LEN], r2[MCR_RECORD_LEN];
     const uint8_t rate[2] = {0, 0};
-    uint8_t which = 0;
     mcr_record id;
 
     mcr_identity(&id);
@@ -1168,8 +1156,7 @@ static void test_board_edges(void)
     request(&r, MCP_T_FACTORY_RESET, NULL, 0);
     check(is_nak(&r, MCP_T_FACTORY_RESET, MCP_E_BUSY), "busy -> BUSY");
     r.board.busy = 0;
-    which = 2;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 2);
     check(is_cal(&r, 2, r1), "the stored record is still there");
     end();
 
@@ -1178,11 +1165,9 @@ static void test_board_edges(void)
     r.flash.fail_read_at = r.flash.reads + 1;
     request(&r, MCP_T_REVERT, NULL, 0);
     check(is_nak(&r, MCP_T_REVERT, MCP_E_STORAGE_FAILURE), "read error -> STORAGE_FAILURE");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "active is still the committed record, not identity");
-    which = 1;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 1);
     check(is_cal(&r, 1, r2), "a refused REVERT keeps staging too");
     request(&r, MCP_T_REVERT, NULL, 0);
     check(is_ack(&r, MCP_T_REVERT), "REVERT once the flash reads again");
@@ -1194,11 +1179,10 @@ static void test_board_edges(void)
     request(&r, MCP_T_COMMIT, NULL, 0);
     check(is_nak(&r, MCP_T_COMMIT, MCP_E_STORAGE_FAILURE), "read-back error -> STORAGE_FAILURE");
     request(&r, MCP_T_REVERT, NULL, 0);
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "REVERT after the refused commit: the old record");
     rig_boot(&r);
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, r1), "reboot after the refused commit: the old record");
     end();
 
@@ -1236,14 +1220,12 @@ static void test_board_edges(void)
     request(&r, MCP_T_SET_CAL, r2, 92);
     request(&r, MCP_T_COMMIT, NULL, 0);
     check(is_nak(&r, MCP_T_COMMIT, MCP_E_STORAGE_FAILURE), "COMMIT without CAN_STORE");
-    which = 2;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 2);
     check(is_nak(&r, MCP_T_GET_CAL, MCP_E_STORAGE_FAILURE), "GET_CAL stored without CAN_STORE");
     r.board.identity.capabilities = MCP_CAP_FACTORY_RESET; /* reset without storage: ACK */
     request(&r, MCP_T_FACTORY_RESET, NULL, 0);
     check(is_ack(&r, MCP_T_FACTORY_RESET), "FACTORY_RESET with the bit but no storage");
-    which = 0;
-    request(&r, MCP_T_GET_CAL, &which, 1);
+    get_cal(&r, 0);
     check(is_cal(&r, 0, identity), "identity active");
     check(mcs_slot_valid(r.flash.mem, NULL) || mcs_slot_valid(&r.flash.mem[256], NULL),
           "storage the board does not announce is left alone");

@@ -92,6 +92,34 @@ static int split_words(char *line, char **words, int max)
     return n;
 }
 
+/* The next line worth parsing (neither blank nor a comment), split in place into at most max words; returns the
+ * word count, or 0 at the end of the text. */
+static int next_words(char **cursor, long *lineno, char **words, int max)
+{
+    while (*cursor != NULL) {
+        char *line = *cursor, *end = strchr(line, '\n');
+        int nw;
+        if (end != NULL) *end++ = '\0';
+        *cursor = end;
+        (*lineno)++;
+        if (line[0] == '#') continue;
+        nw = split_words(line, words, max);
+        if (nw > 0) return nw;
+    }
+    return 0;
+}
+
+/* Grows *array (of *n items of `size` bytes) by one zeroed item and returns it, or NULL when out of memory. */
+static void *append_zeroed(void *array_ptr, long *n, size_t size)
+{
+    void **array = array_ptr;
+    char *grown = realloc(*array, size * (size_t)(*n + 1));
+    if (grown == NULL) return NULL;
+    *array = grown;
+    memset(grown + size * (size_t)*n, 0, size);
+    return grown + size * (size_t)(*n)++;
+}
+
 #define FAIL(msg)                                                      \
     do {                                                               \
         fprintf(stderr, "%s:%ld: %s\n", path, lineno, msg);            \
@@ -100,31 +128,19 @@ static int split_words(char *line, char **words, int max)
 
 long load_frame_vectors(const char *path, frame_vector **out)
 {
-    char *text = read_file(path), *line, *next;
+    char *text = read_file(path), *cursor = text, *w[6];
     frame_vector *v = NULL, *cur = NULL;
     long n = 0, lineno = 0;
+    int nw;
 
     if (text == NULL) {
         fprintf(stderr, "%s: cannot read the file\n", path);
         return -1;
     }
-    for (line = text; line != NULL; line = next) {
-        char *w[6];
-        int nw;
-        next = strchr(line, '\n');
-        if (next != NULL) *next++ = '\0';
-        lineno++;
-        if (line[0] == '#') continue;
-        nw = split_words(line, w, 5);
-        if (nw == 0) continue;
+    while ((nw = next_words(&cursor, &lineno, w, 5)) > 0) {
         if (strcmp(w[0], "vector") == 0) {
-            frame_vector *grown;
             if (cur != NULL || nw != 2) FAIL("'vector <name>' expected (previous vector not ended?)");
-            grown = realloc(v, sizeof *v * (size_t)(n + 1));
-            if (grown == NULL) FAIL("out of memory");
-            v = grown;
-            cur = &v[n++];
-            memset(cur, 0, sizeof *cur);
+            if ((cur = append_zeroed(&v, &n, sizeof *v)) == NULL) FAIL("out of memory");
             strncpy(cur->name, w[1], sizeof cur->name - 1);
         } else if (cur == NULL) {
             FAIL("line outside a 'vector' block");
@@ -180,31 +196,19 @@ fail:
 
 long load_record_vectors(const char *path, record_vector **out)
 {
-    char *text = read_file(path), *line, *next;
+    char *text = read_file(path), *cursor = text, *w[4];
     record_vector *v = NULL, *cur = NULL;
     long n = 0, lineno = 0;
+    int nw;
 
     if (text == NULL) {
         fprintf(stderr, "%s: cannot read the file\n", path);
         return -1;
     }
-    for (line = text; line != NULL; line = next) {
-        char *w[4];
-        int nw;
-        next = strchr(line, '\n');
-        if (next != NULL) *next++ = '\0';
-        lineno++;
-        if (line[0] == '#') continue;
-        nw = split_words(line, w, 3);
-        if (nw == 0) continue;
+    while ((nw = next_words(&cursor, &lineno, w, 3)) > 0) {
         if (strcmp(w[0], "record") == 0) {
-            record_vector *grown;
             if (cur != NULL || nw != 2) FAIL("'record <name>' expected (previous record not ended?)");
-            grown = realloc(v, sizeof *v * (size_t)(n + 1));
-            if (grown == NULL) FAIL("out of memory");
-            v = grown;
-            cur = &v[n++];
-            memset(cur, 0, sizeof *cur);
+            if ((cur = append_zeroed(&v, &n, sizeof *v)) == NULL) FAIL("out of memory");
             strncpy(cur->name, w[1], sizeof cur->name - 1);
         } else if (cur == NULL) {
             FAIL("line outside a 'record' block");
