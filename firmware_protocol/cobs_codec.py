@@ -8,6 +8,8 @@ reaches the 500 k/s target). So the package is used whenever it is installed; th
 layer standard-library-only for anyone who cannot install it.
 """
 
+from collections.abc import Callable
+
 from .errors import CobsError
 
 try:
@@ -16,7 +18,7 @@ except ImportError:  # pragma: no cover - exercised only where the package is mi
     _cobs_package = None
 
 
-def py_encode(data):
+def py_encode(data: bytes) -> bytes:
     """Pure-Python COBS encode; the output equals the `cobs` package's for every input."""
     data = bytes(data)
     out = bytearray()
@@ -37,7 +39,7 @@ def py_encode(data):
     return bytes(out)
 
 
-def py_decode(data):
+def py_decode(data: bytes) -> bytes:
     """Pure-Python COBS decode; raises CobsError where the `cobs` package raises its DecodeError."""
     data = bytes(data)
     if b"\x00" in data:
@@ -56,6 +58,9 @@ def py_decode(data):
     return b"".join(out)
 
 
+encode_raw: Callable[[bytes], bytes]
+decode_raw: Callable[[bytes], bytes]
+DECODE_ERRORS: tuple[type[Exception], ...]
 if _cobs_package is not None:
     BACKEND = "cobs package (C extension)" if getattr(_cobs_package, "_using_extension", False) else "cobs package"
     encode_raw = _cobs_package.encode
@@ -68,12 +73,12 @@ else:  # pragma: no cover
     DECODE_ERRORS = (CobsError,)
 
 
-def encode(data):
+def encode(data: bytes) -> bytes:
     """COBS-encode `data` (any bytes-like); the result contains no 0x00 and has no delimiter appended."""
     return encode_raw(bytes(data))
 
 
-def decode(data):
+def decode(data: bytes) -> bytes:
     """Decode COBS `data` (without delimiter); raises CobsError when it is not valid COBS."""
     try:
         return decode_raw(bytes(data))

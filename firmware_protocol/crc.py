@@ -13,11 +13,11 @@ CRC16_CHECK = 0x29B1
 CRC32_CHECK = 0xCBF43926
 
 
-def crc16(data, crc=0xFFFF):
+def crc16(data: bytes, crc: int = 0xFFFF) -> int:
     """CRC-16/IBM-3740: poly 0x1021, init 0xFFFF, not reflected, xorout 0. `crc` continues a running CRC."""
     return binascii.crc_hqx(data, crc)
 
 
-def crc32(data, crc=0):
+def crc32(data: bytes, crc: int = 0) -> int:
     """CRC-32/ISO-HDLC: poly 0x04C11DB7 reflected, init and xorout 0xFFFFFFFF. `crc` continues a running CRC."""
     return zlib.crc32(data, crc)

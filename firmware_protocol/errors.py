@@ -23,7 +23,7 @@ class ProtocolError(Exception):
     so a board emulator can turn any decode failure straight into a NAK.
     """
 
-    error_code = None
+    error_code: ErrorCode | None = None
 
 
 class FrameError(ProtocolError):

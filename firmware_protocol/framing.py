@@ -10,9 +10,10 @@ calls, and that tail never exceeds MAX_ENCODED bytes.
 import sys
 from array import array
 from binascii import crc_hqx
-from collections import namedtuple
+from collections.abc import Callable, Sequence
 from itertools import repeat
 from operator import itemgetter
+from typing import Any, NamedTuple
 
 from .cobs_codec import DECODE_ERRORS, decode_raw, encode_raw
 from .errors import FrameError
@@ -27,27 +28,36 @@ MAX_BODY = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 250
 MAX_ENCODED = MAX_BODY + 1  # 251: COBS of the longest body; a longer chunk counts as oversize (SPEC.md §2.1)
 MAX_WIRE_FRAME = MAX_ENCODED + 1  # 252, with its delimiter
 
-Frame = namedtuple("Frame", "version type seq payload")
-Frame.__doc__ = "One decoded frame with a good CRC: header fields as ints, payload as bytes."
 
-_make_frame = tuple.__new__  # skips namedtuple's argument parsing on the hot path
+class Frame(NamedTuple):
+    """One decoded frame with a good CRC: header fields as ints, payload as bytes."""
+
+    version: int
+    type: int
+    seq: int
+    payload: bytes
+
+
+_make_frame: Callable[..., Frame] = tuple.__new__  # skips namedtuple's argument parsing on the hot path
 
 # Bulk path helpers: C-level callables, so checking a batch of frames runs no Python bytecode per frame.
-_HEAD = itemgetter(slice(None, -2))  # body without its CRC
-_CRC_BYTES = itemgetter(slice(-2, None))
-_PAYLOAD = itemgetter(slice(3, -2))
-_VERSION, _TYPE, _SEQ = itemgetter(0), itemgetter(1), itemgetter(2)
+_HEAD: Callable[[bytes], bytes] = itemgetter(slice(None, -2))  # body without its CRC
+_CRC_BYTES: Callable[[bytes], bytes] = itemgetter(slice(-2, None))
+_PAYLOAD: Callable[[bytes], bytes] = itemgetter(slice(3, -2))
+_VERSION: Callable[[Any], int] = itemgetter(0)
+_TYPE: Callable[[Any], int] = itemgetter(1)
+_SEQ: Callable[[Any], int] = itemgetter(2)
 _SEQ_CYCLE = bytes(range(256)) * 2
 _BIG_ENDIAN = sys.byteorder == "big"
 
 
-def _consecutive(start, count):
+def _consecutive(start: int, count: int) -> bytes:
     """The sequence numbers start, start+1, ... (mod 256) of `count` frames in a row, as bytes."""
     laps = _SEQ_CYCLE[start:start + 256] * (count // 256 + 1)
     return laps[:count]
 
 
-def encode_frame(msg_type, seq, payload=b"", version=VERSION):
+def encode_frame(msg_type: int, seq: int, payload: bytes = b"", version: int = VERSION) -> bytes:
     """Build the wire bytes of one frame: COBS-encoded body plus the trailing 0x00 delimiter."""
     for name, value in (("message type", msg_type), ("sequence number", seq), ("version", version)):
         if not isinstance(value, int) or not 0 <= value <= 255:
@@ -68,14 +78,14 @@ class FrameDecoder:
     (frames delivered).
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Forget buffered bytes, the last sequence number and all counters."""
         self._pending = b""
         self._discarding = False  # inside an oversize chunk: drop bytes until the next delimiter
-        self._last_seq = None
+        self._last_seq: int | None = None
         self.crc_errors = 0
         self.framing_errors = 0
         self.oversize = 0
@@ -83,11 +93,11 @@ class FrameDecoder:
         self.frames = 0
 
     @property
-    def buffered(self):
+    def buffered(self) -> int:
         """Bytes of an unfinished chunk held for the next feed() (never more than MAX_ENCODED)."""
         return len(self._pending)
 
-    def counters(self):
+    def counters(self) -> dict[str, int]:
         """The counters as a dict, for logs and status output."""
         return {
             "frames": self.frames,
@@ -97,7 +107,7 @@ class FrameDecoder:
             "seq_gaps": self.seq_gaps,
         }
 
-    def feed(self, data):
+    def feed(self, data: bytes) -> list[Frame]:
         """Take the next bytes of the stream; return the list of frames they complete, in order."""
         bodies = self.feed_bodies(data)
         if not bodies:
@@ -107,7 +117,7 @@ class FrameDecoder:
                         zip(bytes(map(_VERSION, bodies)), bytes(map(_TYPE, bodies)), bytes(map(_SEQ, bodies)),
                             map(_PAYLOAD, bodies))))
 
-    def feed_bodies(self, data):
+    def feed_bodies(self, data: bytes) -> list[bytes]:
         """As feed(), but each good frame comes back as its whole decoded body (version, type, seq, payload,
         CRC) instead of a Frame: for bulk readers (firmware_protocol.samples.split_samples) that slice many
         bodies at once and would only take the Frames apart again. Counters are kept exactly as by feed()."""
@@ -149,7 +159,7 @@ class FrameDecoder:
             return bodies
         return self._judge_each(bodies)
 
-    def _all_good(self, bodies):
+    def _all_good(self, bodies: Sequence[bytes]) -> bool:
         """True (and counted) when every body is long enough, has a good CRC and follows its predecessor's
         sequence number: the common case of a healthy link, checked with C-level map/join/compare over the
         whole batch instead of a Python step per frame (bench/protocol.py measures it against such a loop)."""
@@ -169,9 +179,9 @@ class FrameDecoder:
         self.frames += count
         return True
 
-    def _judge_each(self, bodies):
+    def _judge_each(self, bodies: Sequence[bytes]) -> list[bytes]:
         """The good bodies, judging them one by one and counting every short, corrupt or missing frame."""
-        good = []
+        good: list[bytes] = []
         append = good.append
         last = self._last_seq
         gaps = short = bad_crc = 0
@@ -193,7 +203,7 @@ class FrameDecoder:
         self.frames += len(good)
         return good
 
-    def _decode_carefully(self, chunks):
+    def _decode_carefully(self, chunks: Sequence[bytes]) -> list[bytes]:
         """COBS-decode chunk by chunk, counting oversize and invalid COBS; returns the decoded bodies."""
         bodies = []
         for chunk in chunks:

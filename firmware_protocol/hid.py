@@ -10,7 +10,7 @@ REPORT_SIZE = 64
 MAX_STREAM_BYTES = REPORT_SIZE - 1  # 63
 
 
-def to_reports(stream):
+def to_reports(stream: bytes) -> list[bytes]:
     """Cut stream bytes into 64-byte reports, each as full as possible (an empty stream gives none)."""
     stream = bytes(stream)
     reports = []
@@ -20,7 +20,7 @@ def to_reports(stream):
     return reports
 
 
-def for_hidapi_write(report):
+def for_hidapi_write(report: bytes) -> bytes:
     """The buffer to pass to hidapi's write(): report-ID 0x00, then the 64-byte report."""
     report = bytes(report)
     if len(report) != REPORT_SIZE:
@@ -28,7 +28,7 @@ def for_hidapi_write(report):
     return b"\x00" + report
 
 
-def from_report(report):
+def from_report(report: bytes) -> bytes:
     """The stream bytes carried by one report; raises HidReportError for a report that must be ignored."""
     report = bytes(report)
     if not report:
@@ -44,10 +44,10 @@ def from_report(report):
 class ReportReassembler:
     """Turns received reports back into the byte stream, counting the reports it had to ignore."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.ignored = 0
 
-    def feed(self, report):
+    def feed(self, report: bytes) -> bytes:
         """Stream bytes of `report` (b"" for an ignored report; see `ignored`)."""
         try:
             return from_report(report)

@@ -5,14 +5,16 @@ builds the message back. `encode_message` / `decode_message` go between messages
 Receivers ignore bytes after the fields they know (forward compatibility); too few bytes is BadLengthError.
 """
 
+from __future__ import annotations
+
 import struct
 from dataclasses import dataclass, fields
 from enum import IntEnum, IntFlag
-from typing import ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from .errors import (BadLengthError, ErrorCode, OutOfRangeError, UnknownTypeError,
                      UnsupportedVersionError)
-from .framing import VERSION, encode_frame
+from .framing import VERSION, Frame, encode_frame
 from .record import RECORD_SIZE, CalibrationRecord
 
 __all__ = [
@@ -62,26 +64,28 @@ class LogLevel(IntEnum):
     ERROR = 3
 
 
-MESSAGE_TYPES = {}  # type byte -> message class
+MESSAGE_TYPES: dict[int, type[Message]] = {}  # type byte -> message class
+_M = TypeVar("_M", bound="Message")
 
 
-def is_request(msg_type):
+def is_request(msg_type: int) -> bool:
     """True for host-to-board types (0x01..0x3F)."""
     return 0x01 <= msg_type <= 0x3F
 
 
-def is_reply(msg_type):
+def is_reply(msg_type: int) -> bool:
     """True for board-to-host types (0x80..0xBF)."""
     return 0x80 <= msg_type <= 0xBF
 
 
-def _enum_or_int(enum, value):
+def _enum_or_int(enum: type[IntEnum], value: int) -> int:
     try:
         return enum(value)
     except ValueError:  # a code from a newer protocol revision: keep the number
         return value
 
 
+@dataclass(frozen=True)
 class Message:
     """Base class. Subclasses are frozen dataclasses with TYPE and LAYOUT (struct of the fixed fields).
 
@@ -91,23 +95,24 @@ class Message:
 
     TYPE: ClassVar[int]
     LAYOUT: ClassVar[struct.Struct] = struct.Struct("<")
-    REPLY: ClassVar[type] = None  # for requests: the message class of the normal reply (NAK is always possible)
+    # For requests: the message class of the normal reply (a NAK is always possible).
+    REPLY: ClassVar[type[Message] | None] = None
 
-    def __init_subclass__(cls, **kwargs):
+    def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         if "TYPE" in cls.__dict__:
             if cls.TYPE in MESSAGE_TYPES:
                 raise TypeError(f"Message type 0x{cls.TYPE:02X} is declared twice.")
             MESSAGE_TYPES[cls.TYPE] = cls
 
-    def _values(self):
+    def _values(self) -> tuple[Any, ...]:
         return tuple(getattr(self, f.name) for f in fields(self))
 
     @classmethod
-    def _from_values(cls, values):
+    def _from_values(cls: type[_M], values: tuple[Any, ...]) -> _M:
         return cls(*values)
 
-    def pack(self):
+    def pack(self) -> bytes:
         """The payload bytes of this message."""
         try:
             return self.LAYOUT.pack(*self._values())
@@ -115,19 +120,19 @@ class Message:
             raise OutOfRangeError(f"{type(self).__name__} field does not fit its wire type: {exc}.") from None
 
     @classmethod
-    def _need(cls, payload, size):
+    def _need(cls, payload: bytes, size: int) -> None:
         if len(payload) < size:
             raise BadLengthError(f"{cls.__name__} payload is {len(payload)} bytes; it needs at least {size}.")
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls: type[_M], payload: bytes) -> _M:
         """Build the message from payload bytes (extra trailing bytes are ignored)."""
         payload = bytes(payload)
         cls._need(payload, cls.LAYOUT.size)
         return cls._from_values(cls.LAYOUT.unpack_from(payload))
 
 
-def message_class(msg_type):
+def message_class(msg_type: int) -> type[Message]:
     """The class registered for a type byte; raises UnknownTypeError."""
     try:
         return MESSAGE_TYPES[msg_type]
@@ -135,14 +140,14 @@ def message_class(msg_type):
         raise UnknownTypeError(f"Message type 0x{msg_type:02X} is not part of protocol version {VERSION}.") from None
 
 
-def decode_message(frame):
+def decode_message(frame: Frame) -> Message:
     """Turn a decoded Frame into its message object; raises a ProtocolError subclass on bad content."""
     if frame.version != VERSION:
         raise UnsupportedVersionError(f"Frame has protocol version {frame.version}; this host speaks {VERSION}.")
     return message_class(frame.type).unpack(frame.payload)
 
 
-def encode_message(msg, seq):
+def encode_message(msg: Message, seq: int) -> bytes:
     """The wire bytes (COBS + delimiter) of `msg` sent with sequence number `seq`."""
     return encode_frame(msg.TYPE, seq, msg.pack())
 
@@ -171,7 +176,7 @@ class Nak(Message):
     error_code: int
 
     @classmethod
-    def _from_values(cls, values):
+    def _from_values(cls, values: tuple[Any, ...]) -> Nak:
         seq, msg_type, code = values
         return cls(seq, msg_type, _enum_or_int(ErrorCode, code))
 
@@ -198,7 +203,7 @@ class Identity(Message):
     unique_id: bytes  # 8 bytes
     name: str
 
-    def pack(self):
+    def pack(self) -> bytes:
         name = self.name.encode("utf-8")
         if len(name) > self.MAX_NAME:
             raise OutOfRangeError(f"Identity name is {len(name)} UTF-8 bytes; the maximum is {self.MAX_NAME}.")
@@ -211,7 +216,7 @@ class Identity(Message):
             raise OutOfRangeError(f"Identity field does not fit its wire type: {exc}.") from None
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls, payload: bytes) -> Identity:
         payload = bytes(payload)
         cls._need(payload, cls.LAYOUT.size)
         values = cls.LAYOUT.unpack_from(payload)
@@ -222,7 +227,7 @@ class Identity(Message):
         name = payload[cls.LAYOUT.size:cls.LAYOUT.size + name_len].decode("utf-8", errors="replace")
         v = list(values[:-1])
         v[4], v[5] = Capability(v[4]), Sensor(v[5])
-        return cls(*v, name)
+        return cls._from_values((*v, name))
 
 
 @dataclass(frozen=True)
@@ -243,7 +248,7 @@ class Sample(Message):
     gyro: tuple
     mag: tuple
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("accel", "gyro", "mag"):
             value = tuple(getattr(self, name))
             if len(value) != 3:
@@ -251,15 +256,15 @@ class Sample(Message):
             object.__setattr__(self, name, value)
 
     @property
-    def no_new_mag(self):
+    def no_new_mag(self) -> bool:
         """True when the mag fields repeat the previous reading and must be ignored."""
         return bool(self.flags & SampleFlag.NO_NEW_MAG)
 
-    def _values(self):
+    def _values(self) -> tuple[Any, ...]:
         return (self.timestamp_us, self.sample_counter, self.flags, *self.accel, *self.gyro, *self.mag, 0)
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls, payload: bytes) -> Sample:
         payload = bytes(payload)
         cls._need(payload, cls.FIELDS_SIZE)
         v = cls.LAYOUT.unpack_from(payload.ljust(cls.LAYOUT.size, b"\x00"))
@@ -276,7 +281,7 @@ class Cal(Message):
     which: CalWhich
     record: CalibrationRecord
 
-    def pack(self):
+    def pack(self) -> bytes:
         try:
             head = self.LAYOUT.pack(self.request_seq, self.which)
         except struct.error as exc:
@@ -284,7 +289,7 @@ class Cal(Message):
         return head + self.record.pack()
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls, payload: bytes) -> Cal:
         payload = bytes(payload)
         cls._need(payload, cls.LAYOUT.size + RECORD_SIZE)
         seq, which = cls.LAYOUT.unpack_from(payload)
@@ -304,7 +309,7 @@ class Log(Message):
     level: int
     text: str
 
-    def pack(self):
+    def pack(self) -> bytes:
         text = self.text.encode("utf-8")
         if len(text) > self.MAX_TEXT:
             raise OutOfRangeError(f"Log text is {len(text)} UTF-8 bytes; the maximum is {self.MAX_TEXT}.")
@@ -314,7 +319,7 @@ class Log(Message):
             raise OutOfRangeError(f"Log level does not fit its wire type: {exc}.") from None
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls, payload: bytes) -> Log:
         payload = bytes(payload)
         cls._need(payload, 1)
         return cls(_enum_or_int(LogLevel, payload[0]), payload[1:].decode("utf-8", errors="replace"))
@@ -360,7 +365,7 @@ class GetCal(Message):
     which: CalWhich = CalWhich.ACTIVE
 
     @classmethod
-    def _from_values(cls, values):
+    def _from_values(cls, values: tuple[Any, ...]) -> GetCal:
         (which,) = values
         if which not in CalWhich.__members__.values():
             raise OutOfRangeError(f"GetCal which is {which}; it must be 0 (active), 1 (staged) or 2 (stored).")
@@ -375,11 +380,11 @@ class SetCal(Message):
     REPLY: ClassVar[type] = Ack
     record: CalibrationRecord
 
-    def pack(self):
+    def pack(self) -> bytes:
         return self.record.pack()
 
     @classmethod
-    def unpack(cls, payload):
+    def unpack(cls, payload: bytes) -> SetCal:
         """Length and CRC are checked here (BAD_LENGTH / BAD_CRC); call record.validate() for ranges."""
         return cls(CalibrationRecord.unpack(payload, validate=False))
 

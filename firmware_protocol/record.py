@@ -2,7 +2,9 @@
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NoReturn
 
 from .crc import crc32
 from .errors import ErrorCode, ProtocolError
@@ -43,7 +45,7 @@ DIP_RANGE_DEG = (-90.0, 90.0)
 _IDENTITY_3X3 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
-def _soft_iron_terms(soft_iron):
+def _soft_iron_terms(soft_iron: Sequence[float]) -> tuple[float, float, float]:
     """(det S, |S|_F^2, |adj S|_F^2) of a row-major 3x3, in the C library's order of operations."""
     a, b, c, d, e, f, g, h, i = (float(v) for v in soft_iron)
     cofactors = (e * i - f * h, f * g - d * i, d * h - e * g,
@@ -54,7 +56,7 @@ def _soft_iron_terms(soft_iron):
     return det, norm2, sum(x * x for x in cofactors)
 
 
-def soft_iron_condition(soft_iron):
+def soft_iron_condition(soft_iron: Sequence[float]) -> float:
     """Frobenius condition number |S|_F * |S^-1|_F of a row-major 3x3 (3.0 for the identity; inf when singular).
 
     Always >= the 2-norm condition number (largest over smallest singular value) and at most 3x it. Computed
@@ -65,7 +67,7 @@ def soft_iron_condition(soft_iron):
     return math.inf if det == 0.0 else math.sqrt(norm2 * adj2) / abs(det)
 
 
-def soft_iron_acceptable(soft_iron):
+def soft_iron_acceptable(soft_iron: Sequence[float]) -> bool:
     """True when det S > 0 and the Frobenius condition number is <= SOFT_IRON_CONDITION_MAX.
 
     Compared squared, exactly as the C library does it, so host and board agree on every binary32 matrix.
@@ -83,7 +85,7 @@ class RecordError(ProtocolError):
         "out_of_range": ErrorCode.OUT_OF_RANGE,
     }
 
-    def __init__(self, code, message):
+    def __init__(self, code: str, message: str) -> None:
         super().__init__(message)
         self.code = code
         self.error_code = self._ERROR_CODES[code]
@@ -98,9 +100,9 @@ class CalibrationRecord:
     """
 
     method: int = 0
-    hard_iron_uT: tuple = (0.0, 0.0, 0.0)
-    soft_iron: tuple = _IDENTITY_3X3  # row-major 3x3
-    deviation_deg: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)  # A, B, C, D, E
+    hard_iron_uT: tuple[float, ...] = (0.0, 0.0, 0.0)
+    soft_iron: tuple[float, ...] = _IDENTITY_3X3  # row-major 3x3
+    deviation_deg: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)  # A, B, C, D, E
     field_uT: float = 0.0
     dip_deg: float = 0.0
     quality_deg: float = 0.0
@@ -108,17 +110,17 @@ class CalibrationRecord:
     flags: int = 0
     format_version: int = RECORD_FORMAT_VERSION
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         # Accept lists or arrays for the vector fields, but store tuples so records compare and hash cleanly.
         for name in ("hard_iron_uT", "soft_iron", "deviation_deg"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
 
     @classmethod
-    def identity(cls):
+    def identity(cls) -> "CalibrationRecord":
         """The record in force when nothing is stored: no correction at all."""
         return cls()
 
-    def pack(self):
+    def pack(self) -> bytes:
         """The 92 wire bytes, CRC-32 included. Does not range-check (call validate() for that)."""
         hard, soft, dev = tuple(self.hard_iron_uT), tuple(self.soft_iron), tuple(self.deviation_deg)
         if (len(hard), len(soft), len(dev)) != (3, 9, 5):
@@ -135,7 +137,7 @@ class CalibrationRecord:
         return body + crc32(body).to_bytes(4, "little")
 
     @classmethod
-    def unpack(cls, data, validate=True):
+    def unpack(cls, data: bytes, validate: bool = True) -> "CalibrationRecord":
         """Parse 92 bytes. Checks length, then CRC, then (when `validate`) the ranges; raises RecordError."""
         data = bytes(data)
         if len(data) != RECORD_SIZE:
@@ -151,9 +153,9 @@ class CalibrationRecord:
             record.validate()
         return record
 
-    def validate(self):
+    def validate(self) -> "CalibrationRecord":
         """Raise RecordError("out_of_range", ...) naming the first field a board would refuse."""
-        def refuse(problem):
+        def refuse(problem: str) -> NoReturn:
             raise RecordError("out_of_range", f"Calibration record refused: {problem}.")
 
         if self.format_version != RECORD_FORMAT_VERSION:

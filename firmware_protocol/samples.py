@@ -6,11 +6,15 @@ cobs/crc_hqx/struct loop). `decode_samples(frames)` does the same from Frame obj
 so a driver can hand them to numpy without a copy (`numpy.frombuffer(block.counts, dtype="<i2")`).
 """
 
+from __future__ import annotations
+
 import sys
 from array import array
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from itertools import repeat
 from operator import itemgetter
+from typing import Any
 
 from .framing import HEADER_SIZE, MIN_BODY, VERSION, Frame
 from .messages import Sample
@@ -19,7 +23,7 @@ SAMPLE_TYPE = Sample.TYPE
 _FIELDS_SIZE = Sample.FIELDS_SIZE  # 25: the bytes a receiver needs; the reserved u16 after them is ignored
 
 
-def _typecode(size):
+def _typecode(size: int) -> str:
     """The array typecode of an unsigned integer of `size` bytes on this platform."""
     for code in ("I", "L"):
         if array(code).itemsize == size:
@@ -29,36 +33,40 @@ def _typecode(size):
 
 _U32 = _typecode(4)
 _SAMPLE_BODY = MIN_BODY + 27  # 32: header, the 27-byte payload of every sender, CRC
-_PAYLOAD = itemgetter(slice(HEADER_SIZE, -2))
-_VERSION, _TYPE, _SEQ = itemgetter(0), itemgetter(1), itemgetter(2)
+_PAYLOAD: Callable[[bytes], bytes] = itemgetter(slice(HEADER_SIZE, -2))
+_VERSION: Callable[[Any], int] = itemgetter(0)
+_TYPE: Callable[[Any], int] = itemgetter(1)
+_SEQ: Callable[[Any], int] = itemgetter(2)
 
 
 @dataclass
 class SampleBlock:
     """Many SAMPLE payloads as columns. `counts` holds 9 int16 per sample: ax ay az gx gy gz mx my mz."""
 
-    timestamp_us: array  # u32, device clock, wraps at 2**32
-    sample_counter: array  # u16, wraps at 2**16
+    timestamp_us: array[int]  # u32, device clock, wraps at 2**32
+    sample_counter: array[int]  # u16, wraps at 2**16
     flags: bytes  # one byte per sample; bit0 NO_NEW_MAG
-    counts: array  # int16, 9 per sample, raw counts in body FRD axes
+    counts: array[int]  # int16, 9 per sample, raw counts in body FRD axes
     rejected: int = 0  # SAMPLE frames skipped: payload shorter than 25 bytes or wrong version
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.timestamp_us)
 
-    def sample(self, index):
+    def sample(self, index: int) -> Sample:
         """Sample `index` as a Sample message (slow path, for tests and debugging)."""
         c = self.counts[9 * index:9 * index + 9]
         return Sample(self.timestamp_us[index], self.sample_counter[index], self.flags[index],
                       tuple(c[0:3]), tuple(c[3:6]), tuple(c[6:9]))
 
 
-_FRAME_PAYLOAD = itemgetter(3)
-_FIELD_TIMESTAMP, _FIELD_COUNTER = itemgetter(slice(0, 4)), itemgetter(slice(4, 6))
-_FIELD_FLAGS, _FIELD_COUNTS = itemgetter(6), itemgetter(slice(7, _FIELDS_SIZE))
+_FRAME_PAYLOAD: Callable[[Frame], bytes] = itemgetter(3)
+_FIELD_TIMESTAMP: Callable[[bytes], bytes] = itemgetter(slice(0, 4))
+_FIELD_COUNTER: Callable[[bytes], bytes] = itemgetter(slice(4, 6))
+_FIELD_FLAGS: Callable[[bytes], int] = itemgetter(6)
+_FIELD_COUNTS: Callable[[bytes], bytes] = itemgetter(slice(7, _FIELDS_SIZE))
 
 
-def decode_samples(frames):
+def decode_samples(frames: Sequence[Frame]) -> SampleBlock:
     """Unpack every SAMPLE frame in `frames` (other types are skipped) into one SampleBlock, in order."""
     count = len(frames)
     types = bytes(map(_TYPE, frames))
@@ -80,12 +88,12 @@ def decode_samples(frames):
     return SampleBlock(timestamps, counters, flags, counts, rejected=wanted - len(payloads))
 
 
-def concatenate(blocks):
+def concatenate(blocks: Sequence[SampleBlock]) -> SampleBlock:
     """One SampleBlock holding the samples of `blocks` in order."""
     if len(blocks) == 1:
         return blocks[0]
     timestamps, counters, counts = array(_U32), array("H"), array("h")
-    flags = []
+    flags: list[bytes] = []
     rejected = 0
     for block in blocks:
         timestamps += block.timestamp_us
@@ -96,7 +104,7 @@ def concatenate(blocks):
     return SampleBlock(timestamps, counters, b"".join(flags), counts, rejected=rejected)
 
 
-def split_samples(bodies):
+def split_samples(bodies: Sequence[bytes]) -> tuple[SampleBlock, list[Frame]]:
     """(SampleBlock of the SAMPLE frames, [Frame] of every other frame) from FrameDecoder.feed_bodies() output.
 
     A stream of samples is a batch of equal 32-byte bodies: their fields are then cut out of one joined
@@ -121,11 +129,11 @@ def split_samples(bodies):
     return decode_samples(frames), others
 
 
-def _empty_block():
+def _empty_block() -> SampleBlock:
     return SampleBlock(array(_U32), array("H"), b"", array("h"))
 
 
-def _interleave(joined, offset, width, count):
+def _interleave(joined: bytes, offset: int, width: int, count: int) -> bytearray:
     """The `width`-byte field at `offset` of every 32-byte body in `joined`, packed back to back."""
     out = bytearray(width * count)
     for k in range(width):
@@ -133,7 +141,7 @@ def _interleave(joined, offset, width, count):
     return out
 
 
-def _block_from_sample_bodies(joined, count):
+def _block_from_sample_bodies(joined: bytes, count: int) -> SampleBlock:
     """SampleBlock from `count` joined 32-byte SAMPLE bodies (header 3 bytes, payload 27, CRC 2)."""
     timestamps = array(_U32, _interleave(joined, 3, 4, count))
     counters = array("H", _interleave(joined, 7, 2, count))
@@ -149,7 +157,7 @@ def _block_from_sample_bodies(joined, count):
     return SampleBlock(timestamps, counters, flags, counts)
 
 
-def counter_gaps(counters, previous=None):
+def counter_gaps(counters: Iterable[int], previous: int | None = None) -> tuple[int, int | None]:
     """Samples lost according to the wrapping u16 sample_counter: sum of (c - previous - 1) mod 2**16.
 
     `previous` is the last counter of the block before (None at stream start). Returns (lost, last counter).

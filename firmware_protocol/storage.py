@@ -15,7 +15,7 @@ ERASED_SLOT = b"\xff" * SLOT_SIZE
 EEPROM_SLOT_ADDRESSES = (0, 128)  # 24C02 (256 bytes): slot 0 at 0, slot 1 at 128; page-aligned for every 24Cxx
 
 
-def pack_slot(generation, record):
+def pack_slot(generation: int, record: CalibrationRecord) -> bytes:
     """The 100 bytes to write into a slot for `record` with this generation number."""
     if not 0 <= generation < ERASED_GENERATION:
         raise StorageError(f"Slot generation must be 0..0xFFFFFFFE, got {generation}.")
@@ -23,7 +23,7 @@ def pack_slot(generation, record):
     return head + crc32(head).to_bytes(4, "little")
 
 
-def parse_slot(slot):
+def parse_slot(slot: bytes) -> tuple[int, CalibrationRecord] | None:
     """(generation, record) of a valid slot, or None when it is erased, torn or corrupt."""
     slot = bytes(slot)
     if len(slot) < SLOT_SIZE:
@@ -41,12 +41,12 @@ def parse_slot(slot):
     return generation, record
 
 
-def read_slots(slot0, slot1):
+def read_slots(slot0: bytes, slot1: bytes) -> tuple[CalibrationRecord | None, int | None, int]:
     """What boot puts in force: (record, slot index, generation), or (None, None, 0) when neither is valid.
 
     The larger generation wins; on a tie (never produced by plan_commit) slot 0 wins.
     """
-    best = (None, None, 0)
+    best: tuple[CalibrationRecord | None, int | None, int] = (None, None, 0)
     for index, slot in enumerate((slot0, slot1)):
         parsed = parse_slot(slot)
         if parsed is not None and (best[1] is None or parsed[0] > best[2]):
@@ -54,7 +54,7 @@ def read_slots(slot0, slot1):
     return best
 
 
-def plan_commit(slot0, slot1, record):
+def plan_commit(slot0: bytes, slot1: bytes, record: CalibrationRecord) -> tuple[int, bytes]:
     """Where and what to write to persist `record`: (slot index, 100 slot bytes).
 
     Target is an invalid slot if there is one (slot 0 when both are), else the one with the smaller
@@ -74,7 +74,7 @@ def plan_commit(slot0, slot1, record):
     return target, pack_slot(newest + 1, record)
 
 
-def factory_reset_order(slot0, slot1):
+def factory_reset_order(slot0: bytes, slot1: bytes) -> tuple[int, int]:
     """The order to erase the slots in for a factory reset: (first, second) slot indices.
 
     The slot not in force (the older or invalid one) goes first, so a power cut between the two erases leaves

@@ -8,6 +8,8 @@ the script checks them against two decoders (a plain whole-stream reference and 
 byte by byte and at the listed splits) and stops if any disagree.
 """
 
+from __future__ import annotations
+
 import argparse
 import dataclasses
 import enum
@@ -16,7 +18,9 @@ import math
 import struct
 import sys
 from binascii import crc_hqx
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # use this tree's package, installed or not
 
@@ -24,10 +28,12 @@ from firmware_protocol import cobs_codec  # noqa: E402
 from firmware_protocol.framing import MAX_ENCODED, MIN_BODY, Frame, FrameDecoder, encode_frame  # noqa: E402
 from firmware_protocol.messages import (  # noqa: E402
     Ack, Cal, CalWhich, Capability, Commit, ErrorCode, FactoryReset, GetCal, Identify, Identity, Log,
-    Nak, Revert, Sample, Sensor, SetCal, StreamStart, StreamStop, encode_message)
+    Message, Nak, Revert, Sample, Sensor, SetCal, StreamStart, StreamStop, encode_message)
 from firmware_protocol.record import CalibrationRecord, RecordError  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
+Vector = dict[str, Any]  # one test vector, as it goes into the JSON file
+Counts = dict[str, int]
 
 TYPICAL_RECORD = CalibrationRecord(
     method=4,
@@ -75,24 +81,25 @@ GOLDEN = [
 ]
 
 
-def frame_of(msg, seq):
+def frame_of(msg: Message, seq: int) -> Frame:
     return Frame(1, msg.TYPE, seq, msg.pack())
 
 
-def body_frame(body):
+def body_frame(body: bytes) -> bytes:
     """Wire bytes of an arbitrary body (any CRC) with its delimiter."""
     return cobs_codec.py_encode(body) + b"\x00"
 
 
-def with_crc(head):
+def with_crc(head: bytes) -> bytes:
     return head + crc_hqx(head, 0xFFFF).to_bytes(2, "little")
 
 
-def counts(crc=0, framing=0, oversize=0, seq_gaps=0):
+def counts(crc: int = 0, framing: int = 0, oversize: int = 0, seq_gaps: int = 0) -> Counts:
     return {"crc_errors": crc, "framing_errors": framing, "oversize": oversize, "seq_gaps": seq_gaps}
 
 
-def vector(name, description, stream, frames, expected, splits=(), message=None):
+def vector(name: str, description: str, stream: bytes, frames: Sequence[Frame], expected: Counts,
+           splits: Iterable[int] = (), message: Message | None = None) -> Vector:
     v = {"name": name, "description": description, "stream": stream.hex(), "splits": list(splits),
          "frames": [{"version": f.version, "type": f.type, "seq": f.seq, "payload": f.payload.hex()} for f in frames],
          "counts": expected}
@@ -101,11 +108,11 @@ def vector(name, description, stream, frames, expected, splits=(), message=None)
     return v
 
 
-def to_json(value):
+def to_json(value: Any) -> Any:
     """Message or record fields as plain JSON values (bytes as hex, enums as ints, records as objects)."""
     if dataclasses.is_dataclass(value):
         return {f.name: to_json(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, enum.Enum):
+    if isinstance(value, (enum.IntEnum, enum.IntFlag)):
         return int(value)
     if isinstance(value, (bytes, bytearray)):
         return bytes(value).hex()
@@ -116,7 +123,7 @@ def to_json(value):
     return value
 
 
-def frame_vectors():
+def frame_vectors() -> list[Vector]:
     vectors = []
     for name, msg, seq, description in GOLDEN:
         # Round the message through its payload so JSON floats are the binary32 values on the wire.
@@ -191,17 +198,18 @@ def frame_vectors():
     return vectors
 
 
-def _flip(body, index):
+def _flip(body: bytes, index: int) -> bytes:
     return body[:index] + bytes((body[index] ^ 0x01,)) + body[index + 1:]
 
 
-def _crc_swapped(head):
+def _crc_swapped(head: bytes) -> bytes:
     return head + crc_hqx(head, 0xFFFF).to_bytes(2, "big")
 
 
-def _reference_decode(stream):
+def _reference_decode(stream: bytes) -> tuple[list[Frame], Counts]:
     """Whole-stream decoding straight from SPEC.md, independent of FrameDecoder's incremental tricks."""
-    frames, got = [], counts()
+    frames: list[Frame] = []
+    got = counts()
     last = None
     for chunk in stream.split(b"\x00")[:-1]:  # the piece after the last delimiter is unfinished
         if not chunk:
@@ -226,15 +234,15 @@ def _reference_decode(stream):
     return frames, got
 
 
-def feed_pieces(decoder, stream, cuts):
-    frames = []
+def feed_pieces(decoder: FrameDecoder, stream: bytes, cuts: Iterable[int]) -> list[Frame]:
+    frames: list[Frame] = []
     bounds = [0, *cuts, len(stream)]
     for start, end in zip(bounds, bounds[1:]):
         frames += decoder.feed(stream[start:end])
     return frames
 
 
-def _check_frame_vector(v):
+def _check_frame_vector(v: Vector) -> None:
     stream = bytes.fromhex(v["stream"])
     want = [Frame(f["version"], f["type"], f["seq"], bytes.fromhex(f["payload"])) for f in v["frames"]]
     results = {"reference": _reference_decode(stream)}
@@ -249,24 +257,24 @@ def _check_frame_vector(v):
                              f"expected {want} {v['counts']}")
 
 
-def _f32_step(value, steps):
+def _f32_step(value: float, steps: int) -> float:
     """The binary32 value `steps` representable numbers further from zero than `value` (nearer for steps < 0)."""
     bits = struct.unpack("<I", struct.pack("<f", value))[0]  # sign-magnitude: +1 grows the magnitude
     return struct.unpack("<f", struct.pack("<I", bits + steps))[0]
 
 
-def record_vectors():
+def record_vectors() -> list[Vector]:
     r = TYPICAL_RECORD
 
-    def soft(index, value):
+    def soft(index: int, value: float) -> CalibrationRecord:
         s = list(r.soft_iron)
         s[index] = value
         return dataclasses.replace(r, soft_iron=tuple(s))
 
-    def hard(value):
+    def hard(value: float) -> CalibrationRecord:
         return dataclasses.replace(r, hard_iron_uT=(r.hard_iron_uT[0], value, r.hard_iron_uT[2]))
 
-    def dev(index, value):
+    def dev(index: int, value: float) -> CalibrationRecord:
         d = list(r.deviation_deg)
         d[index] = value
         return dataclasses.replace(r, deviation_deg=tuple(d))
@@ -353,7 +361,7 @@ def record_vectors():
     return vectors
 
 
-def _check_record_vector(v):
+def _check_record_vector(v: Vector) -> None:
     try:
         CalibrationRecord.unpack(bytes.fromhex(v["hex"]))
         got = "ok"
@@ -363,7 +371,7 @@ def _check_record_vector(v):
         raise SystemExit(f"record {v['name']}: unpack gives {got}, expected {v['expect']}")
 
 
-def _json_text(key, vectors, note):
+def _json_text(key: str, vectors: list[Vector], note: str) -> str:
     return json.dumps({"generated_by": "firmware_protocol/vectors/generate.py", "note": note, key: vectors},
                       indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
@@ -374,7 +382,7 @@ TXT_HEADER = [
 ]
 
 
-def frames_text(vectors):
+def frames_text(vectors: list[Vector]) -> str:
     lines = TXT_HEADER + [
         "# vector <name> / stream <hex> / split <k>* / frame <type> <seq> <payload hex>* / "
         "counts <crc_errors> <framing_errors> <oversize> / end",
@@ -397,7 +405,7 @@ def frames_text(vectors):
     return "\n".join(lines) + "\n"
 
 
-def records_text(vectors):
+def records_text(vectors: list[Vector]) -> str:
     lines = TXT_HEADER + ["# record <name> / hex <bytes> / expect <ok|bad_crc|bad_length|out_of_range> / end",
                           "# Checks in order: length, then CRC-32, then ranges."]
     for v in vectors:
@@ -406,7 +414,7 @@ def records_text(vectors):
     return "\n".join(lines) + "\n"
 
 
-def build():
+def build() -> dict[str, str]:
     """The four files as {name: text}."""
     frames, records = frame_vectors(), record_vectors()
     return {
@@ -417,7 +425,7 @@ def build():
     }
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE, help="directory to write into (default: beside this file)")
     args = parser.parse_args(argv)

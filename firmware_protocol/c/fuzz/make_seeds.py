@@ -2,17 +2,18 @@
 
 import pathlib
 import sys
+from collections.abc import Iterator
 
 
-def hex_lines(path, keyword):
+def hex_lines(path: pathlib.Path, keyword: str) -> Iterator[bytes]:
     for line in pathlib.Path(path).read_text().splitlines():
         words = line.split()
         if len(words) == 2 and words[0] == keyword:
             yield b"" if words[1] == "-" else bytes.fromhex(words[1])
 
 
-def main(vectors, out):
-    out = pathlib.Path(out)
+def main(vectors: str, out_dir: str) -> None:
+    out = pathlib.Path(out_dir)
     streams = list(hex_lines(pathlib.Path(vectors) / "frames.txt", "stream"))
     records = list(hex_lines(pathlib.Path(vectors) / "records.txt", "hex"))
     seeds = {
