@@ -1,45 +1,33 @@
 """The magcal-protocol board driver (serial, HID and the in-process `sim://` board all use it).
 
-Design: one thread, no reader thread. Every call reads the transport itself (a blocking read with a timeout, then
-a drain of what is queued) and decodes whole chunks with the codec's bulk paths. Replies and samples share the
-stream, so while a request waits for its reply, SAMPLE frames that arrive are kept for the next read_samples().
-Why not pyserial's ReaderThread: a single thread is deterministic (captures replay byte for byte, tests never race),
-needs no locks or thread shutdown, and costs no more CPU because reads block in the kernel until bytes arrive.
+Three objects, as in pymodbus: a framer (devices.drivers.framer) turns messages into frames on a byte transport; a
+ProtocolClient (devices.drivers.protocol_client) runs request/reply transactions on it; ProtocolBoard, here, is
+the Board on top: identity to BoardInfo, calibration read/stage/commit, and the sample stream in SI units. Replies
+and samples share the stream, so the SAMPLE frames that arrive while a request waits for its reply are kept for
+the next read_samples().
 """
 
 from __future__ import annotations
 
 import collections
-import logging
-import time
 
 import numpy as np
 
 from firmware_protocol import messages as m
-from firmware_protocol.errors import ErrorCode, ProtocolError
 from firmware_protocol.framing import VERSION, FrameDecoder
-from firmware_protocol.samples import concatenate, split_samples
+from firmware_protocol.record import CalibrationRecord
+from firmware_protocol.samples import SampleBlock, concatenate
 
 from devices.board import Board, BoardInfo, Sample
+from devices.drivers.framer import StreamFramer
 from devices.drivers.pending import PendingReader
-from devices.errors import BoardRejected, DeviceError, DeviceTimeout
-
-log = logging.getLogger(__name__)
+from devices.drivers.protocol_client import ProtocolClient
+from devices.errors import BoardRejected, DeviceDisconnected, DeviceError
+from devices.transports import Transport
 
 HOST_MIN_VERSION = VERSION
 HOST_MAX_VERSION = VERSION
 WHICH = {"active": m.CalWhich.ACTIVE, "staged": m.CalWhich.STAGED, "stored": m.CalWhich.STORED}
-
-_HINTS = {
-    ErrorCode.BAD_CRC: "the request was garbled on the way; try again",
-    ErrorCode.BAD_LENGTH: "the request had the wrong length for this firmware",
-    ErrorCode.UNKNOWN_TYPE: "this firmware does not know that request",
-    ErrorCode.OUT_OF_RANGE: "a value is outside what the board accepts",
-    ErrorCode.NOTHING_STAGED: "there is no staged calibration; send one first",
-    ErrorCode.STORAGE_FAILURE: "the board could not read or write its storage",
-    ErrorCode.BUSY: "the board is busy; try again in a moment",
-    ErrorCode.UNSUPPORTED_VERSION: "the board speaks another protocol version",
-}
 
 _CAPABILITY_NAMES = {
     m.Capability.CAN_STREAM: "stream",
@@ -48,11 +36,6 @@ _CAPABILITY_NAMES = {
     m.Capability.RATE_CONTROL: "rate_control",
     m.Capability.APPLIES_CAL: "applies_calibration",
 }
-
-
-def _request_name(msg_type: int) -> str:
-    cls = m.MESSAGE_TYPES.get(msg_type)
-    return cls.__name__.upper() if cls else f"request 0x{msg_type:02X}"
 
 
 def board_info_from_identity(identity: m.Identity) -> BoardInfo:
@@ -76,11 +59,11 @@ def board_info_from_identity(identity: m.Identity) -> BoardInfo:
 class StreamClock:
     """Unwraps the u32 µs device clock and the u16 sample counter across blocks; counts counter gaps."""
 
-    def __init__(self):
-        self.first_us = None
-        self._last_ts = None       # last raw u32 timestamp
-        self._last_unwrapped = 0   # its unwrapped value
-        self._last_counter = None
+    def __init__(self) -> None:
+        self.first_us: int | None = None
+        self._last_ts: int | None = None  # last raw u32 timestamp
+        self._last_unwrapped = 0  # its unwrapped value
+        self._last_counter: int | None = None
         self.lost = 0
 
     def times(self, timestamps_us: np.ndarray) -> np.ndarray:
@@ -117,22 +100,20 @@ class StreamClock:
 class ProtocolBoard(PendingReader, Board):
     """A board that speaks the magcal protocol over any byte transport."""
 
-    def __init__(self, transport, *, request_timeout: float = 0.2, retries: int = 3, commit_timeout: float = 1.0,
-                 identify: bool = True):
+    def __init__(self, transport: Transport, *, request_timeout: float = 0.2, retries: int = 3,
+                 commit_timeout: float = 1.0, identify: bool = True):
         self.transport = transport
-        self.request_timeout = request_timeout
-        self.retries = retries
+        self.framer = StreamFramer(transport)
+        self.client = ProtocolClient(self.framer, timeout=request_timeout, retries=retries,
+                                     on_samples=self._keep_samples)
         self.commit_timeout = commit_timeout
-        self.decoder = FrameDecoder()
-        self.logs = collections.deque(maxlen=200)  # (level, text) of LOG frames
-        self._tx_seq = 0
-        self._replies = collections.deque()
-        self._pending = []
+        self._pending: list[SampleBlock] = []
         self._clock = StreamClock()
         self._rejected = 0
-        self._deferred_error = None
+        self._deferred_error: DeviceDisconnected | None = None
         self._streaming = False
-        self.identity = None
+        self._closed = False
+        self.identity: m.Identity | None = None
         self.info = BoardInfo(name=transport.name, kind="magcal-protocol")
         self._scales = np.ones(9)
         if identify:
@@ -142,89 +123,43 @@ class ProtocolBoard(PendingReader, Board):
     def name(self) -> str:
         return self.transport.name
 
-    # --- the byte stream ----------------------------------------------------------------------------------
+    @property
+    def decoder(self) -> FrameDecoder:
+        """The frame decoder, whose counters describe the link."""
+        return self.framer.decoder
+
+    @property
+    def logs(self) -> collections.deque[tuple[int, str]]:
+        """(level, text) of the last LOG lines the firmware sent."""
+        return self.client.logs
+
+    @property
+    def request_timeout(self) -> float:
+        return self.client.timeout
+
+    @request_timeout.setter
+    def request_timeout(self, seconds: float) -> None:
+        self.client.timeout = seconds
+
+    @property
+    def retries(self) -> int:
+        return self.client.retries
+
+    @retries.setter
+    def retries(self, count: int) -> None:
+        self.client.retries = count
+
+    def _keep_samples(self, block: SampleBlock) -> None:
+        self._pending.append(block)
 
     def _pump(self, timeout: float) -> bool:
-        """Read once (waiting up to timeout) and sort the frames; True when any bytes came."""
-        data = self.transport.read(timeout)
-        if not data:
-            return False
-        # Samples stay in bulk (a SampleBlock per read) from the decoder to numpy: no object per sample.
-        block, others = split_samples(self.decoder.feed_bodies(data))
-        if len(block) or block.rejected:
-            self._pending.append(block)
-        for frame in others:
-            if frame.type == m.Log.TYPE:
-                self._log(frame)
-            else:
-                self._replies.append(frame)
-        return True
-
-    def _log(self, frame):
-        try:
-            msg = m.decode_message(frame)
-        except ProtocolError:
-            return
-        self.logs.append((int(msg.level), msg.text))
-        log.info("%s says: %s", self.name, msg.text)
-
-    def _send(self, msg) -> int:
-        seq = self._tx_seq
-        self._tx_seq = (self._tx_seq + 1) & 0xFF
-        self.transport.write(m.encode_message(msg, seq))
-        return seq
-
-    def _take_reply(self, seq: int, request_type: int):
-        """The decoded reply to request `seq` if it has arrived (stale replies to earlier tries are dropped)."""
-        while self._replies:
-            frame = self._replies.popleft()
-            try:
-                reply = m.decode_message(frame)
-            except ProtocolError as exc:
-                log.warning("%s sent a reply that does not decode: %s", self.name, exc)
-                continue
-            if isinstance(reply, m.Identity):
-                if request_type == m.Identify.TYPE:
-                    return reply
-                continue
-            if getattr(reply, "request_seq", None) != seq:
-                continue  # a late answer to an earlier try
-            return reply
-        return None
-
-    def _request(self, msg, timeout: float | None = None):
-        """Send `msg` and return its reply, retrying on silence; a NAK raises BoardRejected."""
-        timeout = self.request_timeout if timeout is None else timeout
-        name = _request_name(msg.TYPE)
-        for _attempt in range(1 + self.retries):
-            seq = self._send(msg)
-            deadline = time.monotonic() + timeout
-            while True:
-                reply = self._take_reply(seq, msg.TYPE)
-                if reply is not None:
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self._pump(remaining)
-            if reply is None:
-                continue
-            if isinstance(reply, m.Nak):
-                code = reply.error_code
-                code_name = code.name if isinstance(code, ErrorCode) else f"error {int(code)}"
-                hint = _HINTS.get(code, "the firmware gave an error code this magcal does not know")
-                raise BoardRejected(f"{self.info.name} refused {name} ({code_name}): {hint}.", code=code_name)
-            return reply
-        raise DeviceTimeout(f"{self.name} did not answer {name} after {1 + self.retries} tries "
-                            f"({timeout * 1000:.0f} ms each); check that the board runs magcal firmware and that "
-                            "the port and baud rate are right.")
+        return self.client.pump(timeout)
 
     # --- Board interface ----------------------------------------------------------------------------------
 
     def identify(self) -> BoardInfo:
-        reply = self._request(m.Identify(HOST_MIN_VERSION, HOST_MAX_VERSION))
-        if not isinstance(reply, m.Identity):
-            raise DeviceError(f"{self.name} answered IDENTIFY with {type(reply).__name__}; it is not a magcal board.")
+        reply = self.client.request(m.Identify(HOST_MIN_VERSION, HOST_MAX_VERSION))
+        assert isinstance(reply, m.Identity)  # the client checks the reply kind
         if not HOST_MIN_VERSION <= reply.protocol_version <= HOST_MAX_VERSION:
             raise DeviceError(f"{self.name} speaks magcal protocol version {reply.protocol_version}, this magcal "
                               f"speaks {HOST_MIN_VERSION}..{HOST_MAX_VERSION}; update magcal or the firmware.")
@@ -234,6 +169,7 @@ class ProtocolBoard(PendingReader, Board):
         self.identity = reply
         self._scales = np.repeat([reply.accel_scale, reply.gyro_scale, reply.mag_scale], 3).astype(np.float64)
         self.info = board_info_from_identity(reply)
+        self.client.board_name = self.info.name
         return self.info
 
     def start_stream(self, rate_hz: float | None = None) -> None:
@@ -242,18 +178,18 @@ class ProtocolBoard(PendingReader, Board):
             raise DeviceError(f"A stream rate must be 0..65535 Hz, not {rate_hz}.")
         self._pending.clear()
         self._clock = StreamClock()
-        self._request(m.StreamStart(rate))
+        self.client.request(m.StreamStart(rate))
         self._streaming = True
 
     def stop_stream(self) -> None:
-        self._request(m.StreamStop())
+        self.client.request(m.StreamStop())
         self._streaming = False
 
     def read_samples(self, timeout: float = 0.5) -> list[Sample]:
         blocks = self._take_pending(timeout)
         return self._to_samples(blocks) if blocks else []
 
-    def _to_samples(self, blocks) -> list[Sample]:
+    def _to_samples(self, blocks: list[SampleBlock]) -> list[Sample]:
         block = concatenate(blocks)
         self._rejected += block.rejected
         if not len(block):
@@ -272,41 +208,36 @@ class ProtocolBoard(PendingReader, Board):
     def dropped_samples(self) -> int:
         return self._clock.lost + self._rejected
 
-    def link_stats(self) -> dict:
+    def link_stats(self) -> dict[str, int]:
         """Decoder counters plus dropped samples, for status output."""
-        return {**self.decoder.counters(), "dropped_samples": self.dropped_samples}
+        return {**self.framer.counters(), "dropped_samples": self.dropped_samples}
 
-    def get_calibration(self, which: str = "active"):
+    def get_calibration(self, which: str = "active") -> CalibrationRecord | None:
         if which not in WHICH:
             raise DeviceError(f"Calibration 'which' must be one of {', '.join(WHICH)}, not {which!r}.")
         try:
-            reply = self._request(m.GetCal(WHICH[which]))
+            reply = self.client.request(m.GetCal(WHICH[which]))
         except BoardRejected as exc:
             if exc.code == "NOTHING_STAGED":
                 return None
             raise
-        if not isinstance(reply, m.Cal):
-            raise DeviceError(f"{self.name} answered GET_CAL with {type(reply).__name__}.")
+        assert isinstance(reply, m.Cal)  # the client checks the reply kind
         return reply.record
 
-    def set_calibration(self, record) -> None:
-        self._expect_ack(self._request(m.SetCal(record)), "SET_CAL")
+    def set_calibration(self, record: CalibrationRecord) -> None:
+        self.client.request(m.SetCal(record))
 
     def commit(self) -> None:
-        self._expect_ack(self._request(m.Commit(), timeout=self.commit_timeout), "COMMIT")
+        self.client.request(m.Commit(), timeout=self.commit_timeout)
 
     def revert(self) -> None:
-        self._expect_ack(self._request(m.Revert()), "REVERT")
+        self.client.request(m.Revert())
 
     def factory_reset(self) -> None:
-        self._expect_ack(self._request(m.FactoryReset(), timeout=self.commit_timeout), "FACTORY_RESET")
-
-    def _expect_ack(self, reply, name):
-        if not isinstance(reply, m.Ack):
-            raise DeviceError(f"{self.name} answered {name} with {type(reply).__name__} instead of ACK.")
+        self.client.request(m.FactoryReset(), timeout=self.commit_timeout)
 
     def close(self) -> None:
-        if getattr(self, "_closed", False):
+        if self._closed:
             return
         self._closed = True
         if self._streaming:
@@ -314,4 +245,4 @@ class ProtocolBoard(PendingReader, Board):
                 self.stop_stream()
             except DeviceError:
                 pass
-        self.transport.close()
+        self.framer.close()

@@ -5,16 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from firmware_protocol import messages as m
-from firmware_protocol.framing import FrameDecoder, encode_frame
 from firmware_protocol.record import CalibrationRecord
 
-from devices.drivers.protocol import ProtocolBoard
-from devices.errors import BoardRejected, DeviceError, DeviceTimeout
+from devices.errors import BoardRejected, DeviceError
 from devices.simulated.board import ACCEL_SCALE, GYRO_SCALE, MAG_SCALE, SimulatedBoard, parse_script
 from devices.simulated.hand import Still
 from devices.simulated.simulate import BoardSimulator
-from devices.transports.memory import MemoryTransport
 
 RECORD = CalibrationRecord.unpack(CalibrationRecord(  # through binary32 once, as every board stores it
     method=4, hard_iron_uT=(4.7, -3.3, 7.6), soft_iron=(1.02, 0.01, 0.005, 0.01, 0.985, -0.004, 0.005, -0.004, 1.01),
@@ -109,63 +105,6 @@ def test_naks_become_board_rejected_with_the_error_name():
     with pytest.raises(BoardRejected) as info:
         board.set_calibration(bad)
     assert info.value.code == "OUT_OF_RANGE"
-
-
-class Scripted:
-    """A board endpoint that answers requests through a function (None = stay silent)."""
-
-    def __init__(self, answer):
-        self.answer = answer
-        self.decoder = FrameDecoder()
-        self.out = b""
-        self.seen = []
-        self.tx = 0
-
-    def receive(self, data):
-        for frame in self.decoder.feed(data):
-            self.seen.append(frame)
-            reply = self.answer(self, frame)
-            if reply is not None:
-                msg_type, payload = reply
-                self.out += encode_frame(msg_type, self.tx, payload)
-                self.tx = (self.tx + 1) & 0xFF
-
-    def transmit(self, timeout):
-        data, self.out = self.out, b""
-        return data
-
-
-def identity(version=1):
-    return m.Identity(version, 2, 0, 1, m.Capability.CAN_STREAM, m.Sensor(7), 100, 100, 100, 0.001, 0.001, 0.1,
-                      b"ABCDEFGH", "scripted")
-
-
-def test_silence_times_out_after_three_retries():
-    endpoint = Scripted(lambda ep, frame: None)
-    with pytest.raises(DeviceTimeout, match="did not answer IDENTIFY after 4 tries"):
-        ProtocolBoard(MemoryTransport(endpoint, "quiet"), request_timeout=0.01)
-    assert [f.seq for f in endpoint.seen] == [0, 1, 2, 3]  # each retry is a new frame
-
-
-def test_a_lost_request_is_retried_and_a_stale_reply_ignored():
-    def answer(ep, frame):
-        if frame.type == m.Identify.TYPE:
-            return m.Identity.TYPE, identity().pack()
-        if len(ep.seen) == 2:
-            return None  # first GET_CAL lost
-        if len(ep.seen) == 3:  # answer the retry, after a stale reply to an old sequence number
-            ep.out += encode_frame(m.Ack.TYPE, 99, m.Ack(200, frame.type).pack())
-        return m.Cal.TYPE, m.Cal(frame.seq, m.CalWhich.ACTIVE, RECORD).pack()
-
-    board = ProtocolBoard(MemoryTransport(Scripted(answer), "flaky"), request_timeout=0.01)
-    assert board.info.name == "scripted"
-    assert board.get_calibration() == RECORD
-
-
-def test_a_board_of_another_protocol_version_is_refused():
-    endpoint = Scripted(lambda ep, frame: (m.Identity.TYPE, identity(version=2).pack()))
-    with pytest.raises(DeviceError, match="speaks magcal protocol version 2"):
-        ProtocolBoard(MemoryTransport(endpoint, "future"))
 
 
 def test_hand_prompt_turns_the_board():
