@@ -6,9 +6,12 @@ other transport; opening a HID device there gives one clear DeviceError.
 
 from __future__ import annotations
 
+from types import ModuleType
+from typing import Any
+
 from firmware_protocol.hid import REPORT_SIZE, ReportReassembler, for_hidapi_write, to_reports
 
-from devices.errors import DeviceDisconnected, DeviceError
+from devices.errors import AddressError, DeviceDisconnected, DeviceError
 from devices.transports import Transport
 
 MAX_REPORTS_PER_READ = 256  # drain at most this many queued reports per read() so a flood cannot starve the caller
@@ -24,7 +27,7 @@ UDEV_ADVICE = ('on Linux give yourself access with a udev rule such as SUBSYSTEM
                'builds of hidapi), then replug the board')
 
 
-def choose_interface(infos: list, usage_page: int | None = None):
+def choose_interface(infos: list[dict[str, Any]], usage_page: int | None = None) -> dict[str, Any] | None:
     """The enumerate() entry to open: the usage page asked for; else a Raw HID page; else a vendor-defined page
     other than the serial emulation; else the lowest interface number (libusb builds may report no usage page)."""
     if usage_page is not None:
@@ -37,7 +40,7 @@ def choose_interface(infos: list, usage_page: int | None = None):
     return min(pages or infos, key=lambda i: i.get("interface_number", 0), default=None)
 
 
-def import_hid():
+def import_hid() -> ModuleType:
     """The hidapi module, or a DeviceError that says how to install it."""
     try:
         import hid  # noqa: PLC0415 - deliberately lazy: the native library may be missing
@@ -52,8 +55,6 @@ def import_hid():
 
 def parse_vid_pid(text: str) -> tuple[int, int]:
     """'16c0:0486' -> (0x16C0, 0x0486); hex digits, as lsusb prints them."""
-    from devices.errors import AddressError
-
     vid, sep, pid = text.partition(":")
     try:
         if not sep:
@@ -72,7 +73,7 @@ class HidTransport(Transport):
 
     kind = "hid"
 
-    def __init__(self, device, name: str = "HID device"):
+    def __init__(self, device: Any, name: str = "HID device"):
         super().__init__()
         self.device = device
         self.name = name
@@ -86,7 +87,7 @@ class HidTransport(Transport):
             set_nonblocking(1)
 
     @classmethod
-    def open(cls, vid: int, pid: int, serial: str | None = None, hid_module=None,
+    def open(cls, vid: int, pid: int, serial: str | None = None, hid_module: ModuleType | Any = None,
              usage_page: int | None = None) -> "HidTransport":
         """Open one HID interface of a device by vendor/product id (and serial number), chosen by usage page
         (choose_interface) and opened by its path; `hid_module` replaces `import hid` (tests pass a fake)."""

@@ -7,14 +7,24 @@ still encodes and decodes every frame.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 from devices.errors import DeviceDisconnected
 from devices.transports import Transport
+
+
+class Endpoint(Protocol):
+    """The board side of a MemoryTransport."""
+
+    def receive(self, data: bytes) -> None: ...
+
+    def transmit(self, timeout: float) -> bytes: ...
 
 
 class MemoryTransport(Transport):
     kind = "memory"
 
-    def __init__(self, endpoint, name: str = "in-memory board"):
+    def __init__(self, endpoint: Endpoint, name: str = "in-memory board"):
         super().__init__()
         self.endpoint = endpoint
         self.name = name
