@@ -1,3 +1,4 @@
+import pytest
 from cobs import cobs as cobs_package
 from hypothesis import given
 from hypothesis import strategies as st
@@ -26,20 +27,13 @@ def test_cobs_known_encodings():
     assert cobs_codec.encode(bytes(range(1, 255))) == b"\xff" + bytes(range(1, 255))
 
 
-def test_cobs_invalid_input_raises_protocol_error():
-    for bad in (b"\x05\x01", b"\x02", b"\x01\x00\x01", b"\x03a"):
-        try:
-            cobs_codec.decode(bad)
-        except CobsError as exc:
-            assert isinstance(exc, ProtocolError)
-        else:
-            raise AssertionError(f"{bad!r} decoded")
-        try:
-            cobs_codec.py_decode(bad)
-        except CobsError:
-            pass
-        else:
-            raise AssertionError(f"{bad!r} decoded by the pure-Python COBS")
+@pytest.mark.parametrize("bad", [b"\x05\x01", b"\x02", b"\x01\x00\x01", b"\x03a"])
+def test_cobs_invalid_input_raises_protocol_error(bad):
+    assert issubclass(CobsError, ProtocolError)
+    with pytest.raises(CobsError, match="Invalid COBS data"):
+        cobs_codec.decode(bad)
+    with pytest.raises(CobsError):
+        cobs_codec.py_decode(bad)
 
 
 @given(st.binary(max_size=800))

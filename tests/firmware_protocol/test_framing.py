@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from firmware_protocol import cobs_codec
 from firmware_protocol.crc import crc16
-from firmware_protocol.errors import FrameError, ProtocolError
+from firmware_protocol.errors import FrameError
 from firmware_protocol.framing import (MAX_ENCODED, MAX_PAYLOAD, MAX_WIRE_FRAME, Frame, FrameDecoder, encode_frame)
 
 COUNTERS = ("crc_errors", "framing_errors", "oversize", "seq_gaps")
@@ -169,17 +169,24 @@ payloads = st.binary(max_size=MAX_PAYLOAD)
 header_byte = st.integers(0, 255)
 
 
+# Garbage with whole frames among it, so the property sees both rejected chunks and delivered frames.
+streams = st.lists(st.one_of(st.binary(max_size=300), st.builds(encode_frame, header_byte, header_byte, payloads)),
+                   max_size=8).map(b"".join)
+
+
 @settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=2000), st.lists(st.integers(0, 2000), max_size=8))
+@given(st.one_of(st.binary(max_size=2000), streams), st.lists(st.integers(0, 2000), max_size=8))
 def test_arbitrary_bytes_never_raise_and_never_overbuffer(data, cuts):
+    """feed() takes any bytes without raising, buffers at most MAX_ENCODED (checked in feed()), and delivers only
+    frames that stand whole between delimiters in the input, each counted once."""
     decoder = FrameDecoder()
     cuts = sorted(c for c in set(cuts) if 0 < c < len(data))
-    try:
-        frames = feed(decoder, data, cuts)
-    except ProtocolError:
-        return  # the protocol's own errors are allowed (none are expected from feed)
+    frames = feed(decoder, data, cuts)
+    assert decoder.frames == len(frames)
+    delimited = b"\x00" + data
     for frame in frames:
-        assert len(frame.payload) <= 246 and all(0 <= v <= 255 for v in frame[:3])
+        assert len(frame.payload) <= MAX_PAYLOAD
+        assert b"\x00" + encode_frame(frame.type, frame.seq, frame.payload, version=frame.version) in delimited
 
 
 @settings(max_examples=300, deadline=None)

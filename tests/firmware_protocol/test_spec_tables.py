@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from firmware_protocol import messages as m
-from firmware_protocol.errors import BadLengthError, ProtocolError
+from firmware_protocol.errors import BadLengthError, ErrorCode, ProtocolError
 from firmware_protocol.framing import Frame
 from firmware_protocol.record import CalibrationRecord
 
@@ -36,9 +36,8 @@ def shortest_accepted(cls, sample_payload):
     for length in range(len(sample_payload) + 1):
         try:
             cls.unpack(sample_payload[:length])
-        except BadLengthError:
-            continue
-        except ProtocolError:  # SET_CAL: a record of the wrong length is a RecordError with BAD_LENGTH
+        except ProtocolError as exc:  # BadLengthError, or for SET_CAL a RecordError of the wrong length
+            assert exc.error_code == ErrorCode.BAD_LENGTH, f"{cls.__name__} prefix of {length} bytes: {exc}"
             continue
         return length
     raise AssertionError(f"{cls.__name__} decodes no prefix of its own payload")
@@ -82,8 +81,9 @@ def test_shortest_accepted_payload_matches_the_codec(msg_type):
     assert shortest == int(written.group()), f"{row['name']}: SPEC says {row['shortest accepted']}, codec {shortest}"
     if cls is m.SetCal:
         assert "exactly" in row["shortest accepted"]
-        with pytest.raises(ProtocolError):
+        with pytest.raises(ProtocolError) as info:
             cls.unpack(payload + b"\x00")
+        assert info.value.error_code == ErrorCode.BAD_LENGTH
 
 
 @pytest.mark.parametrize("msg_type", sorted(m.MESSAGE_TYPES))
