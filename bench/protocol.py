@@ -9,6 +9,8 @@ machine slows all of them alike):
   * FrameDecoder.feed() alone, and the drivers' path (FrameDecoder.feed_bodies() + split_samples(): bytes
     to sample columns, what ProtocolBoard does per read), with the stream cut into --chunk byte reads, so
     resync and counters are exercised as in real use; each as a ratio to the baseline;
+  * the whole board path: ProtocolBoard.read_samples() (framer, protocol client, unit conversion to Sample
+    objects) on an in-memory transport that hands out one piece per read;
   * how many times over that covers a 12 Mbit/s USB full-speed link packed with SAMPLE frames;
   * the `cobs` package against the pure-Python COBS, side by side: raw decode/encode of SAMPLE bodies and
     the whole decoder with each backend.
@@ -30,6 +32,9 @@ from firmware_protocol import cobs_codec, framing  # noqa: E402
 from firmware_protocol.framing import FrameDecoder  # noqa: E402
 from firmware_protocol.messages import Sample, encode_message  # noqa: E402
 from firmware_protocol.samples import decode_samples, split_samples  # noqa: E402
+
+from devices.drivers.protocol import ProtocolBoard  # noqa: E402
+from devices.transports.memory import MemoryTransport  # noqa: E402
 
 USB_FULL_SPEED_BYTES_PER_S = 12e6 / 8
 
@@ -99,6 +104,35 @@ def driver_run(pieces, count):
     return run
 
 
+class PieceEndpoint:
+    """A board side for MemoryTransport that sends the prepared pieces, one per read, and ignores requests."""
+
+    def __init__(self, pieces):
+        self._pieces = iter(pieces)
+        self.exhausted = False
+
+    def receive(self, data):
+        pass
+
+    def transmit(self, timeout):
+        piece = next(self._pieces, b"")
+        self.exhausted = not piece
+        return piece
+
+
+def board_run(pieces, count):
+    """ProtocolBoard.read_samples() over the pieces: framer, client and the conversion to SI Sample objects."""
+    def run():
+        endpoint = PieceEndpoint(pieces)
+        board = ProtocolBoard(MemoryTransport(endpoint), identify=False)
+        total = 0
+        while total < count and not endpoint.exhausted:  # a generous timeout: a busy machine may pause us
+            total += len(board.read_samples(timeout=1.0))
+        if total != count or board.dropped_samples:
+            raise SystemExit(f"board path lost samples: {total} of {count}, dropped {board.dropped_samples}")
+    return run
+
+
 def decode_run(pieces, count, with_samples):
     def run():
         decoder = FrameDecoder()
@@ -161,6 +195,13 @@ def main(argv=None):
               f"{rate / base:5.2f}x baseline  {rate / usb_frames:5.1f}x USB full speed")
     full_rate = rates["driver"][0]
 
+    board_count = min(args.frames, 200_000)  # Sample objects cost far more than decoding: a slice is enough
+    board_stream = b"".join(frames[:board_count])
+    board_pieces = [board_stream[i:i + args.chunk] for i in range(0, len(board_stream), args.chunk)]
+    board_rate, _ = median_rate(board_run(board_pieces, board_count), board_count, args.runs)
+    print(f"board path on {board_count} frames, median of {args.runs}: ProtocolBoard.read_samples "
+          f"{board_rate:12,.0f} samples/s  {board_rate / usb_frames:5.1f}x USB full speed")
+
     # COBS: package vs pure Python, same run, same data (a slice keeps the pure-Python side quick).
     count = min(args.frames, 200_000)
     chunks = [f[:-1] for f in frames[:count]]
@@ -179,6 +220,7 @@ def main(argv=None):
     pkg, py = results["cobs package"], results["pure Python"]
     print(f"  package / pure Python: decode {pkg[0] / py[0]:.1f}x, encode {pkg[1] / py[1]:.1f}x, "
           f"decoder path {pkg[2] / py[2]:.1f}x")
+    print(f"protocol_board: {board_rate:.0f} samples/s")
     print(f"protocol_decode: {full_rate:.0f} frames/s")
 
 
