@@ -135,6 +135,7 @@ class ProtocolBoard(PendingReader, Board):
 
     @property
     def request_timeout(self) -> float:
+        """Seconds each try of a request waits for its reply."""
         return self.client.timeout
 
     @request_timeout.setter
@@ -143,11 +144,8 @@ class ProtocolBoard(PendingReader, Board):
 
     @property
     def retries(self) -> int:
+        """Tries after the first before a request times out (set on the client: `board.client.retries`)."""
         return self.client.retries
-
-    @retries.setter
-    def retries(self, count: int) -> None:
-        self.client.retries = count
 
     def _keep_samples(self, block: SampleBlock) -> None:
         self._pending.append(block)
