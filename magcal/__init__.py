@@ -1,10 +1,14 @@
-"""magcal: magnetometer calibration for sensor boards, from a plain terminal."""
+"""magcal: magnetometer calibration for sensor boards, from a plain terminal.
 
-import os
+Importing the package has no side effect and loads neither numpy nor scipy (the command line starts fast).
+BLAS threads are limited only while a fit runs (magcal.threads).
+"""
 
-# The fits solve many small least-squares problems; a threaded BLAS only adds contention on them (a joint fit
-# took 1-4 s instead of 0.15 s on a shared 2-core machine). Set before numpy loads; a user's setting wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from importlib.metadata import PackageNotFoundError, version
 
-__version__ = "0.1.0"
+DISTRIBUTION = "magcal-board"  # the name on the package index; the import package and the command are `magcal`
+
+try:
+    __version__ = version(DISTRIBUTION)
+except PackageNotFoundError:  # a source tree used without installing it: no metadata to read
+    __version__ = "0+unknown"

@@ -175,7 +175,7 @@ def _same(a, b) -> bool:
 @click.option("--force", is_flag=True, help="Write even a calibration outside the physical bounds (with a warning).")
 @click.option("--backup-dir", type=click.Path(file_okay=False), default=None,
               help="Where the backup of the board's previous calibration goes (default: "
-                   "$XDG_DATA_HOME/magcal/backups).")
+                   "magcal/backups in the user data folder, ~/.local/share on Linux).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
     """Write a calibration file into a board.
@@ -184,7 +184,8 @@ def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
     it back once more. On any failure the board keeps its previous calibration; the backup path is printed.
     """
     from magcal.bounds import check_bounds
-    from magcal.writeback import calibration_to_record, default_backup_dir, write_calibration
+    from magcal.paths import default_backup_dir
+    from magcal.writeback import calibration_to_record, write_calibration
 
     cal = _load(calibration_file)
     _warn(check_bounds(cal, force=force, source=str(calibration_file)))

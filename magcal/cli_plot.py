@@ -37,7 +37,7 @@ def plot(recording, calibration_path, output, methods, as_json, log_options):
 
     Panel (a) shows mx-my raw and corrected, (b) the heading of each method against the gyro's rotation angle,
     (c) each method's heading error (against heading_true when the recording has it, else against the gyro).
-    Methods refused by a quality gate are drawn anyway and labelled "(gated)". Needs `pip install 'magcal[plot]'`.
+    Methods refused by a quality gate are drawn anyway and labelled "(gated)". Needs `pip install 'magcal-board[plot]'`.
     """
     from magcal.calibration import Calibration
     from magcal.plot import figure_classes, plot_recording

@@ -6,7 +6,7 @@
     (c) each method's heading error against phi: against `heading_true` when the recording has it, else the
         deviation from that method's own gyro line (Figs. 2-3, right).
 
-matplotlib is an optional extra (`pip install 'magcal[plot]'`), imported only when a figure is drawn. The figure
+matplotlib is an optional extra (`pip install 'magcal-board[plot]'`), imported only when a figure is drawn. The figure
 is rendered by the Agg canvas directly, never through pyplot, so no display and no global backend are touched.
 """
 
@@ -136,7 +136,7 @@ def figure_classes():
         from matplotlib.figure import Figure
     except ImportError:
         raise PlotUnavailableError("plotting needs matplotlib, which is not installed; install it with "
-                                   "`pip install 'magcal[plot]'`.") from None
+                                   "`pip install 'magcal-board[plot]'`.") from None
     return Figure, FigureCanvasAgg
 
 

@@ -368,7 +368,7 @@ def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: flo
     try:
         from pymavlink import mavutil
     except ImportError:
-        raise DeviceError("mavlink:// boards need pymavlink; install it with `pip install 'magcal[drones]'`.") \
+        raise DeviceError("mavlink:// boards need pymavlink; install it with `pip install 'magcal-board[drones]'`.") \
             from None
     device = connection_string(target)
     if compass not in STREAMS:

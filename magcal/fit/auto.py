@@ -32,6 +32,7 @@ from magcal.errors import CalibrationRefused
 from magcal.fit import evidence
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, gyro_offset_deg,
                                prepare, spread_ratio)
+from magcal.threads import single_threaded_blas
 
 CV_BLOCKS = 24  # 15° of a single turn per block
 CV_READINGS = 20000  # cross-validation uses at most this many readings, evenly spaced
@@ -185,6 +186,7 @@ def without_deviation(fit_from_data):
     return fit_plain
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False, candidates=None, current: Calibration | None = None,
                   refuse_like_the_method: bool = False, earth_field=None, deviation: bool = True) -> FitResult:
     """The best of `candidates` (default every method) if clearly better than `current` (default identity).

@@ -13,6 +13,7 @@ import numpy as np
 from magcal.fit.common import (FitData, FitResult, calibration_heading, field_spread, heading_rms_vs_gyro,
                                make_calibration, prepare)
 from magcal.fit.quality import Gates
+from magcal.threads import single_threaded_blas
 
 MAX_AXIS_RATIO = 3.0
 
@@ -64,6 +65,7 @@ def circle_matrix(q: np.ndarray) -> tuple[np.ndarray, float]:
     return radius * (vecs @ np.diag(np.sqrt(vals)) @ vecs.T), radius
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("conventional", force)
     quality = {"n_mag": gates.readings(len(data))}

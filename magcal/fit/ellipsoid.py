@@ -20,6 +20,7 @@ from scipy.optimize import least_squares
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
                                heading_rms_vs_gyro, horizontal, make_calibration, prepare, spread_ratio)
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
+from magcal.threads import single_threaded_blas
 
 REFINE_READINGS = 4000
 NOISE_REL = 0.01  # expected residual relative to the radius (0.5 µT in 50 µT); scales the data against the priors
@@ -130,6 +131,7 @@ def magnetometer_only_fit(mag: np.ndarray, weight: np.ndarray, refined: bool = T
     return hard, soft
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("ellipsoid", force)
     quality = {"n_mag": gates.readings(len(data))}

@@ -35,6 +35,7 @@ from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
 from magcal.fit.quality import Gates, matrix_bound_problems
+from magcal.threads import single_threaded_blas
 
 JOINT_READINGS = 2500  # readings used by the iterative fit; the deviation curve uses all of them
 CONSENSUS_READINGS = 2500
@@ -184,6 +185,7 @@ def solve(data: FitData, estimate_gyro_scale: bool = False) -> np.ndarray:
     return solution.x
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool = False) -> FitResult:
     """estimate_gyro_scale: also fit the gyro's yaw scale error. Off by default: on one turn past world-fixed
     disturbances it trades off against them (docs/joint_fit.md); in a clean place it is well determined."""

@@ -14,6 +14,7 @@ from magcal.angles import wrap_180, wrap_360
 from magcal.fit.common import (FitData, FitResult, calibration_heading, fit_deviation, gyro_offset_deg,
                                heading_2d, heading_rms_vs_gyro, make_calibration, prepare)
 from magcal.fit.quality import Gates
+from magcal.threads import single_threaded_blas
 
 
 def fit_line(alpha_deg: np.ndarray, phi_deg: np.ndarray, weight: np.ndarray, fit_slope: bool) -> tuple[float, float]:
@@ -28,6 +29,7 @@ def fit_line(alpha_deg: np.ndarray, phi_deg: np.ndarray, weight: np.ndarray, fit
     return float(a), float(wrap_360(b))
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False, fit_slope: bool = False) -> FitResult:
     gates = Gates("linear", force)
     quality = {"n_mag": gates.readings(len(data))}

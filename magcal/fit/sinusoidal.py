@@ -19,6 +19,7 @@ from magcal.angles import wrap_180, wrap_360
 from magcal.fit.common import (FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
                                heading_rms_vs_gyro, make_calibration, prepare)
 from magcal.fit.quality import Gates
+from magcal.threads import single_threaded_blas
 
 MAX_AMPLITUDE_RATIO = 3.0
 MAX_PHASE_SPLIT_DEG = 45.0
@@ -38,6 +39,7 @@ def linear_start(mx, my, phi, sw) -> np.ndarray:
     return np.array([x_off, y_off, np.hypot(p, q), np.hypot(r, s), np.arctan2(-q, p), np.arctan2(-r, -s)])
 
 
+@single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("sinusoidal", force)
     quality = {"n_mag": gates.readings(len(data))}

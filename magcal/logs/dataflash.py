@@ -78,7 +78,7 @@ def _open(path: Path):
         from pymavlink import DFReader
     except ImportError:
         raise UsageError(f"Reading the ArduPilot log {path} needs pymavlink; install it with "
-                         "`pip install 'magcal[drones]'`.") from None
+                         "`pip install 'magcal-board[drones]'`.") from None
 
     if not path.exists():
         raise RecordingError(path, None, "no such file; check the path")

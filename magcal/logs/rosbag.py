@@ -32,7 +32,7 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise UsageError(f"Reading the ROS 2 bag {path} needs rosbags; install it with "
-                         "`pip install 'magcal[drones]'`.") from None
+                         "`pip install 'magcal-board[drones]'`.") from None
     if not path.exists():
         raise RecordingError(path, None, "no such file or bag folder; check the path")
     try:

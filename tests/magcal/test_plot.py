@@ -139,11 +139,11 @@ def test_cli_with_a_calibration_file(run_plot, place_b_file, place_b, tmp_path):
 
 def test_missing_matplotlib_is_a_usage_error(monkeypatch, place_b, place_b_file, run_plot, tmp_path):
     monkeypatch.setitem(sys.modules, "matplotlib", None)
-    with pytest.raises(PlotUnavailableError, match=r"pip install 'magcal\[plot\]'"):
+    with pytest.raises(PlotUnavailableError, match=r"pip install 'magcal-board\[plot\]'"):
         plot_recording(place_b, tmp_path / "x.png")
     result = run_plot(place_b_file, "-o", tmp_path / "x.png")
     assert result.exit_code == 2
-    assert "pip install 'magcal[plot]'" in result.stderr
+    assert "pip install 'magcal-board[plot]'" in result.stderr
     assert not (tmp_path / "x.png").exists()
 
 
