@@ -83,7 +83,7 @@ def tilt_heading(rec, cal: Calibration) -> np.ndarray:
 
 
 def accel_roll_pitch(accel):
-    """DESIGN.md's eq. (1): pitch = asin(f_x / g), roll = atan2(-f_y, -f_z), radians."""
+    """The paper's eq. (1) in docs/design.md's frames: pitch = asin(f_x / g), roll = atan2(-f_y, -f_z), radians."""
     g = np.linalg.norm(accel, axis=1)
     return np.arctan2(-accel[:, 1], -accel[:, 2]), np.arcsin(np.clip(accel[:, 0] / g, -1, 1))
 

@@ -5,7 +5,7 @@ This layer may import `firmware_protocol`, never `magcal`.
 
 
 def open_board(address, **options):
-    """Open the board named by a device address (DESIGN.md "Device addresses"); see devices.registry.
+    """Open the board named by a device address (docs/design.md, "Device addresses"); see devices.registry.
 
     The registry is imported here, on first use, so importing `devices` loads no transport library.
     """

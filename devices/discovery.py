@@ -36,7 +36,7 @@ def known_board(vid: int | None, pid: int | None) -> str:
 @dataclass
 class Found:
     kind: str                 # "serial", "hid", "i2c"
-    address: str              # what to pass to magcal (a DESIGN.md device address)
+    address: str              # what to pass to magcal (docs/design.md, "Device addresses")
     description: str = ""
     vid_pid: str = ""         # "16c0:0483"
     serial_number: str = ""

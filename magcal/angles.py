@@ -1,6 +1,6 @@
 """Small angle helpers shared by the EKF and the fits: wrapping, differences, circular mean, unwrapping.
 
-Degrees are the unit of headings (DESIGN.md); `wrap_pi` is the one radian helper, for filter innovations.
+Degrees are the unit of headings (docs/design.md); `wrap_pi` is the one radian helper, for filter innovations.
 Every function takes a scalar or an array and returns a float or an ndarray to match.
 """
 

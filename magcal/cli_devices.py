@@ -191,7 +191,7 @@ def stream_command(ctx, device, as_json, duration, rate_hz):
 @click.command("record")
 @click.argument("device")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
-              help="The recording to write (CSV, DESIGN.md format).")
+              help="The recording to write (CSV, docs/design.md format).")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Stop after this many seconds of samples (default: until Ctrl-C).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=65535), default=None,

@@ -1,6 +1,6 @@
 """Attitude EKF: roll and pitch from the accelerometer, yaw (the rotation angle) from the gyroscope.
 
-This is eq. (1)-(4) of the paper in the frames of DESIGN.md (body FRD, navigation NED). The state is the ZYX
+This is eq. (1)-(4) of the paper in the frames of docs/design.md (body FRD, navigation NED). The state is the ZYX
 Euler angles x = [roll phi, pitch theta, yaw psi]. The bias-corrected gyro drives the prediction through the
 Euler-angle rates
 

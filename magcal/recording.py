@@ -1,4 +1,4 @@
-"""The recording CSV of DESIGN.md: reading (strict, fast) and writing (streaming, crash-safe).
+"""The recording CSV of docs/design.md: reading (strict, fast) and writing (streaming, crash-safe).
 
 A recording has the required columns t,ax,ay,az,gx,gy,gz,mx,my,mz in any order (s, m/s², rad/s, µT), a header
 line, `#` comment lines that may carry `# key: value` metadata, and any extra columns, which are kept. Rows without

@@ -22,6 +22,7 @@ from __future__ import annotations
 from magcal.errors import UsageError
 from magcal.fit import auto, conventional, ellipsoid, joint, linear, sinusoidal
 from magcal.fit.common import FitData, FitInputError, FitResult, prepare
+from magcal.threads import single_threaded_blas
 
 # Most general first: auto tries them in this order and, forced with everything refused, uses the first.
 DATA_FITS = {
@@ -46,6 +47,7 @@ class UnknownMethodError(UsageError, ValueError):
     """The method name is not one of METHODS."""
 
 
+@single_threaded_blas()
 def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias=None, current=None,
         earth_field=None, deviation: bool = True) -> FitResult:
     """Fit `rec` with the named method; attitude (AttitudeTrack) is tracked from the recording when None, with

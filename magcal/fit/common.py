@@ -180,7 +180,7 @@ def evenly_spaced(n: int, limit: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Heading maths (conventions of DESIGN.md: body FRD, nav NED, heading = atan2(-y, x) clockwise from north)
+# Heading maths (docs/design.md "Units and frames": body FRD, nav NED, heading = atan2(-y, x) clockwise from north)
 
 
 def attitude_matrices(yaw, pitch, roll) -> np.ndarray:

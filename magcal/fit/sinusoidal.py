@@ -1,4 +1,4 @@
-"""The paper's sinusoidal fit (eq. 7) in the frames of DESIGN.md:
+"""The paper's sinusoidal fit (eq. 7) in the frames of docs/design.md:
 
     mx = x_off + kx cos(phi + a1),    my = y_off - ky sin(phi + a2)
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from magcal.calibration import Calibration
 from magcal.fit.common import attitude_matrices
+from magcal.threads import single_threaded_blas
 
 
 def vertical_from_dip(cal, data, field):
@@ -38,6 +39,7 @@ def vertical_from_dip(cal, data, field):
     return out
 
 
+@single_threaded_blas()
 def vertical_from_tilted_circle(cal, level_mag: np.ndarray, tilted_mag: np.ndarray):
     """A copy of `cal` (from the level turn) whose vertical hard iron h_z makes the corrected field's strength the
     same on the level and the tilted readings; None when the tilted circle shows too little of the vertical.

@@ -1,4 +1,4 @@
-"""Logs that other tools write, read as magcal recordings (DESIGN.md "Other inputs").
+"""Logs that other tools write, read as magcal recordings (docs/design.md, "Other inputs").
 
 They sit beside magcal/recording.py, whose `read_recording` hands a path here when its suffix or its first bytes
 say it is a log rather than a recording CSV. Each format is read with the library its ecosystem keeps (pymavlink

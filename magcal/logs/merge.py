@@ -1,5 +1,5 @@
 """Two sensor streams on their own clocks -> recording rows: one row per IMU sample, each magnetometer reading on
-the first IMU row at or after its time (DESIGN.md: mx,my,mz stay empty on rows without a new reading)."""
+the first IMU row at or after its time (docs/design.md: mx,my,mz stay empty on rows without a new reading)."""
 
 from __future__ import annotations
 

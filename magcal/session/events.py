@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-# The steps of a session, in the order the user meets them (the issue's numbering, 1-based).
+# The steps of a session, in the order the user meets them, numbered from 1 on screen and in the session file.
 STEPS = ("identify", "hold_still", "turn", "hold_still_end", "fit", "confirm", "write", "verify")
 PART_OF = {"tilted_turn": "turn"}  # a second circle, asked for when a level turn leaves the vertical undetermined
 STEP_TITLES = {
@@ -113,7 +113,7 @@ class FitDone:
 
 @dataclass
 class Failed:
-    """The session ends without a calibration on the board; exit_code as DESIGN.md (1 refused, 3 device)."""
+    """The session ends without a calibration on the board; exit_code as magcal/exit_codes.py (1 refused, 3 device)."""
 
     step: str
     message: str

@@ -219,7 +219,7 @@ def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
 
 
 def test_a_hand_held_level_turn_on_a_motioncal_board_with_the_earth_field_gives_a_3d_calibration(tmp_path):
-    """Issue 11's case: a MotionCal sketch (chip z up), a hand-held level turn wobbling up to about 15°, and
+    """A MotionCal sketch (chip z up), a hand-held level turn wobbling up to about 15°, and
     `--earth-field 50,53`: the packet written holds the vertical hard iron and the whole field, not its
     horizontal part."""
     from devices.simulated.hand import Still, Tilt, Turn

@@ -1,4 +1,4 @@
-"""Every command's output option goes through magcal.outputs (issue 13, "Files and output" items 1 and 2): a FIFO
+"""Every command's output option goes through magcal.outputs: a FIFO
 is refused and left alone, a symlink is written through and stays a link, an input is never written over, and a
 read-only folder or a full disk is one sentence with exit 2 that leaves the old file as it was."""
 

@@ -1,4 +1,4 @@
-"""The exit-code contract (issue 13, "One exit-code contract"): the README's table is magcal.exit_codes.CONTRACT,
+"""The exit-code contract: the README's table is magcal.exit_codes.CONTRACT,
 and each command, run into each situation that can happen to it, ends with that situation's code.
 
 Situations that need a real cause get one (a missing serial port, a malformed file, a refused write, Ctrl-C while

@@ -1,4 +1,4 @@
-"""magcal.outputs: what is at an output path is never destroyed (issue 13, "Files and output" item 1)."""
+"""magcal.outputs: what is at an output path is never destroyed."""
 
 import errno
 import os
