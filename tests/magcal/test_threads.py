@@ -48,9 +48,10 @@ def test_a_thread_count_the_user_set_is_left_alone(monkeypatch):
             assert blas_threads() == {2}
 
 
-def test_importing_magcal_sets_no_thread_variable_and_loads_no_numpy():
+def test_importing_magcal_sets_no_thread_variable_and_loads_neither_numpy_nor_the_metadata_reader():
     env = {k: v for k, v in os.environ.items() if k not in USER_THREAD_VARIABLES}
     code = ("import os, sys, magcal, magcal.threads; "
-            "print(sorted(k for k in os.environ if k.endswith('_THREADS')), 'numpy' in sys.modules)")
+            "print(sorted(k for k in os.environ if k.endswith('_THREADS')), 'numpy' in sys.modules, "
+            "'importlib.metadata' in sys.modules, magcal.__version__ != '0+unknown')")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.split() == ["[]", "False"]
+    assert out.split() == ["[]", "False", "False", "True"]
