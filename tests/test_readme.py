@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -20,6 +22,7 @@ def test_readme_opens_with_exactly_two_commands_and_ci_runs_the_second():
     assert commands[1] in (REPO / ".ci" / "run").read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_first_command_runs_the_guided_calibration_on_the_simulated_board(tmp_path):
     install, main_job = setup_commands()[0].split(" && ")
     assert "pip install" in install

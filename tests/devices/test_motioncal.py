@@ -169,6 +169,7 @@ def test_thirty_seconds_buffered_before_the_port_opens_are_discarded_and_the_res
     assert np.all(np.diff(stamps) > 0)
 
 
+@pytest.mark.slow
 def test_lines_lost_while_the_reader_was_away_are_one_gap_and_the_stamps_stay_on_the_loop():
     import time
 

@@ -38,6 +38,7 @@ def run_tests(binary, frames, records):
     return subprocess.run([str(binary), str(frames), str(records)], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_c_unit_tests_pass_on_shared_vectors(test_binary):
     result = run_tests(test_binary, VECTORS / "frames.txt", VECTORS / "records.txt")
     closing = CLOSING.findall(result.stdout)
@@ -50,6 +51,7 @@ def test_c_unit_tests_pass_on_shared_vectors(test_binary):
     assert passed >= vectors + 60
 
 
+@pytest.mark.slow
 def test_c_unit_tests_pass_under_sanitizers(tmp_path):
     """The same tests built with AddressSanitizer and UBSan: out-of-bounds and undefined behaviour abort."""
     probe = subprocess.run([CC, "-fsanitize=address,undefined", "-x", "c", "-", "-o", str(tmp_path / "probe")],

@@ -91,6 +91,7 @@ def test_export_refuses_a_hard_iron_of_1e30(run_cli, huge, tmp_path):
     assert forced.exit_code == 0 and "warning: " in forced.stderr and "COMPASS_OFS_X" in out.read_text()
 
 
+@pytest.mark.slow
 def test_fit_refuses_a_fit_outside_the_bounds(run_cli, tmp_path, monkeypatch):
     """Place C with every distortion 6 times stronger gives a hard iron of about 180 µT; with the bound lowered to
     100 µT it is outside (distortion strong enough for the real 600 µT bound breaks the fits themselves first)."""

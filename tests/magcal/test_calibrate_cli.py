@@ -25,6 +25,7 @@ def calibrate(*args, input=None):
                               env={"CI": None})
 
 
+@pytest.mark.slow
 def test_unattended_sim_session_with_json(tmp_path):
     result = calibrate("sim://?seed=1", "--yes", "--json", "--out", tmp_path)
     assert result.exit_code == 0, result.output
@@ -55,6 +56,7 @@ def test_plain_output_shows_every_step_the_ring_and_the_summary(tmp_path):
     assert "Calibrated with joint" in text and "recording    " in text
 
 
+@pytest.mark.slow
 def test_retry_guidance_then_success(tmp_path):
     result = calibrate("sim://?seed=2", "--yes", "--out", tmp_path, "--sim-hand", "rate_dps=150;")
     assert result.exit_code == 0, result.output
@@ -71,6 +73,7 @@ def test_refused_after_the_retries_is_exit_1(tmp_path):
     assert "circle is incomplete" in result.stderr and "3 attempts" in result.stderr
 
 
+@pytest.mark.slow
 def test_confirm_yes_writes_and_no_does_not(tmp_path):
     yes = calibrate("sim://?seed=3", "--out", tmp_path / "a", input="y\n")
     assert yes.exit_code == 0 and "Write this calibration to the board?" in yes.stdout
@@ -89,6 +92,7 @@ def test_end_of_input_at_the_question_asks_for_yes_and_writes_nothing(tmp_path):
     assert "no terminal to confirm the write on" in result.stderr and "pass --yes" in result.stderr
 
 
+@pytest.mark.slow
 def test_dry_run_and_no_commit(tmp_path):
     dry = json.loads(calibrate("sim://?seed=4", "--yes", "--json", "--dry-run", "--out", tmp_path).stdout)
     assert dry["ok"] and not dry["written"] and dry["write"]["why"] == "dry run"
@@ -104,6 +108,7 @@ def test_usage_and_device_errors_have_their_exit_codes(tmp_path):
     assert hand.exit_code == 2 and "--sim-hand takes" in hand.stderr
 
 
+@pytest.mark.slow
 def test_on_a_real_pseudo_terminal_the_view_redraws_in_place(tmp_path):
     master, slave = os.openpty()
     proc = subprocess.Popen([sys.executable, "-c", RUN_COMMAND, "sim://?seed=1", "--yes", "--out", str(tmp_path)],
@@ -144,6 +149,7 @@ def _wait_for(session, needle, seconds=60):
     raise AssertionError(f"{needle!r} never appeared on the tmux screen:\n{screen}")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 def test_interactive_session_in_tmux_answering_the_confirmation(tmp_path):
     session = f"magcal-test-{os.getpid()}"

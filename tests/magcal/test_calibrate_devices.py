@@ -4,6 +4,7 @@ a simulated calibration turn (a person who did what the prompts asked, recorded)
 import json
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from devices.fakes.emulator import EmulatorProcess
@@ -40,6 +41,7 @@ def heading_error(cal, sim):
     return rms(heading), rms(heading_tilt(sim.true_calibration.apply(mag), roll, pitch))
 
 
+@pytest.mark.slow
 def test_calibrate_the_c_emulator_over_a_pty_and_the_flash_keeps_it(emulator, tmp_path):
     sim, columns = turn_recording()
     csv = tmp_path / "turn.csv"
@@ -112,6 +114,7 @@ def _check_motioncal_session(result, fake, sim, run_cli):
         assert out.exit_code == 0, out.output
 
 
+@pytest.mark.slow
 def test_calibrate_a_motioncal_sketch_opened_after_30_s_of_lines_and_re_read_the_recording(tmp_path, run_cli):
     """The sketch printed 30 s of a turn before the port was opened: those lines are dropped, the session's lines
     are stamped from the sketch's rate, and the session recording fits and compares offline."""
@@ -132,6 +135,7 @@ def test_calibrate_a_motioncal_sketch_opened_after_30_s_of_lines_and_re_read_the
     _check_motioncal_session(result, fake, sim, run_cli)
 
 
+@pytest.mark.slow
 def test_calibrate_a_motioncal_sketch_on_an_avr_board_reset_by_the_open(tmp_path, run_cli):
     """An AVR board with the Adafruit sketch: reset by the open (boot window, banner), one byte per loop, a
     63-byte UART buffer, Cal1/Cal2 only every 100 loops: the paced packet arrives whole."""
@@ -152,6 +156,7 @@ def test_calibrate_a_motioncal_sketch_on_an_avr_board_reset_by_the_open(tmp_path
     _check_motioncal_session(result, fake, sim, run_cli)
 
 
+@pytest.mark.slow
 def test_calibrate_over_hid_reports(tmp_path):
     """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it): a Teensy
     in Raw HID mode, whose serial-emulation interface hidapi lists first, read as cython-hidapi reads (a zero
@@ -173,6 +178,7 @@ def test_calibrate_over_hid_reports(tmp_path):
     assert error <= 1.3 * oracle + 0.5
 
 
+@pytest.mark.slow
 def test_calibrate_an_i2c_board_read_by_the_host(tmp_path):
     """An MPU-9250 + AK8963 on a register-level fake bus, fed the recorded turn, with a 24C02 keeping the record."""
     from devices.i2c.fakes import fake_board, recording_scene
@@ -187,6 +193,7 @@ def test_calibrate_an_i2c_board_read_by_the_host(tmp_path):
     assert error <= 1.3 * oracle + 0.5
 
 
+@pytest.mark.slow
 def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
     """The sketch's chip lies face down (its z up is the board's down): the first still shows gravity along the
     driver's -z, the session turns the axes by x,-y,-z and calibrates; the packet is in the chip's own axes."""
@@ -218,6 +225,7 @@ def test_a_motioncal_board_lying_face_down_is_turned_level_by_gravity(tmp_path):
     assert "face down" in rec.metadata["mount"]
 
 
+@pytest.mark.slow
 def test_a_hand_held_level_turn_on_a_motioncal_board_with_the_earth_field_gives_a_3d_calibration(tmp_path):
     """A MotionCal sketch (chip z up), a hand-held level turn wobbling up to about 15°, and
     `--earth-field 50,53`: the packet written holds the vertical hard iron and the whole field, not its
@@ -253,6 +261,7 @@ def read_calibration_file(folder):
     return Calibration.load(next(folder.glob("calibration-*.json")))
 
 
+@pytest.mark.slow
 def test_without_the_earth_field_a_motioncal_board_is_turned_once_more_tipped_up(tmp_path):
     """No --earth-field or --location: after the level turn the flow asks for a circle with the board tipped up on
     an edge, the fake sketch's virtual hand does it when asked, and the packet gets the vertical hard iron and the

@@ -44,6 +44,7 @@ def calibrated(tmp_path_factory):
     vehicle.close()
 
 
+@pytest.mark.slow
 def test_calibrate_writes_a_calibration_as_good_as_the_oracle_allows(calibrated):
     vehicle, start, result, _ = calibrated
     assert result.exit_code == 0, result.output

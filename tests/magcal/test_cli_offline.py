@@ -104,6 +104,7 @@ def test_compare_shows_every_method_and_the_truth(run_cli, turn_file):
     assert report["auto"]["method"] == "joint" and report["auto"]["reason"]
 
 
+@pytest.mark.slow
 def test_evaluate_reproduces_table_one_rows(run_cli):
     result = run_cli("evaluate", "--seeds", "1", "--json")
     assert result.exit_code == 0, result.output

@@ -17,6 +17,7 @@ def table():
     return evaluate(seeds=2)
 
 
+@pytest.mark.slow
 def test_table_has_every_row_and_the_paper_beside_it(table):
     for row in ("none", "conventional", "linear", "sinusoidal", "ellipsoid", "joint", "auto", "oracle",
                 "joint cross-session", "auto cross-session"):

@@ -13,6 +13,7 @@ from magcal.recording import Recording, read_recording
 FIXTURE = Path(__file__).resolve().parents[2] / "fixtures" / "broad" / "broad_36_magnet_on_28s.csv"
 
 
+@pytest.mark.slow
 def test_auto_explains_its_pick_and_ignores_truth_columns():
     sim = simulate("C", seed=3)
     rec = Recording.from_columns(sim.columns, sim.metadata)

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from magcal.angles import wrap_180
 from magcal.fit import DATA_FITS, fit, prepare
@@ -44,6 +45,7 @@ def test_a_phone_calibration_gives_the_heading_on_its_walk():
     assert np.sqrt(np.mean(wrap_180(heading[idx] - truth[:, 1]) ** 2)) < 4.0
 
 
+@pytest.mark.slow
 def test_an_already_calibrated_board_past_a_magnet_keeps_its_calibration():
     """BROAD trial 30: the board's magnetometer is calibrated by the data set's authors; a magnet in the room
     pulls every fit (an ellipsoid on this window makes the rest of the trial 8.5 deg worse with vqf)."""

@@ -229,6 +229,7 @@ def test_broad_heading_error(broad_file, name, bound):
     assert rms_error(track.heading, rec.extra["heading_true"])[0] < bound
 
 
+@pytest.mark.slow
 def test_broad_magnet_attached(broad_file):
     """A magnet fixed to the board from 7.6 s to 68.1 s. While the board mostly yaws, a body-fixed field is as
     steady in space as a new room's, so the filter takes it up as the local field (as vqf's acceptance would);

@@ -56,6 +56,7 @@ def csv_fit(turn):
     return _fit_json(lambda *a: CliRunner().invoke(cli, [str(x) for x in a]), turn[1]["csv"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["bin", "bag", "mcap"])
 def test_every_format_gives_the_csvs_calibration(turn, csv_fit, run_cli, kind):
     """`magcal fit` on the DataFlash log, the bag folder and the lone .mcap gives the CSV's calibration (0.1 µT)."""
@@ -186,6 +187,7 @@ def test_convert_writes_a_recording_with_the_logs_details(turn, run_cli, tmp_pat
     assert np.allclose(again.mag[again.has_mag], rec.mag[rec.has_mag], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_heading_compare_and_plot_read_logs(turn, run_cli, tmp_path):
     rec, paths = turn
     cal = tmp_path / "cal.json"

@@ -78,6 +78,7 @@ def test_still_detection_passes_a_held_board_and_refuses_a_turning_one():
 # --- the steps ------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_good_session_runs_every_step_and_gives_a_calibration_that_corrects_the_heading():
     samples, sim, cols = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0)])
     machine = CalibrationMachine(settings=LEVEL_ONLY)
@@ -174,6 +175,7 @@ def test_samples_whose_time_does_not_increase_are_skipped():
     assert machine.skipped_samples == 10 and len(machine.samples) == 60
 
 
+@pytest.mark.slow
 def test_a_board_that_holds_only_hard_and_soft_iron_gets_a_method_it_can_hold():
     from devices.board import BoardInfo
     from magcal.session.runner import methods_the_board_can_hold
@@ -195,6 +197,7 @@ def test_a_board_that_holds_only_hard_and_soft_iron_gets_a_method_it_can_hold():
 # --- the tilted circle: the vertical a level turn cannot see -------------------------------------------------
 
 
+@pytest.mark.slow
 def test_without_the_earth_field_a_tilted_circle_gives_the_vertical_hard_iron():
     samples, sim, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(5.0), Tilt(30.0, 0.0, 1.5),
                                      Turn(360.0, duration_s=20.0), Still(5.0)])
@@ -209,6 +212,7 @@ def test_without_the_earth_field_a_tilted_circle_gives_the_vertical_hard_iron():
     assert abs(fit.calibration.field_uT - field) < 0.1 * field
 
 
+@pytest.mark.slow
 def test_a_tilted_circle_that_never_comes_leaves_the_level_calibration_and_says_so():
     samples, _, _ = board_samples([Still(4.0), Turn(360.0, duration_s=20.0), Still(15.0)])
     machine = CalibrationMachine()
@@ -217,6 +221,7 @@ def test_a_tilted_circle_that_never_comes_leaves_the_level_calibration_and_says_
     assert machine.result is not None and machine.result.quality.get("vertical_undetermined") == 1.0
 
 
+@pytest.mark.slow
 def test_with_the_earth_field_no_tilted_circle_is_asked_for():
     from magcal.earth_field import EarthField
 

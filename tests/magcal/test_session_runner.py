@@ -41,6 +41,7 @@ def stream_a_turn(board):
     return samples, truth
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("place, seed", [("A", 0), ("B", 1)])
 def test_the_calibration_written_to_the_board_corrects_its_heading_afterwards(tmp_path, place, seed):
     board = open_board(f"sim://?place={place}&seed={seed}")
@@ -67,6 +68,7 @@ def test_the_calibration_written_to_the_board_corrects_its_heading_afterwards(tm
     board.close()
 
 
+@pytest.mark.slow
 def test_every_file_is_kept_and_the_recording_holds_every_step(tmp_path):
     board = open_board("sim://?seed=4")
     result = session(board, tmp_path).run()
@@ -92,6 +94,7 @@ def test_every_file_is_kept_and_the_recording_holds_every_step(tmp_path):
     ({"roll": 25.0}, "too tilted"),
     ({"degrees": 200.0}, "incomplete"),
 ])
+@pytest.mark.slow
 def test_a_bad_turn_gets_guidance_and_a_retry_then_succeeds(tmp_path, bad, word):
     board = open_board("sim://?seed=2")
     prompts = []
@@ -179,6 +182,7 @@ class CtrlCInCommit(PulledCable):
         raise KeyboardInterrupt
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_write_reverts_so_nothing_half_written_stays(tmp_path):
     sim = open_board("sim://?seed=6")
     before = sim.firmware.active
@@ -192,6 +196,7 @@ def test_ctrl_c_during_the_write_reverts_so_nothing_half_written_stays(tmp_path)
     sim.close()
 
 
+@pytest.mark.slow
 def test_dry_run_writes_nothing_to_the_board(tmp_path):
     board = open_board("sim://?seed=7")
     result = session(board, tmp_path, dry_run=True).run()
@@ -202,6 +207,7 @@ def test_dry_run_writes_nothing_to_the_board(tmp_path):
     board.close()
 
 
+@pytest.mark.slow
 def test_no_commit_stages_without_storing(tmp_path):
     board = open_board("sim://?seed=7")
     result = session(board, tmp_path, commit=False).run()
@@ -210,6 +216,7 @@ def test_no_commit_stages_without_storing(tmp_path):
     board.close()
 
 
+@pytest.mark.slow
 def test_declining_the_confirmation_writes_nothing(tmp_path):
     board = open_board("sim://?seed=8")
     asked = []

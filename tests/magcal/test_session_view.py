@@ -24,6 +24,7 @@ def calibrate(*args):
     return CliRunner().invoke(COMMAND, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_step_6_is_shown_with_yes_and_the_files_are_named_after_the_board(tmp_path):
     result = calibrate("sim://?place=A&seed=1", "--yes", "--out", tmp_path, "--verify-time", "1")
     assert result.exit_code == 0, result.output
@@ -63,6 +64,7 @@ def test_a_full_ring_at_yaw_340_says_how_far_the_board_turned():
         assert all(len(line) < width for line in text.splitlines())
 
 
+@pytest.mark.slow
 def test_a_board_frozen_at_the_confirm_prompt_is_not_called_the_wrong_firmware(tmp_path):
     board = open_board("sim://?place=A&seed=1")
     board.request_timeout = 0.05
@@ -91,6 +93,7 @@ def test_read_on_a_motioncal_board_shows_its_imu_offsets_and_an_unknown_dip(run_
     assert "gyro           0.004    -0.002     0.001 rad/s" in result.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
     """A real terminal 40 columns wide (tmux): the turn's live lines are overwritten, not scrolled."""
