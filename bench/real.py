@@ -4,8 +4,8 @@
 
 REAL_DATA_DIR defaults to ../shared/data/real beside the checkout (its README describes the cases and
 baselines). For each case: `magcal fit` (method auto) on calib.csv, then `magcal heading` on test.csv with that
-calibration, RMS heading error (deg, wrapped) against truth_test.csv, rows matched by time as
-shared/tools/score_real.py matches them. Beside it: the same heading filter with an identity calibration (what
+calibration, RMS heading error (deg, wrapped) against truth_test.csv, rows matched on t within
+1e-6 s. Beside it: the same heading filter with an identity calibration (what
 the board does with no new calibration) and with the baselines' own ellipsoid calibration (meta.json
 fits_on_calib; its sphere where it has no ellipsoid), against vqf given that same ellipsoid calibration
 (f_vqf_ellipsoid). The ratio is ours over the
@@ -36,7 +36,7 @@ BASELINES = ("a_raw", "b_os", "c_sphere", "d_ellipsoid", "e_vqf_os", "f_vqf_elli
 
 
 def truth_rms(rec, cal: Calibration, t_truth, h_truth) -> float:
-    """RMS (deg) of `magcal heading` with `cal` on `rec` against the truth, matched by time as score_real.py does;
+    """RMS (deg) of `magcal heading` with `cal` on `rec` against the truth, rows matched on t within 1e-6 s;
     NaN when the filter gives no heading."""
     try:
         track = track_heading(rec, cal)

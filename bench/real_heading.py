@@ -6,7 +6,7 @@ For every case in ../shared/data/real (README.md there): the baselines' own elli
 (`fits_on_calib.ellipsoid`: m_cal = W (m - center)) becomes a magcal Calibration with the field strength and dip
 it implies on calib.csv (quasi-static rows, accelerometer tilt). `magcal heading`'s filter (`track_heading`) runs
 on test.csv with it and with the identity calibration, and the RMS heading error against truth_test.csv is
-computed as ../shared/tools/score_real.py does (rows matched on t within 1e-6 s, differences wrapped to +-180).
+computed with rows matched on t within 1e-6 s and differences wrapped to +-180.
 `f_vqf` is meta.json's `baselines.f_vqf_ellipsoid`; `--vqf` also runs vqf (default parameters) on the same inputs:
 `vqf_here` is the causal `vqf.VQF` the baseline used (it reproduces f_vqf to ~0.3°), `vqf_off` is `vqf.offlineVQF`,
 which, like magcal's filter, sees the whole recording; and `--check` reproduces `d_ellipsoid` (accelerometer tilt and the calibrated
@@ -30,7 +30,7 @@ from magcal.heading import track_heading
 from magcal.recording import read_recording
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-TOL = 1e-6  # s, as score_real.py
+TOL = 1e-6  # s: a truth row is scored against the output row with the same t
 
 
 def meta_calibration(case_dir: Path) -> tuple[Calibration, str]:
@@ -68,7 +68,7 @@ def read_truth(case_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rms_against_truth(t_out, h_out, t_truth, h_truth) -> float:
-    """score_real.py's RMS: each truth row matched to the output row with the same t (within 1e-6 s)."""
+    """The RMS heading error: each truth row matched to the output row with the same t (within 1e-6 s)."""
     order = np.argsort(t_out)
     t_sorted, h_sorted = t_out[order], h_out[order]
     k = np.clip(np.searchsorted(t_sorted, t_truth - TOL), 0, len(t_sorted) - 1)

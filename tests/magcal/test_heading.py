@@ -266,7 +266,7 @@ def real_excerpt():
 
 
 def rms_on_truth_rows(track, t_truth, h_truth):
-    """score_real.py's rule: each truth row matched to the output row with the same t."""
+    """The scoring rule of the real cases: each truth row matched to the output row with the same t."""
     k = np.searchsorted(track.t, t_truth)
     assert np.allclose(track.t[k], t_truth, atol=1e-6)
     err = (track.heading[k] - h_truth + 180.0) % 360.0 - 180.0
