@@ -1,4 +1,4 @@
-"""magcal.bounds and where it applies: fit, export, flash, restore (issue 13, "Files and output" item 3).
+"""magcal.bounds and where it applies: fit, export, flash, restore.
 
 The limits are the board's (firmware_protocol.record, SPEC.md §9): ArduPilot's soft-iron and field limits
 (libraries/AP_Compass/CompassCalibrator.cpp fit_acceptable(): diagonal 0.2-5.0; |off-diagonal| < 1; field radius
@@ -91,6 +91,7 @@ def test_export_refuses_a_hard_iron_of_1e30(run_cli, huge, tmp_path):
     assert forced.exit_code == 0 and "warning: " in forced.stderr and "COMPASS_OFS_X" in out.read_text()
 
 
+@pytest.mark.slow
 def test_fit_refuses_a_fit_outside_the_bounds(run_cli, tmp_path, monkeypatch):
     """Place C with every distortion 6 times stronger gives a hard iron of about 180 µT; with the bound lowered to
     100 µT it is outside (distortion strong enough for the real 600 µT bound breaks the fits themselves first)."""
@@ -134,7 +135,7 @@ def test_writeback_refuses_even_without_the_cli():
 
 
 def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path):
-    """The issue's case: (900, -900, 900) µT was committed to the C emulator; now refused, the board unchanged."""
+    """A hard iron of (900, -900, 900) µT is refused before it reaches the C emulator; the board is unchanged."""
     from devices.fakes.emulator import EmulatorProcess, emulator_path
 
     binary = emulator_path(tmp_path / "build")

@@ -229,6 +229,7 @@ def test_broad_heading_error(broad_file, name, bound):
     assert rms_error(track.heading, rec.extra["heading_true"])[0] < bound
 
 
+@pytest.mark.slow
 def test_broad_magnet_attached(broad_file):
     """A magnet fixed to the board from 7.6 s to 68.1 s. While the board mostly yaws, a body-fixed field is as
     steady in space as a new room's, so the filter takes it up as the local field (as vqf's acceptance would);
@@ -265,7 +266,7 @@ def real_excerpt():
 
 
 def rms_on_truth_rows(track, t_truth, h_truth):
-    """score_real.py's rule: each truth row matched to the output row with the same t."""
+    """The scoring rule of the real cases: each truth row matched to the output row with the same t."""
     k = np.searchsorted(track.t, t_truth)
     assert np.allclose(track.t[k], t_truth, atol=1e-6)
     err = (track.heading[k] - h_truth + 180.0) % 360.0 - 180.0
