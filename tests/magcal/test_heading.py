@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from magcal.calibration import Calibration
 from magcal.errors import UsageError
-from magcal.heading import (HeadingSettings, _integrate_gyro, _rotation_matrices, estimate_mag_delay, headings_for,
+from magcal.heading import (HeadingSettings, estimate_mag_delay, headings_for, integrate_gyro, rotation_matrices,
                             track_heading)
 from magcal.recording import Recording, read_recording
 
@@ -112,7 +112,7 @@ def test_magnetometer_lag_is_measured(clean):
     mag = clean.mag.copy()
     mag[lag_rows:] = clean.mag[:-lag_rows]
     mag[:lag_rows] = clean.mag[0]
-    rotations = _rotation_matrices(_integrate_gyro(clean.gyro, np.diff(clean.t)))
+    rotations = rotation_matrices(integrate_gyro(clean.gyro, np.diff(clean.t)))
     delay = estimate_mag_delay(clean.t, mag, clean.has_mag, rotations, clean.gyro, min_rate=0.1)
     assert delay == pytest.approx(0.030, abs=0.008)  # measured 0.0275
     assert abs(estimate_mag_delay(clean.t, clean.mag, clean.has_mag, rotations, clean.gyro, min_rate=0.1)) < 0.008
