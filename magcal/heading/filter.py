@@ -63,16 +63,19 @@ def _refine_gyro(fusion: Fusion, w, bias, fused: FusionPass):
     """Further passes: the gyro bias and scale errors that best explain how gravity and north drift in the gyro
     frame (`gyro_correction`), then the filter again; repeated because each pass linearises."""
     s, t = fusion.s, fusion.t
+    scale_so_far = np.zeros(3)
     for i in range(s.refine_passes):
         # short segments first (the linearisation holds only for small drift), then the whole recording, which
         # ties the drift across long disturbances to the field on either side
         segment_s = s.refine_segment_s if i == 0 else math.inf
-        delta_bias, delta_scale = gyro_correction(t, w, fused, segment_s, s.gyro_scale_sigma)
+        delta_bias, delta_scale = gyro_correction(t, w, fused, segment_s, s.gyro_scale_sigma, scale_so_far,
+                                                  s.error_correlation_s)
         # a damped Gauss-Newton step: the linearisation is only trusted for a limited change per pass
         delta_bias = delta_bias * min(1.0, s.max_bias_change / max(float(np.max(np.abs(delta_bias))), 1e-12))
         delta_scale = delta_scale * min(1.0, s.max_scale_error / max(float(np.max(np.abs(delta_scale))), 1e-12))
         w = w - delta_bias - w * delta_scale
         bias = bias + delta_bias
+        scale_so_far = scale_so_far + delta_scale
         fused = fusion.run(w)
         if np.all(np.abs(delta_bias) < 1e-4) and np.all(np.abs(delta_scale) < 1e-3):
             break

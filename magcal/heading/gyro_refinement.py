@@ -9,7 +9,8 @@ import numpy as np
 from magcal.heading.frames import unit
 
 
-def gyro_correction(t, w, fused, segment_s: float, scale_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+def gyro_correction(t, w, fused, segment_s: float, scale_sigma: float, scale_so_far: np.ndarray,
+                    correlation_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Residual gyro bias (rad/s) and scale error (fraction) from the drift of gravity and north in the gyro frame.
 
     With the true rate w - db - w*ds, the gyro frame turns against space by phi(t) = B(t) db + S(t) ds, where
@@ -19,6 +20,12 @@ def gyro_correction(t, w, fused, segment_s: float, scale_sigma: float) -> tuple[
     Every accelerometer (up) and trusted magnetometer (north) unit vector is one such equation; weighted least
     squares solves them, with a zero-mean Gaussian prior of `scale_sigma` on each scale error (the scale factor
     tolerance of MEMS gyros, ~1-3 %) so that a recording that does not turn about an axis leaves its scale alone.
+    The prior is on the whole scale error, `scale_so_far` (what earlier passes took out) plus this pass's.
+
+    The readings' errors are not independent: hand accelerations, the calibration's orientation-dependent error
+    and the magnetometer's residual lag all last about `correlation_s`, so each reading carries only
+    dt / correlation_s of an independent one's information. Without that the data would outweigh the prior a
+    hundredfold at 100 Hz, and a few systematic errors would be read as a gyro scale error of 5-20 %.
     """
     R_g = fused.R_g
     dt = np.concatenate([[0.0], np.diff(t)])
@@ -28,13 +35,15 @@ def gyro_correction(t, w, fused, segment_s: float, scale_sigma: float) -> tuple[
     normal = np.zeros((6, 6))
     rhs = np.zeros(6)
     used = 0
+    step = float(np.median(np.diff(t)))
+    independent = min(1.0, step / correlation_s)  # information of one reading, against an independent one
     for z, var, rows in ((fused.f_unit, fused.var_f, np.isfinite(fused.var_f)),
                          (fused.m_unit, fused.var_u, fused.usable)):
         for k in np.unique(segment[rows]):
             sel = rows & (segment == k)
             if sel.sum() < 10:
                 continue
-            wt = 1.0 / var[sel]
+            wt = independent / var[sel]
             v0 = unit(np.sum(z[sel] * wt[:, None], axis=0, keepdims=True))[0]
             vx = np.array([[0, -v0[2], v0[1]], [v0[2], 0, -v0[0]], [-v0[1], v0[0], 0]])
             a = np.concatenate([-vx @ B[sel], -vx @ S[sel]], axis=2)  # (n, 3, 6)
@@ -50,6 +59,7 @@ def gyro_correction(t, w, fused, segment_s: float, scale_sigma: float) -> tuple[
     if used < 20:
         return np.zeros(3), np.zeros(3)
     normal[3:, 3:] += np.eye(3) / scale_sigma**2
+    rhs[3:] -= scale_so_far / scale_sigma**2
     solution = np.linalg.lstsq(normal, rhs, rcond=None)[0]
     return solution[:3], solution[3:]
 

@@ -39,7 +39,11 @@ class HeadingSettings:
         gravity and north drift in the gyro frame (`gyro_correction`) and the filter runs again. The model is
         linear only for small drift, so the first pass uses 10 s segments, later ones the whole recording, and
         each pass changes the bias by at most 0.01 rad/s (a damped Gauss-Newton iteration; ten passes reach
-        0.1 rad/s, beyond any MEMS gyro's turn-on bias after its own calibration).
+        0.1 rad/s, beyond any MEMS gyro's turn-on bias after its own calibration). The 2 % prior is on the whole
+        scale error, not on each pass's step.
+    error_correlation_s 1.0: how long the errors the gyro refinement sees last (hand accelerations, the
+        calibration's orientation-dependent error, the magnetometer's residual lag): a reading counts as
+        dt / 1 s of an independent one there, so a second of readings is one piece of evidence.
     steady_s 2, steady_sigma 4, steady_turn_deg 30, new_field_s 5: learning the local field (`reference_field`):
         a field counts as steady when it stays within 4 robust sigma over 2 s while the board turns 30° or more,
         and a new one is taken up after 5 s of that (vqf's magNewFirstTime; vqf waits 20 s after a disturbance).
@@ -65,6 +69,7 @@ class HeadingSettings:
     max_bias_change: float = 0.01  # rad/s per pass
     max_scale_error: float = 0.05  # per pass
     gyro_scale_sigma: float = 0.02
+    error_correlation_s: float = 1.0  # s
     steady_s: float = 2.0
     steady_sigma: float = 4.0
     steady_turn_deg: float = 30.0
