@@ -140,8 +140,10 @@ class Fusion:
         horizontal = field_ref * np.cos(np.radians(dip_ref))
         usable &= ~(np.sqrt(0.5 * seen2) > horizontal * math.sin(math.radians(s.max_disturbance_deg)))
         # the calibration's residual error, a process over the angle turned (see smooth_with_orientation_error);
-        # its size from the strength deviations, which no tilt error affects (median of chi-square(1) = 0.4549)
-        rel = ((mag.magnitude - field_ref) / mag.magnitude)[usable]
+        # its size from the strength deviations, which no tilt error affects (median of chi-square(1) = 0.4549),
+        # of the readings that are the local field (the disturbance term above accounts for the others)
+        same = usable & ~self._outside(mag, field_ref, dip_ref)
+        rel = ((mag.magnitude - field_ref) / mag.magnitude)[same]
         c_var = float(np.median(rel**2)) / 0.4549 if rel.size else 0.0
         return var_m, field_ref, dip_ref, c_var, [source]
 
@@ -168,9 +170,15 @@ class Fusion:
 
     def _weak(self, mag: _Field, usable, field_ref, dip_ref, coasted_all):
         """Readings the gyro carried: unused, or outside the same-field tolerances (so weighted far down)."""
-        s, has_mag = self.s, self.has_mag
+        has_mag = self.has_mag
         weak = has_mag & ~usable
         if self.learns_field and not coasted_all:
-            weak |= has_mag & ((np.abs(mag.magnitude - field_ref) > s.field_tolerance * field_ref)
-                               | (np.abs(mag.dip - dip_ref) > s.dip_tolerance_deg))
+            weak |= has_mag & self._outside(mag, field_ref, dip_ref)
         return weak | (has_mag & coasted_all)
+
+    def _outside(self, mag: _Field, field_ref, dip_ref):
+        """Readings outside the same-field tolerances in strength or dip: not the local field."""
+        s = self.s
+        return ((np.abs(mag.magnitude - field_ref) > s.field_tolerance * field_ref)
+                | (np.abs(mag.dip - dip_ref) > s.dip_tolerance_deg))
+
