@@ -13,17 +13,30 @@ def integrate_gyro(w: np.ndarray, dt: np.ndarray) -> np.ndarray:
     half = 0.5 * angle
     with np.errstate(invalid="ignore", divide="ignore"):
         k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 0, angle, 1.0) * dt, 0.5 * dt)
-    steps = np.column_stack([np.cos(half), mid * k[:, None]]).tolist()  # increment quaternions, body frame
-    out = [(1.0, 0.0, 0.0, 0.0)]
-    a0, a1, a2, a3 = out[0]
-    for b0, b1, b2, b3 in steps:  # q_k = q_{k-1} * dq (Hamilton product): the hot loop, scalar floats only
-        a0, a1, a2, a3 = (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-                          a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-                          a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-                          a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-        out.append((a0, a1, a2, a3))
-    q = np.array(out)
+    steps = np.column_stack([np.cos(half), mid * k[:, None]])  # increment quaternions, body frame
+    q = np.concatenate([[[1.0, 0.0, 0.0, 0.0]], _prefix_products(steps)])
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _prefix_products(dq: np.ndarray) -> np.ndarray:
+    """dq_0 * dq_1 * ... * dq_k (Hamilton products) for every k: quaternion products are associative, so
+    log2(N) doubling steps in numpy (Hillis-Steele) replace the sequential loop."""
+    out = dq.copy()
+    shift = 1
+    while shift < len(out):
+        out[shift:] = hamilton(out[:-shift], out[shift:])
+        shift *= 2
+    return out
+
+
+def hamilton(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Hamilton products a * b of quaternions (N, 4) [w, x, y, z]."""
+    a0, a1, a2, a3 = a.T
+    b0, b1, b2, b3 = b.T
+    return np.column_stack([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+                            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+                            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+                            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
 
 
 def rotation_matrices(q: np.ndarray) -> np.ndarray:

@@ -61,6 +61,7 @@ class Fusion:
         self.accel_dev = np.abs(np.linalg.norm(rec.accel, axis=1) - gravity)
         self.planar = calibration.heading_mode == "2d"
         self.learns_field = settings.gate_magnetometer and not self.planar
+        self.delay = settings.mag_delay_s  # None until the first pass measures it
 
     def run(self, w: np.ndarray) -> FusionPass:
         """Steps 1-3: integrate the gyro, then smooth up and north in the gyro frame."""
@@ -106,9 +107,9 @@ class Fusion:
             m_b[has_mag] = cal.correct(rec.mag[has_mag])
             m_b = apply_deviation(m_b, cal, down_b)
             usable = has_mag.copy()
-        delay = self.s.mag_delay_s
-        if delay is None:
-            delay = estimate_mag_delay(self.t, m_b, has_mag, R_g, w)
+        if self.delay is None:  # measured once: the lag is the sensor's, the gyro refinement hardly changes it
+            self.delay = estimate_mag_delay(self.t, m_b, has_mag, R_g, w)
+        delay = self.delay
         m_g = np.einsum("nij,nj->ni", R_g, undo_lag(m_b, w, delay))
         magnitude = np.linalg.norm(m_g, axis=1)
         dip = np.degrees(np.arcsin(np.clip(np.einsum("ni,ni->n", m_g, down_g) / magnitude, -1.0, 1.0)))

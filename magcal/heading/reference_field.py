@@ -36,7 +36,7 @@ def reference_field(t, m_g, magnitude, dip, rows, w, quiet, calibration: Calibra
     m = m_g[idx]
     dt = float(np.median(np.diff(t[idx]))) if len(idx) > 1 else 1.0
     k = max(3, int(round(s.steady_s / dt)) | 1)
-    local = median_filter(m, size=(k, 1), mode="nearest")
+    local = np.column_stack([median_filter(m[:, c], size=k, mode="nearest") for c in range(3)])  # 1-D: fast path
     spread = np.linalg.norm(m - local, axis=1)
     tol = s.steady_sigma * float(np.median(spread)) / 1.538  # median norm of a 3-D Gaussian residual = 1.538 sigma
     turned = np.concatenate([[0.0], np.cumsum(np.linalg.norm(w[1:], axis=1) * np.diff(t))])[idx]
