@@ -50,7 +50,7 @@ def test_true_calibration_gives_the_true_heading(clean):
                       field_uT=FIELD_UT, dip_deg=DIP_DEG, method="external")
     track = track_heading(rec, cal)
     rms, worst = rms_error(track.heading, rec.extra["heading_true"])
-    assert rms < 0.5 and worst < 1.0  # measured 0.12 / 0.22
+    assert rms < 0.5 and worst < 1.0  # measured 0.16 / 0.43
     assert rms_error(track.roll, rec.extra["roll_true"])[0] < 0.5
     assert track.mag_rejected_fraction < 0.05
     uncalibrated = track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG), HeadingSettings.ungated())
@@ -63,7 +63,7 @@ def test_headings_for_returns_one_heading_per_magnetometer_row():
     assert len(t) == rec.has_mag.sum() < len(rec)
     np.testing.assert_array_equal(t, rec.t[rec.has_mag])
     assert np.all((heading >= 0) & (heading < 360))
-    assert rms_error(heading, rec.extra["heading_true"][rec.has_mag])[0] < 0.5  # measured 0.12
+    assert rms_error(heading, rec.extra["heading_true"][rec.has_mag])[0] < 0.5  # measured 0.08
 
 
 def test_deviation_curve_is_taken_out(clean):
@@ -78,7 +78,7 @@ def test_deviation_curve_is_taken_out(clean):
     down_body = Rotation.from_euler("ZYX", angles, degrees=True).inv().apply([0.0, 0.0, 1.0])
     rec = clean.select(slice(None))
     rec.mag = Rotation.from_rotvec(down_body * np.radians(truth - h)[:, None]).apply(clean.mag)
-    assert rms_error(track_heading(rec, cal).heading, truth)[0] < 0.5  # measured 0.12
+    assert rms_error(track_heading(rec, cal).heading, truth)[0] < 0.5  # measured 0.16
     assert rms_error(track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG)).heading, truth)[0] > 2.0
 
 
@@ -86,7 +86,7 @@ def test_planar_calibration_is_used_while_level(clean):
     cal = Calibration(hard_iron=np.zeros(3), soft_iron=np.eye(3), deviation=np.zeros(5), heading_mode="2d",
                       field_uT=FIELD_UT, dip_deg=np.nan, method="linear")
     track = track_heading(clean, cal)
-    assert rms_error(track.heading, clean.extra["heading_true"])[0] < 1.5  # measured 0.75 (no tilt compensation)
+    assert rms_error(track.heading, clean.extra["heading_true"])[0] < 1.5  # measured 0.69 (no tilt compensation)
 
 
 def test_disturbance_burst_is_coasted_through(clean):
@@ -134,7 +134,7 @@ def test_saved_field_from_another_place_is_relearned(clean):
                         field_uT=1.3 * FIELD_UT, dip_deg=DIP_DEG - 20.0, method="external")
     truth = rec.extra["heading_true"]
     good, moved = track_heading(rec, right), track_heading(rec, wrong)
-    assert rms_error(moved.heading, truth)[0] < 0.5  # measured 0.12, as with the right field
+    assert rms_error(moved.heading, truth)[0] < 0.5  # measured 0.16, as with the right field
     assert abs(rms_error(moved.heading, truth)[0] - rms_error(good.heading, truth)[0]) < 0.05
     assert moved.field_uT == pytest.approx(FIELD_UT, rel=0.02) and moved.dip_deg == pytest.approx(DIP_DEG, abs=1.0)
     assert moved.coasted_fraction < 0.05
@@ -199,8 +199,8 @@ def test_gyro_bias_without_a_still_period_is_estimated(clean):
     rec.gyro = rec.gyro + 0.02
     track = track_heading(rec, Calibration.identity(FIELD_UT, DIP_DEG))
     true_bias = np.array([float(v) for v in clean.metadata["gyro_bias"].split()]) + 0.02
-    assert np.abs(track.gyro_bias - true_bias).max() < 0.003  # measured 0.0006
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 1.0  # measured 0.2
+    assert np.abs(track.gyro_bias - true_bias).max() < 0.003  # measured 0.002
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 1.0  # measured 0.17
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -220,8 +220,8 @@ def broad_calibration(rec, rows=None):
 
 
 @pytest.mark.parametrize("name, bound", [
-    ("broad_01_slow_rotation.csv", 4.0),  # measured 3.13 (VQF 3.18)
-    ("broad_04_slow_rotation_breaks.csv", 2.6),  # measured 1.99 (VQF 1.21)
+    ("broad_01_slow_rotation.csv", 3.5),  # measured 3.12 (VQF 3.18)
+    ("broad_04_slow_rotation_breaks.csv", 2.0),  # measured 1.69 (VQF 1.21)
 ])
 def test_broad_heading_error(broad_file, name, bound):
     rec = read_recording(broad_file(name))
@@ -238,13 +238,15 @@ def test_broad_magnet_attached(broad_file):
     magnet_on = (rec.t > 7.6) & (rec.t < 68.1)
     identity = broad_calibration(rec, ~magnet_on)
     track = track_heading(rec, identity)
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 6.5  # measured 5.31 (VQF 3.39)
+    # measured 3.33 (VQF 3.39); 5.3 when the gyro refinement counted every reading as independent evidence and
+    # read the fast turns' systematic errors as a 4-5 % gyro scale error
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 3.8
     magnet = Calibration(hard_iron=np.array([0.1, 0.2, 6.1]), soft_iron=np.eye(3), deviation=np.zeros(5),
                          heading_mode="tilt", field_uT=identity.field_uT, dip_deg=identity.dip_deg, method="external")
     track = track_heading(rec, magnet)
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 3.4  # measured 2.64 (VQF 1.83)
-    assert track.coasted[magnet_on & rec.has_mag].mean() < 0.15  # measured 0.07
-    assert track.coasted[~magnet_on & rec.has_mag].mean() > 0.7  # measured 0.92
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 2.6  # measured 2.16 (VQF 1.83)
+    assert track.coasted[magnet_on & rec.has_mag].mean() < 0.15  # measured 0.02
+    assert track.coasted[~magnet_on & rec.has_mag].mean() > 0.7  # measured 0.89
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -274,11 +276,11 @@ def rms_on_truth_rows(track, t_truth, h_truth):
 
 def test_real_excerpt_disturbed_room_heading():
     """30 s of walking through a disturbed room: the learned field and disturbance weights keep the heading
-    within 9° RMS (measured 6.9; the same filter trusting every reading: 36.7; vqf started on the same window
+    within 6° RMS (measured 4.3; the same filter trusting every reading: 37.0; vqf started on the same window
     with the same calibration: 27.8), and a saved field 30 % and 20° wrong changes nothing."""
     rec, cal, t_truth, h_truth = real_excerpt()
     track = track_heading(rec, cal)
-    assert rms_on_truth_rows(track, t_truth, h_truth) < 9.0
+    assert rms_on_truth_rows(track, t_truth, h_truth) < 6.0
     assert 0.3 < track.coasted_fraction < 0.7  # measured 0.47
     ungated = track_heading(rec, cal, HeadingSettings.ungated())
     assert rms_on_truth_rows(ungated, t_truth, h_truth) > 20.0
