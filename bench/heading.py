@@ -6,7 +6,8 @@ For each recording: heading RMS error (deg) against `heading_true` for magcal's 
 offline 9-D filter (`vqf.offlineVQF`) on the same calibrated magnetometer data. BROAD's magnetometers are already
 calibrated, so the calibration is the identity with the field strength and dip measured on the data (quasi-static
 rows: |f| within 0.3 m/s^2 of gravity, turning slower than 0.5 rad/s). Trial 36 also runs with the magnet's known
-hard iron, (0.1, 0.2, 6.1) µT. The last line is the time per 10k rows.
+hard iron, (0.1, 0.2, 6.1) µT. The last lines are the time per 10k rows, on the clock and in CPU time (the second
+does not count other processes sharing the machine).
 """
 
 from __future__ import annotations
@@ -84,11 +85,12 @@ def main(argv):
     data_dir = Path(argv[1]) if len(argv) > 1 else DATA
     print(f"{'file':36s} {'calibration':17s} {'field':>6s} {'dip':>5s} {'magcal':>7s} {'vqf':>6s}  coasted")
     rows = 0
-    elapsed = 0.0
+    elapsed = cpu = 0.0
     for name, label, rec, cal in cases(data_dir):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         track = track_heading(rec, cal)
         elapsed += time.perf_counter() - start
+        cpu += time.process_time() - start_cpu
         rows += len(rec)
         truth = rec.extra["heading_true"]
         ours, theirs = rms_error(track.heading, truth), rms_error(vqf_heading(rec, cal), truth)
@@ -98,6 +100,7 @@ def main(argv):
         print(f"no BROAD files in {data_dir}")
         return 1
     print(f"heading_filter_time_per_10k_rows: {elapsed / rows * 1e4:.3f} s")
+    print(f"heading_filter_cpu_time_per_10k_rows: {cpu / rows * 1e4:.3f} s")
     return 0
 
 

@@ -33,13 +33,20 @@ recording and undone by turning each reading with the gyro (`estimate_mag_delay`
 residual gyro bias and scale error are solved from how gravity and north drift in the gyro frame
 (`gyro_correction`, a linear least-squares problem, damped and repeated), and steps 1-3 run again with the
 corrected gyro: through a long disturbance the gyro carries the heading, so its errors are what is left. No
-still period is needed for this; a still period only sets the starting bias.
+still period is needed for this; a still period only sets the starting bias. The readings' errors there last
+about a second (hand accelerations, the calibration's orientation-dependent error, residual lag), so a second of
+readings counts as one piece of evidence against the scale error's 2 % prior; counted reading by reading they
+outweighed it a hundredfold and fast turns were read as gyro scale errors of 5-20 %.
 
 Assumptions, in short: the gyro's residual bias and scale error are constant over the recording; the
 undisturbed field is fixed in space and changes only in steps (a new place); disturbances are brief compared
 with the recording or show in the field's strength or dip; hand accelerations average out over seconds.
 
-Everything except the gyro integration and the scalar smoother recursions is vectorised numpy.
+The modules: `settings` (the noise levels, gates and their reasons; the returned track), `frames` (rotations),
+`body_field` (the calibrated field in the body frame), `lag`, `reference_field` (learning the local field),
+`smoother`, `fusion` (steps 1-3 for one gyro signal), `gyro_refinement`, `filter` (`track_heading`, step 4).
+Everything is vectorised numpy except the smoothers' scalar variance recursions and the walk through candidate
+fields; the sequential state recursions and the gyro integration are doubling scans (`smoother.linear_scan`).
 
 A "2d" calibration (the paper's planar methods) is only valid while the board is near level: its magnetometer
 samples are used only while the tilt is small, as a horizontal direction.

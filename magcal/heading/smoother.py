@@ -10,7 +10,7 @@ def smooth_random_walk(z: np.ndarray, var: np.ndarray, q: np.ndarray) -> np.ndar
 
     z (N, 3) measurements (rows with var = inf are not measurements), var (N,) their variance per component,
     q (N,) process variance added before each row. The three components share their gains, so the variances
-    run once in a scalar loop and the vector recursions run per component. Returns the smoothed (N, 3).
+    run once in a scalar loop and the state recursions run as scans over all three. Returns the smoothed (N, 3).
     """
     valid = np.isfinite(var)
     first = int(np.argmax(valid))
