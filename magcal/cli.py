@@ -3,7 +3,7 @@ exit code from the one contract in magcal.exit_codes (README "Exit codes")."""
 
 from __future__ import annotations
 
-import json
+import importlib
 import os
 import sys
 
@@ -12,14 +12,62 @@ import click
 from magcal import __version__
 from magcal.errors import MagcalError
 from magcal.exit_codes import ExitCode, crash_message
-from magcal.outputs import output_path
+
+
+# name -> ("module:attribute" of the command, its summary), in the order `magcal --help` lists them. Each module
+# is imported only when its command runs (or shows its own --help), so the listing loads no numpy or scipy; the
+# summary is the first paragraph of the command's own help (tests/magcal/test_cli.py holds the two together).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("magcal.cli_simulate:simulate", "Simulate a board turning in a distorted room."),
+    "calibrate": ("magcal.cli_calibrate:calibrate_command", "Calibrate a board: hold still, turn, write back, verify."),
+    "fit": ("magcal.cli_offline:fit",
+            "Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations."),
+    "heading": ("magcal.cli_offline:heading", "Heading per reading of any recording, with a calibration."),
+    "compare": ("magcal.cli_offline:compare",
+                "All methods side by side on one recording, with the current calibration."),
+    "evaluate": ("magcal.cli_offline:evaluate", "Reproduce the paper's Table I on the simulated places."),
+    "export": ("magcal.cli_offline:export", "Export a calibration for ArduPilot, C or Adafruit."),
+    "plot": ("magcal.cli_plot:plot", "Plot a recording like the paper's figures."),
+    "devices": ("magcal.cli_devices:devices_command", "List serial ports, HID interfaces and I2C buses."),
+    "stream": ("magcal.cli_devices:stream_command", "Show live values from a board."),
+    "record": ("magcal.cli_record:record_command", "Record a board's samples into a CSV recording."),
+    "read": ("magcal.cli_board:read", "Show the calibration a board holds."),
+    "flash": ("magcal.cli_board:flash", "Write a calibration file into a board."),
+    "restore": ("magcal.cli_board:restore", "Write a backup made by `magcal flash` back into the board."),
+    "convert": ("magcal.cli_logs:convert",
+                "Write a log (ArduPilot DataFlash .bin, ROS 2 bag folder or .mcap) as a magcal recording CSV."),
+}
 
 
 class _Group(click.Group):
-    """Lists commands in the order a user meets them, and turns every failure into one sentence + exit code."""
+    """Loads each command on first use (click's lazy-group pattern), lists them in the order a user meets them,
+    and turns every failure into one sentence + exit code."""
+
+    def __init__(self, *args, lazy_commands: dict[str, tuple[str, str]] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lazy_commands = dict(lazy_commands or {})
 
     def list_commands(self, ctx):
-        return list(self.commands)
+        return [*self.lazy_commands, *(name for name in self.commands if name not in self.lazy_commands)]
+
+    def get_command(self, ctx, cmd_name):
+        if cmd_name not in self.commands and cmd_name in self.lazy_commands:
+            module, _, attribute = self.lazy_commands[cmd_name][0].partition(":")
+            self.add_command(getattr(importlib.import_module(module), attribute), cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+    def format_commands(self, ctx, formatter):
+        """click.Group's own listing, except that a command not loaded yet shows its summary from the table
+        instead of being imported for its help text."""
+        rows = []
+        for name in self.list_commands(ctx):
+            command = self.commands.get(name) or click.Command(name, help=self.lazy_commands[name][1])
+            if not command.hidden:
+                rows.append((name, command))
+        if rows:
+            limit = formatter.width - 6 - max(len(name) for name, _ in rows)
+            with formatter.section("Commands"):
+                formatter.write_dl([(name, command.get_short_help_str(limit)) for name, command in rows])
 
     def invoke(self, ctx):
         def debug():  # ctx.obj is set by the group's callback, inside super().invoke
@@ -56,7 +104,8 @@ def _silence_stdout() -> None:
         pass
 
 
-@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=_Group, lazy_commands=COMMANDS,
+             context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="magcal")
 @click.option("--debug", is_flag=True, help="Show a full traceback when something fails.")
 @click.pass_context
@@ -69,68 +118,38 @@ def cli(ctx, debug):
     ctx.obj = {"debug": debug}
 
 
-@cli.command()
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
-              help="Where to write the recording (CSV).")
-@click.option("--place", type=click.Choice(["A", "B", "C"], case_sensitive=False), default="A", show_default=True,
-              help="Simulated room: A, B, C with increasing magnetic distortion (after the paper's Table I).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed; the same seed gives the same file.")
-@click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=5000), default=100.0, show_default=True,
-              help="IMU sample rate, Hz.")
-@click.option("--mag-rate", "mag_rate_hz", type=click.FloatRange(min=0.1, max=5000), default=None,
-              help="Magnetometer rate, Hz (default: the IMU rate); rows between readings leave mx,my,mz empty.")
-@click.option("--turns", type=click.IntRange(min=1, max=20), default=1, show_default=True,
-              help="Number of full turns.")
-@click.option("--turn-time", "turn_s", type=click.FloatRange(min=2, max=600), default=None,
-              help="Seconds per turn (default: about 24 s).")
-@click.option("--still-time", "still_s", type=click.FloatRange(min=0.5, max=600), default=3.0, show_default=True,
-              help="Seconds held still before and after the turn.")
-@click.option("--distortion-scale", type=click.FloatRange(min=0), default=1.0, show_default=True,
-              help="Scale every distortion of the place (0 = an ideal board in a clean room).")
-@click.option("--start-heading", "start_heading_deg", type=click.FloatRange(0, 360, max_open=True), default=None,
-              help="Heading at the start, degrees (default: random from the seed).")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def simulate(output, place, seed, rate_hz, mag_rate_hz, turns, turn_s, still_s, distortion_scale, start_heading_deg,
-             as_json):
-    """Simulate a board turning in a distorted room.
-
-    The recording carries truth columns (heading_true, roll_true, pitch_true) and the place's true calibration
-    in its metadata; the summary shows how well the attitude EKF tracked the truth.
-    """
-    from magcal.simulation import simulate_to_file
-
-    output_path(output)  # refuse a device, FIFO or folder before simulating
-    summary = simulate_to_file(
-        output, place=place.upper(), seed=seed, rate_hz=rate_hz, mag_rate_hz=mag_rate_hz, turns=turns,
-        turn_s=None if turn_s is None else turn_s * turns, still_s=still_s, distortion_scale=distortion_scale, start_heading_deg=start_heading_deg,
-    )
-    if as_json:
-        click.echo(json.dumps(summary, indent=2))
-    else:
-        click.echo(summary_text(summary))
+# name -> ("module:attribute" of the command, its summary), in the order `magcal --help` lists them. Each module
+# is imported only when its command runs (or shows its own --help), so the listing loads no numpy or scipy; the
+# summary is the first paragraph of the command's own help (tests/magcal/test_cli.py holds the two together).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("magcal.cli_simulate:simulate", "Simulate a board turning in a distorted room."),
+    "calibrate": ("magcal.cli_calibrate:calibrate_command", "Calibrate a board: hold still, turn, write back, verify."),
+    "fit": ("magcal.cli_offline:fit",
+            "Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations."),
+    "heading": ("magcal.cli_offline:heading", "Heading per reading of any recording, with a calibration."),
+    "compare": ("magcal.cli_offline:compare",
+                "All methods side by side on one recording, with the current calibration."),
+    "evaluate": ("magcal.cli_offline:evaluate", "Reproduce the paper's Table I on the simulated places."),
+    "export": ("magcal.cli_offline:export", "Export a calibration for ArduPilot, C or Adafruit."),
+    "plot": ("magcal.cli_plot:plot", "Plot a recording like the paper's figures."),
+    "devices": ("magcal.cli_devices:devices_command", "List serial ports, HID interfaces and I2C buses."),
+    "stream": ("magcal.cli_devices:stream_command", "Show live values from a board."),
+    "record": ("magcal.cli_record:record_command", "Record a board's samples into a CSV recording."),
+    "read": ("magcal.cli_board:read", "Show the calibration a board holds."),
+    "flash": ("magcal.cli_board:flash", "Write a calibration file into a board."),
+    "restore": ("magcal.cli_board:restore", "Write a backup made by `magcal flash` back into the board."),
+    "convert": ("magcal.cli_logs:convert",
+                "Write a log (ArduPilot DataFlash .bin, ROS 2 bag folder or .mcap) as a magcal recording CSV."),
+}
 
 
-def summary_text(summary: dict) -> str:
-    ekf = summary["ekf"]
-    lines = [
-        f"wrote {summary['path']}: {summary['rows']} rows, {summary['mag_rows']} magnetometer readings, "
-        f"{summary['duration_s']:.1f} s, place {summary['place']} (seed {summary['seed']})",
-        f"uncorrected 2-D heading error over the turn: {summary['uncorrected_heading_rms_deg']:.1f} deg RMS",
-        "attitude EKF against the simulator's truth:",
-        f"  roll  {ekf['roll_rms_deg']:.2f} deg RMS, pitch {ekf['pitch_rms_deg']:.2f} deg RMS",
-        f"  yaw over the turn: {ekf['turn_yaw_deg']:.2f} deg tracked vs {ekf['turn_yaw_true_deg']:.2f} deg true "
-        f"(error {ekf['turn_yaw_error_deg']:+.2f} deg)",
-    ]
-    return "\n".join(lines)
+class _Group(click.Group):
+    """Loads each command on first use (click's lazy-group pattern), lists them in the order a user meets them,
+    and turns every failure into one sentence + exit code."""
 
-
-from magcal import cli_board, cli_calibrate, cli_devices, cli_offline, cli_plot  # noqa: E402  (after the group)
-from magcal import cli_logs  # noqa: E402
-
-for _command in (cli_calibrate.COMMAND, *cli_offline.COMMANDS, cli_plot.COMMAND, cli_devices.devices_command, cli_devices.stream_command,
-                 cli_devices.record_command, *cli_board.COMMANDS, cli_logs.COMMAND):
-    cli.add_command(_command)
-
+    def __init__(self, *args, lazy_commands: dict[str, tuple[str, str]] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lazy_commands = dict(lazy_commands or {})  
 
 def main(argv=None):
     """Console-script entry point."""

@@ -1,6 +1,6 @@
 """`magcal read DEVICE`, `magcal flash CAL.json DEVICE`, `magcal restore BACKUP.json DEVICE`: a board's calibration.
 
-Register them on the main group: `for c in cli_board.COMMANDS: cli.add_command(c)`. Writing goes through
+Writing goes through
 magcal.writeback (backup, stage, read back, commit, read back), asking first through magcal.confirmation; errors
 are one sentence with their code from magcal.exit_codes.
 """
@@ -14,19 +14,14 @@ from pathlib import Path
 
 import click
 
+from magcal.bounds import check_bounds
+from magcal.calibration import Calibration
+from magcal.cli_devices import close_quietly, open_device
 from magcal.confirmation import confirm_write
-from magcal.errors import MagcalError, UsageError
-
-
-def _open(device):
-    from magcal.cli_devices import open_device
-
-    return open_device(device)
-
-
-def _close(board):
-    with contextlib.suppress(Exception):
-        board.close()
+from magcal.errors import DEVICE_FAILURES, MagcalError, UsageError
+from magcal.outputs import output_path
+from magcal.writeback import (board_identity, calibration_to_record, default_backup_dir, read_calibration,
+                              record_differences, record_to_calibration, restore_calibration, write_calibration)
 
 
 def _slots(board) -> tuple[str, ...]:
@@ -62,15 +57,7 @@ def _warn(warnings) -> None:
         click.echo(f"warning: {warning}", err=True)
 
 
-def _load(path):
-    from magcal.calibration import Calibration
-
-    return Calibration.load(path)
-
-
 def _report_write(board, result, source, action, as_json):
-    from magcal.writeback import board_identity, record_to_calibration
-
     identity = board_identity(board)
     held = record_to_calibration(result.record, device=identity)
     if as_json:
@@ -99,13 +86,9 @@ def read(device, output, as_json):
     Prints the calibration in force (and the staged and stored ones when the board keeps them apart), with the
     board's name, firmware and uid.
     """
-    from magcal.writeback import board_identity, read_calibration
-
-    from magcal.outputs import output_path
-
     if output is not None:
         output_path(output)
-    board = _open(device)
+    board = open_device(device)
     try:
         identity = board_identity(board)
         held = {which: read_calibration(board, which) for which in _slots(board)}
@@ -113,7 +96,7 @@ def read(device, output, as_json):
         offsets = _imu_offsets(board)
         dip_known = "no_dip" not in board.info.capabilities
     finally:
-        _close(board)
+        close_quietly(board)
     if output is not None:
         if held["active"] is None:
             raise UsageError(f"{identity['name']} holds no calibration in force, so there is nothing to save.")
@@ -151,13 +134,11 @@ def _imu_offsets(board) -> dict | None:
         return None
     try:
         return get()
-    except Exception:  # noqa: BLE001 - the offsets are extra information; the calibration was read
+    except DEVICE_FAILURES:  # the offsets are extra information; the calibration was read
         return None
 
 
 def _same(a, b) -> bool:
-    from magcal.writeback import calibration_to_record, record_differences
-
     with contextlib.suppress(MagcalError):
         return not record_differences(calibration_to_record(a), calibration_to_record(b))
     return False
@@ -183,13 +164,10 @@ def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
     Backs up what the board holds, writes CAL.json, reads it back and compares, and only then commits and reads
     it back once more. On any failure the board keeps its previous calibration; the backup path is printed.
     """
-    from magcal.bounds import check_bounds
-    from magcal.writeback import calibration_to_record, default_backup_dir, write_calibration
-
-    cal = _load(calibration_file)
+    cal = Calibration.load(calibration_file)
     _warn(check_bounds(cal, force=force, source=str(calibration_file)))
     calibration_to_record(cal)  # refuse values no board accepts before touching the board
-    board = _open(device)
+    board = open_device(device)
     try:
         confirm_write(f"Write the {cal.method} calibration from {calibration_file} to {board.info.name}"
                       f"{' (uid ' + board.info.uid + ')' if board.info.uid else ''}? Its current calibration is "
@@ -198,7 +176,7 @@ def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
                                    commit=not no_commit, force=force)
         _report_write(board, result, calibration_file, "wrote", as_json)
     finally:
-        _close(board)
+        close_quietly(board)
 
 
 # --- restore --------------------------------------------------------------------------------------------------
@@ -215,18 +193,12 @@ def restore(backup, device, yes, force, as_json):
 
     Takes the same verified path as flash (and backs up what the board holds now, beside BACKUP.json).
     """
-    from magcal.bounds import check_bounds
-    from magcal.writeback import restore_calibration
-
-    cal = _load(backup)  # a broken file is refused before the board is opened
+    cal = Calibration.load(backup)  # a broken file is refused before the board is opened
     _warn(check_bounds(cal, force=force, source=str(backup)))
-    board = _open(device)
+    board = open_device(device)
     try:
         confirm_write(f"Restore the {cal.method} calibration from {backup} into {board.info.name}?", yes=yes)
         result = restore_calibration(board, backup, force=force)
         _report_write(board, result, backup, "restored", as_json)
     finally:
-        _close(board)
-
-
-COMMANDS = (read, flash, restore)
+        close_quietly(board)

@@ -1,4 +1,4 @@
-"""`magcal calibrate DEVICE`: the guided calibration in a terminal (register with `cli.add_command(COMMAND)`).
+"""`magcal calibrate DEVICE`: the guided calibration in a terminal.
 
 The session itself is magcal.session (no printing there); this module is its view: a few lines redrawn in place
 with ANSI cursor moves when the output is a terminal, plain progress lines otherwise, then a summary (or JSON).
@@ -16,9 +16,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from magcal.cli_devices import close_quietly, open_device
 from magcal.confirmation import confirm_write
+from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import Declined, MagcalError, UsageError
 from magcal.exit_codes import ExitCode
+from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
 from magcal.session.coverage import CoverageRing
 from magcal.session.events import (STEP_TITLES, STEPS, Failed, FitDone, Identified, Progress, Prompt, Retry,
                                    StepDone, Warning, step_number)
@@ -352,10 +355,6 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 130 interrupted. The session
     recording is kept in --out in every case.
     """
-    from magcal.cli_devices import open_device
-    from magcal.earth_field import from_location, parse_earth_field
-    from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
-
     out = sys.stderr if as_json else sys.stdout
     view = TerminalView(out, live=out.isatty())
     try:
@@ -370,7 +369,7 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
         ctx.exit(exc.exit_code)
     hand = virtual_hand_for(board, plans)
     if plans and hand is None:
-        board.close()
+        close_quietly(board)
         click.echo("magcal: --sim-hand needs a sim:// board.", err=True)
         ctx.exit(UsageError.exit_code)
 
@@ -389,17 +388,14 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     try:
         session = GuidedSession(board, options, listener=view, confirm=confirm, hand=hand)
     except MagcalError as exc:   # e.g. a method this board cannot hold
-        board.close()
+        close_quietly(board)
         click.echo(f"magcal: {exc}", err=True)
         ctx.exit(exc.exit_code)
     try:
         result = session.run()
     finally:
         view.close()
-        try:
-            board.close()
-        except Exception:  # noqa: BLE001 - closing a board that already went away must not hide the result
-            pass
+        close_quietly(board)
     if result.exit_code == 0 and (result.write or {}).get("why") == "declined":
         result.exit_code = ExitCode.DECLINED  # the same code as a declined `flash` or `restore`
     if as_json:

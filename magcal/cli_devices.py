@@ -1,8 +1,8 @@
-"""`magcal devices`, `magcal stream DEVICE`, `magcal record DEVICE -o rec.csv`: the board-facing commands.
+"""`magcal devices` and `magcal stream DEVICE`, and what every board-facing command shares: opening a board
+from its address and reading its samples.
 
-Register them on the main group with `cli.add_command(devices_command)`, `cli.add_command(stream_command)` and
-`cli.add_command(record_command)`. Device failures become magcal.errors.DeviceError (one sentence, exit 3), a
-malformed address a UsageError (exit 2); Ctrl-C ends `stream` and `record` with their summary and exit 130.
+Device failures become magcal.errors.BoardError (one sentence, exit 3), a malformed address a UsageError
+(exit 2), both through magcal.errors.device_errors; Ctrl-C ends `stream` with its summary and exit 130.
 """
 
 from __future__ import annotations
@@ -10,69 +10,46 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import sys
 import time
 
 import click
 
-from magcal.errors import DeviceError, OutputError, UsageError
+from devices.discovery import discover
+from devices.registry import open_board
+from devices.replay import EndOfCapture
+from magcal.errors import DEVICE_FAILURES, BoardError, device_errors
 from magcal.exit_codes import ExitCode
 
 NO_DATA_S = 5.0      # a streaming board silent this long (wall time) has stopped
 POLL_S = 0.05        # how long one read may wait; batches samples without busy-waiting
 
 
-@contextlib.contextmanager
-def device_errors():
-    """devices.errors.DeviceError -> magcal.errors.DeviceError (exit 3), message unchanged; a malformed address
-    (devices.errors.AddressError) is the user's to fix, so it becomes a UsageError (exit 2)."""
-    from devices import errors as dev_errors
-
-    try:
-        yield
-    except dev_errors.AddressError as exc:
-        raise UsageError(str(exc)) from exc
-    except dev_errors.DeviceError as exc:
-        raise DeviceError(str(exc)) from exc
-
-
 def open_device(address: str):
-    from devices.registry import open_board
-
+    """The board at `address`, opened; a bad address is a UsageError, a board that fails to open a BoardError."""
     with device_errors():
         return open_board(address)
-
-
-def _is_end_of_capture(exc) -> bool:
-    from devices.replay import EndOfCapture
-
-    return isinstance(exc, EndOfCapture)
 
 
 def sample_stream(board, duration: float | None, rate_hz: float | None = None):
     """Yield batches of samples until `duration` seconds of sample time, the end of a replay, or Ctrl-C.
 
-    Ends by returning normally; a board that goes away raises magcal.errors.DeviceError.
+    Ends by returning normally; a board that goes away raises magcal.errors.BoardError.
     """
-    from devices.errors import DeviceDisconnected
-
     with device_errors():
         board.start_stream(rate_hz)
     first_t = None
     last_data = time.monotonic()
     while True:
-        try:
-            with device_errors():
+        with device_errors():
+            try:
                 batch = board.read_samples(timeout=POLL_S)
-        except DeviceError as exc:
-            if isinstance(exc.__cause__, DeviceDisconnected) and _is_end_of_capture(exc.__cause__):
+            except EndOfCapture:  # a replay that has run out ends the stream like --duration does
                 return
-            raise
         now = time.monotonic()
         if not batch:
             if now - last_data > NO_DATA_S:
-                raise DeviceError(f"{board.info.name} stopped sending samples ({NO_DATA_S:g} s without data); "
-                                  "check the cable and the board.")
+                raise BoardError(f"{board.info.name} stopped sending samples ({NO_DATA_S:g} s without data); "
+                                 "check the cable and the board.")
             continue
         last_data = now
         if first_t is None:
@@ -88,8 +65,9 @@ def sample_stream(board, duration: float | None, rate_hz: float | None = None):
             yield batch
 
 
-def _close(board):
-    with contextlib.suppress(Exception):
+def close_quietly(board) -> None:
+    """Close a board that may already have gone away; its failure must not hide the command's own result."""
+    with contextlib.suppress(*DEVICE_FAILURES):
         board.close()
 
 
@@ -116,8 +94,6 @@ def devices_command(as_json):
 
     Shows each port's VID:PID and description, what answers on each I2C bus, and which known board each is.
     """
-    from devices.discovery import discover
-
     found = discover()
     if as_json:
         click.echo(json.dumps({k: ([f.as_dict() for f in v] if k != "notes" else v) for k, v in found.items()},
@@ -178,133 +154,8 @@ def stream_command(ctx, device, as_json, duration, rate_hz):
         interrupted = True
     finally:
         dropped = board.dropped_samples
-        _close(board)
+        close_quietly(board)
     note = " (interrupted)" if interrupted else ""
     click.echo(f"{count} samples from {board.info.name}, {dropped} dropped{note}.", err=True)
     if interrupted:
         ctx.exit(ExitCode.INTERRUPTED)
-
-
-# --- record ---------------------------------------------------------------------------------------------------
-
-
-@click.command("record")
-@click.argument("device")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
-              help="The recording to write (CSV, DESIGN.md format).")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Stop after this many seconds of samples (default: until Ctrl-C).")
-@click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=65535), default=None,
-              help="Ask the board for this sample rate, Hz.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-@click.pass_context
-def record_command(ctx, device, output, duration, rate_hz, as_json):
-    """Record a board's samples into a CSV recording.
-
-    The file is written incrementally and flushed; Ctrl-C stops and keeps everything written so far.
-    """
-    from magcal.outputs import output_path
-    from magcal.recording import RecordingWriter
-
-    output_path(output)  # a device, FIFO or folder is refused before the board is opened
-    board = open_device(device)
-    metadata = {"device": device, "board": board.info.name, "board_kind": board.info.kind,
-                "recorded_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    if board.info.firmware:
-        metadata["firmware"] = board.info.firmware
-    if hasattr(board, "metadata"):  # the simulated board knows its true calibration
-        metadata.update({f"sim_{k}": v for k, v in board.metadata().items()})
-    try:
-        writer = RecordingWriter(output, metadata=metadata)
-    except OutputError:
-        _close(board)
-        raise
-    rows = skipped = 0
-    first_t = last_t = None
-    interrupted = False
-    error = None
-    progress = _Progress(duration)
-    try:
-        for batch in sample_stream(board, duration, rate_hz):
-            for s in batch:
-                if last_t is not None and s.t <= last_t:
-                    skipped += 1  # the recording format needs strictly increasing time
-                    continue
-                try:
-                    writer.write_row(s.t, s.accel, s.gyro, s.mag)
-                except OSError as exc:  # the disk filled up or went away under the recording
-                    raise _WriteFailed() from exc
-                rows += 1
-                last_t = s.t
-                first_t = s.t if first_t is None else first_t
-            progress.update(last_t - first_t if first_t is not None else 0.0, rows, board.dropped_samples)
-    except KeyboardInterrupt:
-        interrupted = True
-    except DeviceError as exc:
-        error = exc
-    except _WriteFailed as exc:
-        error = exc.__cause__
-    finally:
-        progress.finish()
-        dropped = board.dropped_samples
-        _close(board)
-        if isinstance(error, OSError):
-            kept = writer.abandon()
-            error = OutputError(f"Writing {output} failed ({error.strerror or error}); the {rows} rows written so "
-                                f"far are in {kept}.")
-        else:
-            try:
-                writer.close()
-            except OutputError as exc:
-                error = error or exc
-    span = (last_t - first_t) if rows else 0.0
-    summary = {"path": str(output), "rows": rows, "duration_s": round(span, 6), "dropped_samples": dropped,
-               "skipped_rows": skipped, "board": board.info.name, "interrupted": interrupted}
-    if isinstance(error, OutputError):
-        raise error
-    if error is not None:
-        raise DeviceError(f"{str(error).rstrip('.')} ({rows} rows were kept in {output}).") from error
-    if as_json:
-        click.echo(json.dumps(summary, indent=2))
-    else:
-        note = "; interrupted, everything before it was kept" if interrupted else ""
-        click.echo(f"recorded {rows} samples ({span:.1f} s) from {board.info.name} to {output}; "
-                   f"{dropped} dropped samples{note}.")
-    if interrupted:
-        ctx.exit(ExitCode.INTERRUPTED)
-
-
-class _WriteFailed(Exception):
-    """Writing a row failed (its cause is the OSError); kept apart from OSErrors of the board's transport."""
-
-
-class _Progress:
-    """A click progress bar for --duration; otherwise a one-line status on a terminal's stderr."""
-
-    def __init__(self, duration):
-        self.duration = duration
-        self.bar = None
-        self.shown = 0
-        self.last = 0.0
-        self.tty = sys.stderr.isatty()
-        if duration is not None:
-            self.bar = click.progressbar(length=max(1, int(duration * 10)), label="recording", file=sys.stderr,
-                                         show_eta=True)
-            self.bar.__enter__()
-
-    def update(self, elapsed, rows, dropped):
-        if self.bar is not None:
-            step = min(int(elapsed * 10), self.bar.length) - self.shown
-            if step > 0:
-                self.bar.update(step)
-                self.shown += step
-        elif self.tty and time.monotonic() - self.last > 0.5:
-            self.last = time.monotonic()
-            click.echo(f"\r  {elapsed:7.1f} s  {rows} samples  {dropped} dropped  (Ctrl-C to stop)", nl=False,
-                       err=True)
-
-    def finish(self):
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-        elif self.tty:
-            click.echo("", err=True)

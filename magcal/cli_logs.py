@@ -8,6 +8,9 @@ import json
 
 import click
 
+from magcal.outputs import output_path
+from magcal.recording import read_recording, write_recording
+
 _LOG_OPTIONS = (
     click.option("--imu-topic", default=None, metavar="TOPIC",
                  help="ROS 2 bag: the sensor_msgs/msg/Imu topic (default: the only one)."),
@@ -46,10 +49,6 @@ def convert(log, output, as_json, log_options):
     so the magnetometer columns are raw. ROS 2: sensor_msgs Imu and MagneticField, mapped from FLU to FRD and
     from tesla to µT. The log's own details (topics, instance, clock, rates) go in the CSV's metadata lines.
     """
-    from magcal.recording import read_recording, write_recording
-
-    from magcal.outputs import output_path
-
     output_path(output, inputs=[log])  # refuse a bad output before reading the log
     rec = read_recording(log, **log_options)
     write_recording(output, rec, inputs=[log])
@@ -62,6 +61,3 @@ def convert(log, output, as_json, log_options):
     click.echo(f"wrote {output}: {summary['rows']} rows, {summary['mag_readings']} magnetometer readings, "
                f"{summary['duration_s']:.1f} s (IMU {rec.metadata.get('imu_rate_hz')} Hz, "
                f"magnetometer {rec.metadata.get('mag_rate_hz')} Hz)")
-
-
-COMMAND = convert

@@ -7,7 +7,20 @@ import json
 import click
 import numpy as np
 
+from magcal.angles import wrap_180
+from magcal.bounds import check_bounds
+from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
+from magcal.earth_field import from_location, parse_earth_field
+from magcal.errors import UsageError
+from magcal.evaluate import compare_methods, format_comparison, format_table
+from magcal.evaluate import evaluate as run_evaluation
+from magcal.exports import export as make_export
+from magcal.fit import fit as run_fit
+from magcal.fit.gyro_bias import parse_gyro_bias
+from magcal.heading import track_heading
+from magcal.outputs import open_atomic, output_path, write_text
+from magcal.recording import read_recording
 
 FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint")
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
@@ -15,8 +28,6 @@ recording_path = click.Path(exists=False)  # the reader checks existence (and ta
 
 def write_headings(path, t, heading, inputs=()):
     """The `t,heading` CSV that `fit --headings` and `heading -o` write (external tools read these columns)."""
-    from magcal.outputs import open_atomic
-
     with open_atomic(path, inputs=inputs) as out:
         out.write("t,heading\n")
         out.writelines(f"{ti:.6f},{hi:.3f}\n" for ti, hi in zip(np.asarray(t), np.asarray(heading)))
@@ -72,15 +83,6 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     (identity unless --current is given) only when it is clearly better, and otherwise the current one is saved
     as the result and the output says so.
     """
-    from magcal.bounds import check_bounds
-    from magcal.calibration import Calibration
-    from magcal.earth_field import from_location, parse_earth_field
-    from magcal.errors import UsageError
-    from magcal.fit import fit as run_fit
-    from magcal.fit.gyro_bias import parse_gyro_bias
-    from magcal.outputs import output_path
-    from magcal.recording import read_recording
-
     inputs = [recording] + ([current_path] if current_path else [])
     for path, other in ((output, headings), (headings, output)):
         if path:  # refuse a bad output path before the fit, not after it
@@ -155,12 +157,6 @@ def heading(recording, calibration_path, output, as_json, log_options):
     Runs an attitude filter over the whole recording (gyro, accelerometer, and the calibrated magnetometer), which
     ignores the magnetometer while the field is disturbed and the accelerometer while the board accelerates.
     """
-    from magcal.angles import wrap_180
-    from magcal.calibration import Calibration
-    from magcal.heading import track_heading
-    from magcal.outputs import output_path
-    from magcal.recording import read_recording
-
     inputs = [recording, calibration_path]
     if output:
         output_path(output, inputs=inputs)
@@ -204,11 +200,6 @@ def heading(recording, calibration_path, output, as_json, log_options):
               help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...).")
 def export(calibration_path, fmt, output, force, compass):
     """Export a calibration for ArduPilot, C or Adafruit."""
-    from magcal.bounds import check_bounds
-    from magcal.calibration import Calibration
-    from magcal.exports import export as make_export
-    from magcal.outputs import output_path, write_text
-
     if output:
         output_path(output, inputs=[calibration_path])
     cal = Calibration.load(calibration_path)
@@ -237,11 +228,6 @@ def compare(recording, current_path, gyro_bias, as_json, log_options):
     gyro, degrees), which one auto picks and why, and, when the recording has a heading_true column, the true RMS
     heading error over the moving rows.
     """
-    from magcal.calibration import Calibration
-    from magcal.evaluate import compare_methods, format_comparison
-    from magcal.fit.gyro_bias import parse_gyro_bias
-    from magcal.recording import read_recording
-
     current = Calibration.load(current_path) if current_path else None
     result = compare_methods(read_recording(recording, **log_options), parse_gyro_bias(gyro_bias), current)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_comparison(result))
@@ -258,11 +244,5 @@ def evaluate(seeds, as_json):
     the oracle floor (true calibration and true attitude), and a cross-session row (a calibration fitted on one
     turn, applied to another turn at the same place with a different start heading).
     """
-    from magcal.evaluate import evaluate as run_evaluation
-    from magcal.evaluate import format_table
-
     result = run_evaluation(seeds=seeds)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_table(result))
-
-
-COMMANDS = (fit, heading, compare, evaluate, export)

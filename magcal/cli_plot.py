@@ -6,8 +6,12 @@ import json
 
 import click
 
+from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
 from magcal.fit import METHODS
+from magcal.outputs import output_path
+from magcal.plot import figure_classes, plot_recording
+from magcal.recording import read_recording
 
 
 def _method_list(ctx, param, value):
@@ -39,12 +43,6 @@ def plot(recording, calibration_path, output, methods, as_json, log_options):
     (c) each method's heading error (against heading_true when the recording has it, else against the gyro).
     Methods refused by a quality gate are drawn anyway and labelled "(gated)". Needs `pip install 'magcal[plot]'`.
     """
-    from magcal.calibration import Calibration
-    from magcal.plot import figure_classes, plot_recording
-    from magcal.recording import read_recording
-
-    from magcal.outputs import output_path
-
     figure_classes()  # the missing extra is the first thing to say, before reading anything
     output_path(output, inputs=[recording, calibration_path])
     cal = Calibration.load(calibration_path) if calibration_path else None
@@ -62,6 +60,3 @@ def plot(recording, calibration_path, output, methods, as_json, log_options):
     click.echo(f"wrote {report.path}: {', '.join(report.methods) or 'no method'}{gated}")
     click.echo(f"RMS heading error against {report.reference}: "
                + ", ".join(f"{label} {value:.1f}°" for label, value in report.rms_deg.items()))
-
-
-COMMAND = plot

@@ -1,7 +1,16 @@
-"""Errors that end a command, each with its code from the exit-code contract (magcal.exit_codes).
+"""Errors that end a command, each with its code from the exit-code contract (magcal.exit_codes), and the one
+place where the lower layers' failures become them (`device_errors`).
 
 The CLI prints the message as one sentence and exits with `exit_code`; only `--debug` shows a traceback.
 """
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+from devices import errors as dev
+from firmware_protocol.errors import ProtocolError
 
 from magcal.exit_codes import ExitCode
 
@@ -18,8 +27,16 @@ class CalibrationRefused(MagcalError):
     exit_code = ExitCode.CALIBRATION_REFUSED
 
 
+class InputDataError(MagcalError, ValueError):
+    """Data handed to magcal is unusable: a malformed recording or calibration file, sample arrays of the wrong
+    shape, a setting out of range. The library raises it (it is also a ValueError for library callers); the CLI
+    reports it as a usage error."""
+
+    exit_code = ExitCode.USAGE
+
+
 class UsageError(MagcalError):
-    """Bad input from the user: a malformed file, an impossible option."""
+    """The command line asks for something impossible: a bad option, conflicting options."""
 
     exit_code = ExitCode.USAGE
 
@@ -38,13 +55,13 @@ class Declined(MagcalError):
     exit_code = ExitCode.DECLINED
 
 
-class DeviceError(MagcalError):
+class BoardError(MagcalError):
     """The board or its transport failed: no such port, no answer, cable pulled."""
 
     exit_code = ExitCode.DEVICE
 
 
-class RecordingError(UsageError):
+class RecordingError(InputDataError):
     """A recording file breaks the format; names the file, the line and the problem."""
 
     def __init__(self, source, line, problem):
@@ -53,3 +70,34 @@ class RecordingError(UsageError):
         self.problem = problem
         where = f"{self.source} line {line}" if line else self.source
         super().__init__(f"{where}: {problem}")
+
+
+# What the layers below raise when a board or its link fails: the devices layer's own family, a message the
+# protocol cannot decode, and an OSError a transport let through (pyserial's SerialException is an OSError).
+DEVICE_FAILURES: tuple[type[Exception], ...] = (dev.DeviceError, ProtocolError, OSError)
+
+
+def device_failure_message(exc: BaseException) -> str:
+    """The sentence a board failure is reported with: the devices layer's own message, else one that says where."""
+    if isinstance(exc, dev.DeviceError):
+        return str(exc)
+    if isinstance(exc, ProtocolError):
+        return f"The board sent a message magcal cannot decode ({str(exc).rstrip('.') or type(exc).__name__})."
+    reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return f"The connection to the board failed ({reason}); check the cable and the port."
+
+
+@contextlib.contextmanager
+def device_errors() -> Iterator[None]:
+    """Translate the devices layer's failures into magcal's family, the only place that does.
+
+    A malformed address (devices.errors.AddressError) is the user's to fix: UsageError (exit 2). Every other
+    DEVICE_FAILURES member becomes BoardError (exit 3), the devices layer's message unchanged. Keep the block
+    to board calls: an OSError from writing a file inside it would be reported as the board's.
+    """
+    try:
+        yield
+    except dev.AddressError as exc:
+        raise UsageError(str(exc)) from exc
+    except DEVICE_FAILURES as exc:
+        raise BoardError(device_failure_message(exc)) from exc

@@ -21,11 +21,15 @@ from dataclasses import dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
+from devices import errors as dev
+from devices.drivers.motioncal import CAL1_DECIMALS, CAL2_DECIMALS
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
+from magcal.bounds import check_bounds
 from magcal.calibration import Calibration, CalibrationError
-from magcal.errors import CalibrationRefused, DeviceError, OutputError, UsageError
+from magcal.errors import (DEVICE_FAILURES, BoardError, CalibrationRefused, OutputError, UsageError, device_errors,
+                           device_failure_message)
 
 # A binary64 value and its nearest binary32 differ by at most 2**-24 of the value; allow twice that.
 FLOAT32_REL = 2.0 ** -23
@@ -36,7 +40,7 @@ _EXACT_FIELDS = ("format_version", "method", "flags", "timestamp")
 IRON_ONLY = "iron-only"  # record_differences: compare hard and soft iron only
 
 
-class WriteBackError(DeviceError):
+class WriteBackError(BoardError):
     """Writing a calibration into a board failed; the message says what happened and where the board stands."""
 
     def __init__(self, message, *, backup_path=None, committed=False):
@@ -85,15 +89,15 @@ def board_label(board) -> str:
 
 def read_calibration(board, which: str = "active") -> Calibration | None:
     """The calibration the board holds ("active", "staged" or "stored"), or None when it holds none there."""
-    with _device_errors():
+    with device_errors():
         record = board.get_calibration(which)
     if record is None:
         return None
     try:
         return record_to_calibration(record, device={**board_identity(board), "which": which})
     except CalibrationError as exc:
-        raise DeviceError(f"{board.info.name} holds a {which} calibration that magcal cannot read "
-                          f"({_clause(exc)}).") from None
+        raise BoardError(f"{board.info.name} holds a {which} calibration that magcal cannot read "
+                         f"({_clause(exc)}).") from None
 
 
 # --- backup ---------------------------------------------------------------------------------------------------
@@ -111,12 +115,12 @@ def backup_calibration(board, directory) -> Path:
 
 
 def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
-    with _device_errors():
+    with device_errors():
         record = board.get_calibration("active")
     now = datetime.now(timezone.utc).replace(microsecond=0)
     device = {**board_identity(board), "which": "active", "backup_utc": now.isoformat().replace("+00:00", "Z")}
     if hasattr(board, "backup_state"):  # what a board keeps beside the record, e.g. a vehicle's COMPASS_* set
-        with _device_errors():
+        with device_errors():
             device.update(board.backup_state())
     if record is None:  # nothing in force means no correction: the identity calibration restores that
         device["held"] = "nothing"
@@ -126,8 +130,8 @@ def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
         try:
             cal = record_to_calibration(record, device=device)
         except CalibrationError as exc:
-            raise DeviceError(f"{board.info.name} holds a calibration that magcal cannot back up "
-                              f"({_clause(exc)}); nothing was written.") from None
+            raise BoardError(f"{board.info.name} holds a calibration that magcal cannot back up "
+                             f"({_clause(exc)}); nothing was written.") from None
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
@@ -196,8 +200,6 @@ def _echo_decimals(board):
         return IRON_ONLY
     if board.info.kind != "motioncal":
         return None
-    from devices.drivers.motioncal import CAL1_DECIMALS, CAL2_DECIMALS
-
     return CAL1_DECIMALS, CAL2_DECIMALS
 
 
@@ -218,8 +220,6 @@ def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = Tru
 
     A calibration outside the physical bounds (magcal.bounds) is refused before anything is sent, unless `force`.
     """
-    from magcal.bounds import check_bounds
-
     if attempts < 1:
         raise UsageError(f"attempts must be at least 1, got {attempts}.")
     check_bounds(cal, force=force)
@@ -249,7 +249,7 @@ def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = Tru
             if commit:
                 _commit(board, record, previous, echo, backup_path, restore_hint)
         except KeyboardInterrupt:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(*DEVICE_FAILURES):
                 board.revert()  # nothing half-written may stay staged or in force
             raise
     except _Stop as stop:
@@ -289,20 +289,18 @@ def _restore_parameters(board, saved: dict, backup_path: Path) -> WriteResult:
     """A vehicle's backup holds every COMPASS_* parameter: each one that differs is set back and read back."""
     new_backup, _ = _backup(board, backup_path.parent)
     try:
-        with _device_errors():
+        with device_errors():
             board.restore_parameters(saved)
-    except DeviceError as exc:
+    except BoardError as exc:
         raise WriteBackError(f"Restoring {backup_path} into {board.info.name} failed: {_clause(exc)} (what it held "
                              f"before: {new_backup}).", backup_path=new_backup) from None
-    with _device_errors():
+    with device_errors():
         held = board.get_calibration("active")
     return WriteResult(new_backup, 1, True, True, held)
 
 
 def _stage(board, record, attempts) -> int:
     """set_calibration until the board takes it; the number of calls it took. Raises _Stop."""
-    from devices import errors as dev
-
     last = None
     for attempt in range(1, attempts + 1):
         try:
@@ -310,39 +308,35 @@ def _stage(board, record, attempts) -> int:
             return attempt
         except dev.BoardRejected as exc:
             if _code_name(exc.code) in PERMANENT_CODES:
-                raise _Stop(f"the board refused it ({_clause(exc)})") from None
+                raise _Stop(f"the board refused it ({_failure(exc)})") from None
             last = exc
         except dev.DeviceTimeout as exc:
             last = exc
-        except dev.DeviceError as exc:  # gone, or a calibration this board cannot hold: a retry cannot help
-            raise _Stop(_clause(exc)) from None
-    raise _Stop(f"it was not taken in {attempts} attempts (last: {_clause(last)})")
+        except DEVICE_FAILURES as exc:  # gone, or a calibration this board cannot hold: a retry cannot help
+            raise _Stop(_failure(exc)) from None
+    raise _Stop(f"it was not taken in {attempts} attempts (last: {_failure(last)})")
 
 
 def _read_back(board, which):
-    from devices import errors as dev
-
     try:
         return board.get_calibration(which)
-    except dev.DeviceError as exc:
-        raise _Stop(f"reading the {which} calibration back failed ({_clause(exc)}), so it was not committed") \
+    except DEVICE_FAILURES as exc:
+        raise _Stop(f"reading the {which} calibration back failed ({_failure(exc)}), so it was not committed") \
             from None
 
 
 def _commit(board, record, previous, echo, backup_path, restore_hint):
     """board.commit(); when its answer fails, find out from the board whether the commit happened."""
-    from devices import errors as dev
-
     try:
         board.commit()
         return
-    except dev.DeviceError as exc:
-        failure = _clause(exc)
+    except DEVICE_FAILURES as exc:
+        failure = _failure(exc)
         gone = isinstance(exc, dev.DeviceDisconnected)
     name = board.info.name
     try:
         stored = None if gone else board.get_calibration("stored")
-    except dev.DeviceError:
+    except DEVICE_FAILURES:
         stored, gone = None, True
     if gone:
         raise WriteBackError(f"{name} went away during the commit ({failure}); a power-safe board holds either "
@@ -357,26 +351,22 @@ def _commit(board, record, previous, echo, backup_path, restore_hint):
 
 
 def _read_back_after(board, which, backup_path, restore_hint, committed):
-    from devices import errors as dev
-
     try:
         return board.get_calibration(which)
-    except dev.DeviceError as exc:
+    except DEVICE_FAILURES as exc:
         done = "committed" if committed else "staged"
         raise WriteBackError(f"The calibration was {done} but reading the {which} calibration of "
-                             f"{board.info.name} back failed ({_clause(exc)}); check it with `magcal read DEVICE`, "
+                             f"{board.info.name} back failed ({_failure(exc)}); check it with `magcal read DEVICE`, "
                              f"and {restore_hint}.", backup_path=backup_path, committed=committed) from None
 
 
 def _revert_and_check(board, previous, echo, restore_hint) -> str:
     """Revert, then read the active calibration to say truthfully where the board stands (a clause)."""
-    from devices import errors as dev
-
     try:
         board.revert()
         now = board.get_calibration("active")
-    except dev.DeviceError as exc:
-        return f"undoing it failed too ({_clause(exc)}), so check the board with `magcal read DEVICE`; " \
+    except DEVICE_FAILURES as exc:
+        return f"undoing it failed too ({_failure(exc)}), so check the board with `magcal read DEVICE`; " \
                f"{restore_hint}"
     if (now is None and previous is None) or (previous is not None and
                                               not record_differences(previous, now, echo_decimals=echo)):
@@ -402,15 +392,9 @@ def _clause(exc) -> str:
     return str(exc).strip().rstrip(".")
 
 
-@contextlib.contextmanager
-def _device_errors():
-    """devices.errors.DeviceError -> magcal.errors.DeviceError (exit 3), message unchanged."""
-    from devices import errors as dev
-
-    try:
-        yield
-    except dev.DeviceError as exc:
-        raise DeviceError(str(exc)) from exc
+def _failure(exc) -> str:
+    """A board failure (any of DEVICE_FAILURES) as a clause, worded as magcal.errors words it."""
+    return _clause(device_failure_message(exc))
 
 
 __all__ = ["WriteBackError", "WriteResult", "backup_calibration", "board_identity", "calibration_to_record",

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import magcal
-from magcal.errors import DeviceError, MagcalError, UsageError
+from magcal.errors import BoardError, MagcalError, UsageError
 from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
 from magcal.session.machine import CalibrationMachine, SessionSettings
@@ -110,7 +110,7 @@ def board_holds_deviation(info) -> bool:
     return not ({"no_deviation_terms", "symmetric_soft_iron_only"} & set(info.capabilities))
 
 
-class BoardSilent(DeviceError):
+class BoardSilent(BoardError):
     """The board sent nothing for no_data_s: it stopped streaming (or a recorded board reached its end)."""
 
 
@@ -164,11 +164,11 @@ class GuidedSession:
         except MagcalError as exc:
             r.exit_code, r.message = exc.exit_code, str(exc)
         except Exception as exc:  # a devices-layer DeviceError (or a stray OSError from a transport)
-            from devices.errors import DeviceError as BoardError
+            from devices.errors import DeviceError
 
-            if not isinstance(exc, (BoardError, OSError)):
+            if not isinstance(exc, (DeviceError, OSError)):
                 raise
-            r.exit_code, r.message = DeviceError.exit_code, str(exc) or type(exc).__name__
+            r.exit_code, r.message = BoardError.exit_code, str(exc) or type(exc).__name__
         finally:
             with contextlib.suppress(Exception):
                 self.board.stop_stream()
@@ -253,7 +253,7 @@ class GuidedSession:
             try:
                 batch = self.board.read_samples(timeout=self.options.poll_s)
             except DeviceDisconnected as exc:
-                raise DeviceError(f"{self.board.info.name} went away in the middle of the session ({exc})") from None
+                raise BoardError(f"{self.board.info.name} went away in the middle of the session ({exc})") from None
             if batch:
                 self._report_gap(batch[0].t)
                 return batch
@@ -364,9 +364,9 @@ class GuidedSession:
             if not isinstance(exc, DeviceTimeout) and not isinstance(exc.__cause__, DeviceTimeout):
                 raise
             # It identified and streamed minutes ago, so "is it the right firmware?" is the wrong question now.
-            raise DeviceError(f"{self.board.info.name} stopped answering after it had identified and streamed; "
-                              "nothing was written; check its cable and power (reset it if it froze) and "
-                              "start again") from None
+            raise BoardError(f"{self.board.info.name} stopped answering after it had identified and streamed; "
+                             "nothing was written; check its cable and power (reset it if it froze) and "
+                             "start again") from None
         self.result.written = True
         self.result.write = {"written": True, "committed": done.committed, "verified": done.verified,
                              "attempts": done.attempts, "backup": str(done.backup_path)}

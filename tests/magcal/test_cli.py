@@ -1,11 +1,59 @@
 """The command line as a user meets it: help, version, simulate, exit codes."""
 
+import importlib
+import inspect
 import json
 import subprocess
 import sys
 
+import click
+import pytest
+
 from magcal import __version__
+from magcal.cli import COMMANDS, cli
 from magcal.recording import read_recording
+
+HEAVY = ("numpy", "scipy", "matplotlib", "serial")
+
+
+def _loaded_after(code: str) -> list[str]:
+    """The heavy modules a fresh interpreter holds after running `code`."""
+    probe = f"import sys\n{code}\nprint('loaded:', *(m for m in {HEAVY!r} if m in sys.modules))"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.splitlines()[-1].split()[1:]
+
+
+def test_the_listing_and_a_light_command_load_no_numpy():
+    """`magcal --help` and `magcal devices --help` import no command module that needs numpy or scipy."""
+    assert _loaded_after("import magcal.cli") == []
+    listing = "from magcal.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass"
+    assert _loaded_after(listing) == []
+    light = listing.replace("['--help']", "['devices', '--help']")
+    assert _loaded_after(light) == []
+    heavy = listing.replace("['--help']", "['fit', '--help']")
+    assert "scipy" in _loaded_after(heavy)  # the probe can see an import: fit's module does load scipy
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_each_listed_summary_is_the_commands_own_first_paragraph(name):
+    """The table's summary (shown without importing) is the one click would make from the command's help."""
+    where, summary = COMMANDS[name]
+    module, attribute = where.split(":")
+    command = getattr(importlib.import_module(module), attribute)
+    assert isinstance(command, click.Command) and command.short_help is None and not command.hidden
+    own = " ".join(inspect.cleandoc(command.help).split("\n\n")[0].split())
+    assert own == summary
+    for limit in (20, 45, 74, 94):
+        assert command.get_short_help_str(limit) == click.Command(name, help=summary).get_short_help_str(limit)
+
+
+def test_the_listing_keeps_the_order_with_commands_loaded(run_cli):
+    before = run_cli("--help").output
+    cli.get_command(None, "restore")  # loading a command must not move it in the listing
+    assert run_cli("--help").output == before
+    names = [line.split()[0] for line in before.split("Commands:")[1].strip().splitlines()]
+    assert names == list(COMMANDS) == cli.list_commands(None)
 
 
 def test_help_lists_commands_one_line_each(run_cli):

@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from magcal import cli_board
+from magcal.cli import cli
 from magcal.calibration import Calibration
 from magcal.writeback import calibration_to_record, record_differences
 
@@ -16,18 +17,10 @@ from tests.magcal.test_writeback import cal_a, cal_b, fail_set_cal
 
 @pytest.fixture
 def run(monkeypatch):
-    from magcal.cli import cli
-
     monkeypatch.delenv("CI", raising=False)
-    group = cli
-    if "flash" not in cli.commands:  # until magcal/cli.py registers them, test them on a copy of the group
-        group = type(cli)(name="magcal", commands=dict(cli.commands), callback=cli.callback, params=cli.params,
-                          context_settings=cli.context_settings)
-        for command in cli_board.COMMANDS:
-            group.add_command(command)
 
     def invoke(*args, input=None, env=None):
-        return CliRunner().invoke(group, [str(a) for a in args], input=input, env=env, prog_name="magcal")
+        return CliRunner().invoke(cli, [str(a) for a in args], input=input, env=env, prog_name="magcal")
 
     return invoke
 
@@ -166,7 +159,7 @@ def test_errors_are_one_sentence_with_their_exit_code(run, tmp_path, monkeypatch
 
     sim = SimulatedBoard(seed=1)
     fail_set_cal(sim, ["BUSY"] * 3)
-    monkeypatch.setattr(cli_board, "_open", lambda device: sim)
+    monkeypatch.setattr(cli_board, "open_device", lambda device: sim)
     result = run("flash", write_file(tmp_path, cal_a(), "a.json"), "sim://", "--yes", "--backup-dir", tmp_path)
     assert result.exit_code == 3
     assert result.stderr.count("\n") == 1 and "the board keeps its previous calibration" in result.stderr

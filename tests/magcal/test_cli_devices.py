@@ -1,27 +1,18 @@
-"""`magcal devices / stream / record` through click's runner (on the main group when the lead has registered them)."""
+"""`magcal devices / stream / record` through click's runner on the main group."""
 
 import json
 
 import pytest
 from click.testing import CliRunner
 
-from magcal.cli_devices import devices_command, record_command, stream_command
+from magcal.cli import cli
 from magcal.recording import read_recording
 
 
 @pytest.fixture
 def run():
-    from magcal.cli import cli
-
-    group = cli
-    if "record" not in cli.commands:  # until magcal/cli.py registers them, test them on a copy of the group
-        group = type(cli)(name="magcal", commands=dict(cli.commands), callback=cli.callback, params=cli.params,
-                          context_settings=cli.context_settings)
-        for command in (devices_command, stream_command, record_command):
-            group.add_command(command)
-
     def invoke(*args):
-        return CliRunner().invoke(group, [str(a) for a in args], prog_name="magcal")
+        return CliRunner().invoke(cli, [str(a) for a in args], prog_name="magcal")
 
     return invoke
 

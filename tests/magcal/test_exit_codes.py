@@ -1,4 +1,4 @@
-"""The exit-code contract (issue 13, "One exit-code contract"): the README's table is magcal.exit_codes.CONTRACT,
+"""The exit-code contract: the README's table is magcal.exit_codes.CONTRACT,
 and each command, run into each situation that can happen to it, ends with that situation's code.
 
 Situations that need a real cause get one (a missing serial port, a malformed file, a refused write, Ctrl-C while
@@ -199,7 +199,7 @@ def test_each_command_in_each_situation(command, case, files, tmp_path, monkeypa
 
 
 def test_the_cases_cover_every_row_of_the_table_and_every_command():
-    assert set(CASES) == set(CALLABLE) == set(cli.commands)
+    assert set(CASES) == set(CALLABLE) == set(cli.list_commands(None))
     covered = {case.split(":")[0] for cases in CASES.values() for case in cases}
     for (command, situation), test in ELSEWHERE.items():
         module, name = test.split("::")
@@ -209,14 +209,14 @@ def test_the_cases_cover_every_row_of_the_table_and_every_command():
     assert covered == set(CODES)
 
 
-@pytest.mark.parametrize("command", list(cli.commands))
+@pytest.mark.parametrize("command", cli.list_commands(None))
 @pytest.mark.parametrize("raised, situation", [(RuntimeError("boom"), "crash"), (KeyboardInterrupt(), "interrupted"),
                                                (BrokenPipeError(32, "Broken pipe"), "broken_pipe")])
 def test_every_command_maps_a_crash_ctrl_c_and_a_closed_pipe(command, raised, situation, monkeypatch):
     def callback(*args, **kwargs):
         raise raised
 
-    monkeypatch.setattr(cli.commands[command], "callback", callback)
+    monkeypatch.setattr(cli.get_command(None, command), "callback", callback)
     result = run(command, *CALLABLE[command])
     assert result.exit_code == CODES[situation], result.output
     if situation == "crash":

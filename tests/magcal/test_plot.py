@@ -33,15 +33,11 @@ def place_b_file(tmp_path_factory, place_b):
 
 @pytest.fixture
 def run_plot():
-    """Run `magcal plot ARGS` through magcal's own group (which turns errors into exit codes), whether or not the
-    command is registered in magcal.cli yet."""
-    from magcal.cli import _Group, cli
-    from magcal.cli_plot import COMMAND
-
-    group = cli if "plot" in cli.commands else _Group(name="magcal", commands={"plot": COMMAND})
+    """Run `magcal plot ARGS` through magcal's own group (which turns errors into exit codes)."""
+    from magcal.cli import cli
 
     def run(*args):
-        return CliRunner().invoke(group, ["plot", *map(str, args)], prog_name="magcal")
+        return CliRunner().invoke(cli, ["plot", *map(str, args)], prog_name="magcal")
 
     return run
 

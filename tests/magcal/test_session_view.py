@@ -16,7 +16,7 @@ from devices.simulated.board import RecordingSource
 from devices.simulated.simulate import simulate
 from magcal.calibration import Calibration
 from magcal.cli_calibrate import COMMAND, describe_calibration, progress_lines
-from magcal.errors import DeviceError
+from magcal.errors import BoardError
 from magcal.session import GuidedSession, Progress, SessionOptions, virtual_hand_for
 
 
@@ -74,7 +74,7 @@ def test_a_board_frozen_at_the_confirm_prompt_is_not_called_the_wrong_firmware(t
     result = GuidedSession(board, SessionOptions(out_dir=tmp_path, plot=False), confirm=freeze,
                            hand=virtual_hand_for(board)).run()
     board.close()
-    assert result.exit_code == DeviceError.exit_code
+    assert result.exit_code == BoardError.exit_code
     assert "magcal firmware" not in result.message
     assert result.message.startswith("magcal sim stopped answering after it had identified and streamed; nothing "
                                      "was written")

@@ -18,7 +18,7 @@ from devices.registry import open_board
 from devices.simulated.board import RecordingSource, SimulatedBoard
 
 from magcal.calibration import Calibration
-from magcal.errors import CalibrationRefused, DeviceError, UsageError
+from magcal.errors import BoardError, CalibrationRefused, UsageError
 from magcal.writeback import (WriteBackError, backup_calibration, calibration_to_record, read_calibration,
                               record_differences, record_to_calibration, restore_calibration, write_calibration)
 
@@ -304,7 +304,7 @@ def test_an_i2c_board_without_eeprom_is_told_host_only(tmp_path):
     from devices.i2c.fakes import fake_board
 
     with fake_board("mpu9250", eeprom=False).open() as board:
-        with pytest.raises(DeviceError, match="saved on the host only"):
+        with pytest.raises(BoardError, match="saved on the host only"):
             write_calibration(board, cal_a(), backup_dir=tmp_path)
 
 
