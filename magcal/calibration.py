@@ -22,7 +22,7 @@ from typing import ClassVar
 import numpy as np
 
 import magcal
-from magcal.errors import UsageError
+from magcal.errors import InputDataError
 
 HEADING_MODES = ("2d", "tilt")
 # Methods that calibrate only the horizontal plane of a level turn; their heading is never tilt-compensated.
@@ -31,15 +31,20 @@ PLANAR_METHODS = ("conventional", "linear", "sinusoidal")
 MAX_SOFT_IRON_CONDITION = 1e6
 
 
-class CalibrationError(UsageError, ValueError):
+class CalibrationError(InputDataError):
     """A calibration whose numbers are unusable (wrong shape, not finite, soft iron not invertible), or a bad file."""
+
+
+def _same_number(a: float, b: float) -> bool:
+    """a == b, with NaN (unknown) equal to NaN."""
+    return a == b or (math.isnan(a) and math.isnan(b))
 
 
 def _utc_now() -> str:
     return datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
-@dataclass
+@dataclass(eq=False)  # the generated __eq__ would compare numpy arrays with `==`, whose truth value is ambiguous
 class Calibration:
     """A magnetometer calibration, with units.
 
@@ -102,6 +107,21 @@ class Calibration:
         for name in ("created", "tool_version"):
             if not isinstance(getattr(self, name), str):
                 raise CalibrationError(f"{name} must be text, got {getattr(self, name)!r}.")
+
+    def __eq__(self, other):
+        """The same calibration: every number exactly equal (an unknown field, dip or quality, NaN, equals an
+        unknown one) and the same method, heading mode, device, creation time and tool version."""
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return (all(np.array_equal(getattr(self, name), getattr(other, name))
+                    for name in ("hard_iron", "soft_iron", "deviation"))
+                and _same_number(self.field_uT, other.field_uT) and _same_number(self.dip_deg, other.dip_deg)
+                and self.quality.keys() == other.quality.keys()
+                and all(_same_number(v, other.quality[k]) for k, v in self.quality.items())
+                and (self.heading_mode, self.method, self.device, self.created, self.tool_version)
+                == (other.heading_mode, other.method, other.device, other.created, other.tool_version))
+
+    __hash__ = None  # mutable, like the dataclass it is
 
     # -----------------------------------------------------------------------------------------------------------
     # Using it

@@ -39,12 +39,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from magcal.errors import CalibrationRefused, UsageError
+from magcal.errors import CalibrationRefused, InputDataError
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
 
-class AttitudeInputError(UsageError, ValueError):
+class AttitudeInputError(InputDataError):
     """The arrays given to the attitude filter have the wrong shape, non-finite values or non-increasing time."""
 
 

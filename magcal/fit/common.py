@@ -13,14 +13,14 @@ import numpy as np
 
 from magcal.angles import wrap_180, wrap_360
 from magcal.calibration import Calibration
-from magcal.errors import UsageError
+from magcal.errors import InputDataError
 
 WEIGHT_BIN_DEG = 5.0
 MIN_SPREAD_RATIO = 0.25  # smallest / largest principal spread of the readings; a flat turn gives ~0.05
 OUTLIER_DEG = 45.0  # a reading this far off the fitted deviation curve is a glitch, not deviation
 
 
-class FitInputError(UsageError):
+class FitInputError(InputDataError):
     """The recording or attitude track handed to a fit cannot be used (no magnetometer rows, mismatched lengths)."""
 
 

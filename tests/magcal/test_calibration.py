@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from magcal.calibration import Calibration, CalibrationError
-from magcal.errors import UsageError
+from magcal.errors import InputDataError, UsageError
 
 SOFT = np.array([[1.05, 0.02, 0.01], [0.0, 0.97, -0.03], [0.01, -0.03, 1.01]])
 
@@ -98,8 +98,9 @@ def test_construction_refuses_bad_numbers(field, value, message):
         make(**{field: value})
 
 
-def test_calibration_error_is_a_usage_error():
-    assert issubclass(CalibrationError, UsageError) and CalibrationError.exit_code == 2
+def test_calibration_error_is_bad_input_data_with_the_usage_code():
+    assert issubclass(CalibrationError, InputDataError) and issubclass(CalibrationError, ValueError)
+    assert not issubclass(CalibrationError, UsageError) and CalibrationError.exit_code == 2
 
 
 def test_identity_changes_nothing():
@@ -107,6 +108,21 @@ def test_identity_changes_nothing():
     raw = np.array([[3.0, -4.0, 40.0]])
     np.testing.assert_array_equal(cal.correct(raw), raw)
     assert (cal.method, cal.field_uT, cal.dip_deg) == ("identity", 44.0, 69.0)
+
+
+def test_equality_is_the_same_numbers_and_the_same_metadata():
+    assert make() == make() and not (make() != make())
+    assert make(dip_deg=math.nan, quality={"n_mag": math.nan}) == make(dip_deg=math.nan, quality={"n_mag": math.nan})
+    soft = SOFT.copy()
+    soft[2, 2] = np.nextafter(soft[2, 2], 2.0)  # one unit in the last place
+    for different in (make(soft_iron=soft), make(hard_iron=[12.5, -3.25, 40.5]), make(deviation=[0.5, 1, -0.25, 0.1, 1]),
+                      make(heading_mode="2d"), make(field_uT=math.nan), make(dip_deg=68.0), make(method="joint"),
+                      make(quality={"fit_rms_deg": 0.4}), make(device=None), make(created="2025-01-02T03:04:06Z"),
+                      make(tool_version="0.0.1")):
+        assert make() != different and different != make()
+    assert make() != "a calibration" and make() in [Calibration.identity(), make()]
+    with pytest.raises(TypeError):
+        hash(make())  # mutable: no hash that would change under a dict's feet
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -125,6 +141,7 @@ def test_save_load_round_trip(tmp_path):
     assert back.to_dict() == json.loads(path.read_text())
     assert (back.method, back.heading_mode, back.quality, back.device, back.created) == (
         cal.method, cal.heading_mode, cal.quality, cal.device, cal.created)
+    assert back == cal
 
 
 def test_saved_file_is_readable_json_with_units_in_the_keys(tmp_path):
@@ -159,7 +176,7 @@ def test_newer_version_is_refused_naming_both_versions(tmp_path):
     data = make().to_dict()
     data["format_version"] = 3
     path.write_text(json.dumps(data))
-    with pytest.raises(UsageError) as info:
+    with pytest.raises(InputDataError) as info:
         Calibration.load(path)
     assert str(info.value) == f"{path} has format version 3; this magcal reads up to 1 — upgrade magcal."
 
@@ -174,7 +191,7 @@ def test_newer_version_is_refused_naming_both_versions(tmp_path):
 def test_broken_files_are_refused_naming_the_file(tmp_path, text, message):
     path = tmp_path / "bad.json"
     path.write_text(text)
-    with pytest.raises(UsageError, match=message) as info:
+    with pytest.raises(InputDataError, match=message) as info:
         Calibration.load(path)
     assert str(info.value).startswith(str(path))
 
@@ -185,7 +202,7 @@ def test_missing_field_is_refused(tmp_path, key):
     del data[key]
     path = tmp_path / "cal.json"
     path.write_text(json.dumps(data))
-    with pytest.raises(UsageError, match=f"{path} is missing the field '{key}'"):
+    with pytest.raises(InputDataError, match=f"{path} is missing the field '{key}'"):
         Calibration.load(path)
 
 
@@ -201,13 +218,13 @@ def test_bad_values_in_the_file_are_refused(tmp_path, key, value, message):
     data[key] = value
     path = tmp_path / "cal.json"
     path.write_text(json.dumps(data))
-    with pytest.raises(UsageError, match=message) as info:
+    with pytest.raises(InputDataError, match=message) as info:
         Calibration.load(path)
     assert str(info.value).startswith(str(path))
 
 
 def test_missing_file_is_refused(tmp_path):
-    with pytest.raises(UsageError, match="does not exist"):
+    with pytest.raises(InputDataError, match="does not exist"):
         Calibration.load(tmp_path / "nope.json")
 
 
