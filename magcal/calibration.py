@@ -21,8 +21,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from firmware_protocol.record import METHOD_IDS
+
 import magcal
 from magcal.errors import InputDataError
+from magcal.outputs import write_text
 
 HEADING_MODES = ("2d", "tilt")
 # Methods that calibrate only the horizontal plane of a level turn; their heading is never tilt-compensated.
@@ -216,8 +219,6 @@ class Calibration:
 
     def save(self, path, *, inputs=()) -> None:
         """Write the JSON file the safe way (magcal.outputs): atomic, regular files only, never over an input."""
-        from magcal.outputs import write_text
-
         write_text(path, _json_text(self.to_dict()), inputs=inputs)
 
     @classmethod
@@ -251,8 +252,6 @@ class Calibration:
         The record has no NaN: an unknown field or dip is sent as 0, an unknown quality as 0. Methods the
         protocol has no id for are sent as "external". heading_mode is not in the record (see from_record_fields).
         """
-        from firmware_protocol.record import METHOD_IDS
-
         quality = self.quality.get("est_heading_rms_deg", math.nan)
         return {
             "method": METHOD_IDS.get(self.method, METHOD_IDS["external"]),
@@ -273,8 +272,6 @@ class Calibration:
         heading_mode is not stored on the board: by default the planar methods get "2d", all others "tilt".
         A field or dip of 0 means "unknown" in the record and becomes NaN.
         """
-        from firmware_protocol.record import METHOD_IDS
-
         names = {v: k for k, v in METHOD_IDS.items()}
         try:
             method_id = fields["method"]

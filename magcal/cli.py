@@ -88,7 +88,7 @@ class _Group(click.Group):
         except BrokenPipeError:  # `magcal stream | head`: the reader is gone, which is no error of ours
             _silence_stdout()
             ctx.exit(ExitCode.BROKEN_PIPE)
-        except Exception as exc:  # noqa: BLE001 - anything else is a bug: say so in one line, keep the traceback for --debug
+        except Exception as exc:  # noqa: BLE001 - anything else is a bug: one line, the traceback under --debug
             if debug():
                 raise
             click.echo(f"magcal: {crash_message(exc)}", err=True)

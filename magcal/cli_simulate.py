@@ -41,7 +41,8 @@ def simulate(output, place, seed, rate_hz, mag_rate_hz, turns, turn_s, still_s, 
     output_path(output)  # refuse a device, FIFO or folder before simulating
     summary = simulate_to_file(
         output, place=place.upper(), seed=seed, rate_hz=rate_hz, mag_rate_hz=mag_rate_hz, turns=turns,
-        turn_s=None if turn_s is None else turn_s * turns, still_s=still_s, distortion_scale=distortion_scale, start_heading_deg=start_heading_deg,
+        turn_s=None if turn_s is None else turn_s * turns, still_s=still_s, distortion_scale=distortion_scale,
+        start_heading_deg=start_heading_deg,
     )
     if as_json:
         click.echo(json.dumps(summary, indent=2))

@@ -12,6 +12,8 @@ import datetime as _dt
 import math
 from dataclasses import dataclass
 
+from pygeomag import GeoMag
+
 from magcal.errors import UsageError
 
 
@@ -55,10 +57,6 @@ def from_location(text: str, when: _dt.date | None = None) -> EarthField:
     alt_km = values[2] if len(values) == 3 else 0.0
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
         raise UsageError(f"--location {text!r}: latitude must be within -90..90 and longitude -180..360 degrees.")
-    try:
-        from pygeomag import GeoMag
-    except ImportError:  # pragma: no cover - a declared dependency
-        raise UsageError("--location needs the pygeomag package: pip install pygeomag.") from None
     day = when or _dt.date.today()
     year = day.year + (day.timetuple().tm_yday - 0.5) / (366 if _is_leap(day.year) else 365)
     result = GeoMag().calculate(glat=lat, glon=lon, alt=alt_km, time=year, allow_date_outside_lifespan=True)

@@ -28,6 +28,7 @@ import math
 import numpy as np
 import scipy.linalg
 
+from devices.mavlink.compass import param_name
 from magcal.calibration import Calibration, CalibrationError
 
 MILLIGAUSS_PER_UT = 10.0
@@ -53,8 +54,6 @@ def symmetric_soft_iron(cal: Calibration) -> tuple[np.ndarray, float]:
 
 def ardupilot_params(cal: Calibration, compass: int = 1) -> dict[str, float]:
     """The nine COMPASS_* parameters (offsets in mG, matrix dimensionless) of compass 1, 2 or 3."""
-    from devices.mavlink.compass import param_name
-
     p, _ = symmetric_soft_iron(cal)
     ofs = -MILLIGAUSS_PER_UT * cal.hard_iron
     values = {param_name("OFS", compass, a): ofs[i] for i, a in enumerate("XYZ")}

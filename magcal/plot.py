@@ -22,6 +22,7 @@ from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused, UsageError
 from magcal.fit import DATA_FITS, METHODS, UnknownMethodError, auto, prepare
 from magcal.fit.common import FitData, FitResult, calibration_heading, gyro_offset_deg, heading_2d
+from magcal.outputs import open_atomic
 
 # The paper's methods first, then the 3-D ones; "auto" is left out by default because it repeats one of these.
 DEFAULT_METHODS = ("conventional", "linear", "sinusoidal", "ellipsoid", "joint")
@@ -130,7 +131,7 @@ def save_session_plot(rec, fit_results: dict[str, FitResult], path, attitude=Non
 
 def figure_classes():
     """(Figure, FigureCanvasAgg), imported on first use; a one-sentence UsageError when matplotlib is missing."""
-    try:
+    try:  # matplotlib is the optional `plot` extra, so it is imported here, where a figure is wanted
         import matplotlib  # noqa: F401  (first, so a blocked or missing package fails even if submodules are cached)
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -233,8 +234,6 @@ def _draw(rec, data: FitData, cal: Calibration | None, cal_label: str, curves: l
     name = Path(rec.source).name
     turn = float(np.ptp(phi)) if len(phi) else 0.0
     fig.suptitle(f"{name} — {len(data)} magnetometer readings, turn of {turn:.0f}°", fontsize=13)
-    from magcal.outputs import open_atomic
-
     path = Path(path)
     with open_atomic(path, binary=True) as out:  # refuses a device or FIFO; a failed write leaves the old file
         fig.savefig(out, format="png")

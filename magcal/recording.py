@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from magcal.errors import RecordingError
+from magcal.logs import log_kind, read_log, refuse_foreign_options
+from magcal.outputs import open_atomic, open_streaming
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")
 MAG = ("mx", "my", "mz")
@@ -103,12 +105,10 @@ def read_recording(path, **log_options) -> Recording:
     An ArduPilot DataFlash log or a ROS 2 bag (known by suffix, folder or first bytes) is read as a recording by
     magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it.
     """
-    from magcal.logs import log_kind, read_log, refuse_foreign_options
-
     path = Path(path)
     kind = log_kind(path)
     if kind is not None:
-        return read_log(path, kind, **log_options)
+        return Recording(**read_log(path, kind, **log_options))
     refuse_foreign_options(path, None, log_options)
     try:
         data = path.read_bytes()
@@ -307,8 +307,6 @@ class RecordingWriter:
     def __init__(self, path, extra_columns=(), metadata=None, flush_s=0.5, *, inputs=(), file=None):
         """`inputs`: files the command reads, which `path` must not be; `file`: an open text file to write into
         instead of opening `path` (the caller then owns it)."""
-        from magcal.outputs import open_streaming
-
         self.path = Path(path)
         self.columns = list(REQUIRED) + [c for c in extra_columns if c not in REQUIRED]
         self._flush_s = flush_s
@@ -368,8 +366,6 @@ class RecordingWriter:
 
 def write_recording(path, rec: Recording, *, inputs=()):
     """Write a whole recording (metadata, extra columns) to `path`, atomically (magcal.outputs)."""
-    from magcal.outputs import open_atomic
-
     with open_atomic(path, inputs=inputs) as out:
         with RecordingWriter(path, extra_columns=list(rec.extra), metadata=rec.metadata, file=out) as writer:
             writer.write_recording(rec)

@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from magcal.errors import UsageError
+from magcal.logs.dataflash import read_dataflash
+from magcal.logs.rosbag import read_rosbag
 
 # Kinds of log, by what identifies them.
 DATAFLASH = "dataflash"
@@ -38,16 +40,13 @@ def log_kind(path) -> str | None:
     return next((k for magic, k in _MAGIC if head.startswith(magic)), None)
 
 
-def read_log(path, kind: str, imu_topic=None, mag_topic=None, compass=None, imu_instance=None):
-    """The Recording a log holds; options that do not belong to this kind of log are a usage error."""
+def read_log(path, kind: str, imu_topic=None, mag_topic=None, compass=None, imu_instance=None) -> dict:
+    """The recording a log holds, as magcal.recording.Recording's keyword arguments; options that do not belong
+    to this kind of log are a usage error."""
     given = {"imu_topic": imu_topic, "mag_topic": mag_topic, "compass": compass, "imu_instance": imu_instance}
     refuse_foreign_options(path, kind, given)
     if kind == DATAFLASH:
-        from magcal.logs.dataflash import read_dataflash
-
         return read_dataflash(path, compass=compass or 1, imu_instance=imu_instance or 1)
-    from magcal.logs.rosbag import read_rosbag
-
     return read_rosbag(path, imu_topic=imu_topic, mag_topic=mag_topic)
 
 

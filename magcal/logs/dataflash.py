@@ -28,7 +28,8 @@ _MAG_FIELDS = ("MagX", "MagY", "MagZ", "OfsX", "OfsY", "OfsZ")
 
 
 def read_dataflash(path, compass: int = 1, imu_instance: int = 1):
-    """A DataFlash log as a Recording: IMU instance `imu_instance` and compass `compass`, both counted from 1."""
+    """A DataFlash log as a recording's fields (magcal.logs.merge): IMU instance `imu_instance` and compass
+    `compass`, both counted from 1."""
     path = Path(path)
     reader = _open(path)
     imu_names, mag_names = _instance_names("IMU", imu_instance), _instance_names("MAG", compass)
@@ -75,7 +76,7 @@ def read_dataflash(path, compass: int = 1, imu_instance: int = 1):
 
 def _open(path: Path):
     try:
-        from pymavlink import DFReader
+        from pymavlink import DFReader  # the optional `drones` extra: imported only to read such a log
     except ImportError:
         raise UsageError(f"Reading the ArduPilot log {path} needs pymavlink; install it with "
                          "`pip install 'magcal[drones]'`.") from None

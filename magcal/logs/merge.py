@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from magcal.recording import Recording
 
-
-def merge_streams(imu_ticks, accel, gyro, mag_ticks, mag, tick_s: float, metadata: dict, source: str) -> Recording:
+def merge_streams(imu_ticks, accel, gyro, mag_ticks, mag, tick_s: float, metadata: dict, source: str) -> dict:
     """Rows at the IMU's times (`*_ticks` are integers in units of `tick_s`, on one clock), time zero at the first
-    IMU sample. A reading later than the last IMU sample, or earlier than the first by more than one IMU period,
-    has no row and is counted in the metadata; of two readings landing on one row the later is kept."""
+    IMU sample, as the keyword arguments of magcal.recording.Recording (which builds and checks the recording, so
+    this package need not import the module that reads logs through it). A reading later than the last IMU
+    sample, or earlier than the first by more than one IMU period, has no row and is counted in the metadata; of
+    two readings landing on one row the later is kept."""
     imu_ticks = np.asarray(imu_ticks, dtype=np.int64)
     mag_ticks = np.asarray(mag_ticks, dtype=np.int64)
     order = np.argsort(imu_ticks, kind="stable")
@@ -35,7 +35,7 @@ def merge_streams(imu_ticks, accel, gyro, mag_ticks, mag, tick_s: float, metadat
     if landed < len(mag_ticks):
         meta["mag_readings_without_row"] = str(len(mag_ticks) - landed)
     t = (imu_ticks - imu_ticks[0]) * tick_s
-    return Recording(t=t, accel=accel, gyro=gyro, mag=placed, metadata=meta, source=source)
+    return {"t": t, "accel": accel, "gyro": gyro, "mag": placed, "metadata": meta, "source": source}
 
 
 def _rate(ticks, tick_s) -> float:

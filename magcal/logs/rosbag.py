@@ -25,10 +25,11 @@ TESLA_UT = 1e6
 
 
 def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None):
-    """A ROS 2 bag as a Recording; the only Imu / MagneticField topic is used unless one is named."""
+    """A ROS 2 bag as a recording's fields (magcal.logs.merge); the only Imu / MagneticField topic is used unless
+    one is named."""
     path = Path(path)
     try:
-        from rosbags.rosbag2 import Reader
+        from rosbags.rosbag2 import Reader  # the optional `drones` extra: imported only to read a bag
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise UsageError(f"Reading the ROS 2 bag {path} needs rosbags; install it with "

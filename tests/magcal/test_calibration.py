@@ -115,7 +115,7 @@ def test_equality_is_the_same_numbers_and_the_same_metadata():
     assert make(dip_deg=math.nan, quality={"n_mag": math.nan}) == make(dip_deg=math.nan, quality={"n_mag": math.nan})
     soft = SOFT.copy()
     soft[2, 2] = np.nextafter(soft[2, 2], 2.0)  # one unit in the last place
-    for different in (make(soft_iron=soft), make(hard_iron=[12.5, -3.25, 40.5]), make(deviation=[0.5, 1, -0.25, 0.1, 1]),
+    for different in (make(soft_iron=soft), make(hard_iron=[12.5, -3.25, 40.5]), make(deviation=[0, 1, 0, 0, 0]),
                       make(heading_mode="2d"), make(field_uT=math.nan), make(dip_deg=68.0), make(method="joint"),
                       make(quality={"fit_rms_deg": 0.4}), make(device=None), make(created="2025-01-02T03:04:06Z"),
                       make(tool_version="0.0.1")):
