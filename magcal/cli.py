@@ -13,7 +13,6 @@ from magcal import __version__
 from magcal.errors import MagcalError
 from magcal.exit_codes import ExitCode, crash_message
 
-
 # name -> ("module:attribute" of the command, its summary), in the order `magcal --help` lists them. Each module
 # is imported only when its command runs (or shows its own --help), so the listing loads no numpy or scipy; the
 # summary is the first paragraph of the command's own help (tests/magcal/test_cli.py holds the two together).
@@ -117,39 +116,6 @@ def cli(ctx, debug):
     """
     ctx.obj = {"debug": debug}
 
-
-# name -> ("module:attribute" of the command, its summary), in the order `magcal --help` lists them. Each module
-# is imported only when its command runs (or shows its own --help), so the listing loads no numpy or scipy; the
-# summary is the first paragraph of the command's own help (tests/magcal/test_cli.py holds the two together).
-COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("magcal.cli_simulate:simulate", "Simulate a board turning in a distorted room."),
-    "calibrate": ("magcal.cli_calibrate:calibrate_command", "Calibrate a board: hold still, turn, write back, verify."),
-    "fit": ("magcal.cli_offline:fit",
-            "Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations."),
-    "heading": ("magcal.cli_offline:heading", "Heading per reading of any recording, with a calibration."),
-    "compare": ("magcal.cli_offline:compare",
-                "All methods side by side on one recording, with the current calibration."),
-    "evaluate": ("magcal.cli_offline:evaluate", "Reproduce the paper's Table I on the simulated places."),
-    "export": ("magcal.cli_offline:export", "Export a calibration for ArduPilot, C or Adafruit."),
-    "plot": ("magcal.cli_plot:plot", "Plot a recording like the paper's figures."),
-    "devices": ("magcal.cli_devices:devices_command", "List serial ports, HID interfaces and I2C buses."),
-    "stream": ("magcal.cli_devices:stream_command", "Show live values from a board."),
-    "record": ("magcal.cli_record:record_command", "Record a board's samples into a CSV recording."),
-    "read": ("magcal.cli_board:read", "Show the calibration a board holds."),
-    "flash": ("magcal.cli_board:flash", "Write a calibration file into a board."),
-    "restore": ("magcal.cli_board:restore", "Write a backup made by `magcal flash` back into the board."),
-    "convert": ("magcal.cli_logs:convert",
-                "Write a log (ArduPilot DataFlash .bin, ROS 2 bag folder or .mcap) as a magcal recording CSV."),
-}
-
-
-class _Group(click.Group):
-    """Loads each command on first use (click's lazy-group pattern), lists them in the order a user meets them,
-    and turns every failure into one sentence + exit code."""
-
-    def __init__(self, *args, lazy_commands: dict[str, tuple[str, str]] | None = None, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.lazy_commands = dict(lazy_commands or {})  
 
 def main(argv=None):
     """Console-script entry point."""
