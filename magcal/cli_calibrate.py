@@ -357,21 +357,16 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     """
     out = sys.stderr if as_json else sys.stdout
     view = TerminalView(out, live=out.isatty())
-    try:
-        if earth_field and location:
-            raise UsageError("give either --earth-field or --location, not both.")
-        field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
-        plans = _parse_sim_hand(sim_hand) if sim_hand else None
-        _make_out_dir(Path(out_dir))
-        board = open_device(device)
-    except MagcalError as exc:
-        click.echo(f"magcal: {exc}", err=True)
-        ctx.exit(exc.exit_code)
+    if earth_field and location:
+        raise UsageError("give either --earth-field or --location, not both.")
+    field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
+    plans = _parse_sim_hand(sim_hand) if sim_hand else None
+    _make_out_dir(Path(out_dir))
+    board = open_device(device)
     hand = virtual_hand_for(board, plans)
     if plans and hand is None:
         close_quietly(board)
-        click.echo("magcal: --sim-hand needs a sim:// board.", err=True)
-        ctx.exit(UsageError.exit_code)
+        raise UsageError("--sim-hand needs a sim:// board.")
 
     def confirm(fit) -> bool:
         """Yes or no; no one to ask raises ConfirmationUnavailable (exit 2), which ends the session there."""
@@ -387,10 +382,9 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
                              verify_s=verify_s, address=device, earth_field=field)
     try:
         session = GuidedSession(board, options, listener=view, confirm=confirm, hand=hand)
-    except MagcalError as exc:   # e.g. a method this board cannot hold
+    except MagcalError:   # e.g. a method this board cannot hold: the group reports it
         close_quietly(board)
-        click.echo(f"magcal: {exc}", err=True)
-        ctx.exit(exc.exit_code)
+        raise
     try:
         result = session.run()
     finally:

@@ -13,15 +13,15 @@ import pytest
 from click.testing import CliRunner
 
 from magcal.calibration import Calibration
-from magcal.cli_calibrate import COMMAND
+from magcal.cli import cli
 from magcal.recording import read_recording
 
-RUN_COMMAND = "from magcal.cli_calibrate import COMMAND; COMMAND.main(prog_name='magcal calibrate')"
+RUN_COMMAND = "import sys; from magcal.cli import main; main(['calibrate', *sys.argv[1:]])"
 
 
 def calibrate(*args, input=None):
     # CI unset: under CI magcal never asks (it says to pass --yes), and these tests answer the question
-    return CliRunner().invoke(COMMAND, [str(a) for a in args], input=input, prog_name="magcal calibrate",
+    return CliRunner().invoke(cli, ["calibrate", *map(str, args)], input=input, prog_name="magcal",
                               env={"CI": None})
 
 

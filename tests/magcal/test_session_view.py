@@ -15,13 +15,14 @@ from devices.fakes.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
 from devices.simulated.simulate import simulate
 from magcal.calibration import Calibration
-from magcal.cli_calibrate import COMMAND, describe_calibration, progress_lines
+from magcal.cli import cli
+from magcal.cli_calibrate import describe_calibration, progress_lines
 from magcal.errors import BoardError
 from magcal.session import GuidedSession, Progress, SessionOptions, virtual_hand_for
 
 
 def calibrate(*args):
-    return CliRunner().invoke(COMMAND, [str(a) for a in args])
+    return CliRunner().invoke(cli, ["calibrate", *map(str, args)], prog_name="magcal")
 
 
 def test_step_6_is_shown_with_yes_and_the_files_are_named_after_the_board(tmp_path):
