@@ -1,4 +1,4 @@
-"""`magcal calibrate DEVICE`: the guided calibration in a terminal (register with `cli.add_command(COMMAND)`).
+"""`magcal calibrate DEVICE`: the guided calibration in a terminal.
 
 The session itself is magcal.session (no printing there); this module is its view: a few lines redrawn in place
 with ANSI cursor moves when the output is a terminal, plain progress lines otherwise, then a summary (or JSON).
@@ -16,9 +16,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from magcal.cli_devices import close_quietly, open_device
 from magcal.confirmation import confirm_write
+from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import Declined, MagcalError, UsageError
 from magcal.exit_codes import ExitCode
+from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
 from magcal.session.coverage import CoverageRing
 from magcal.session.events import (STEP_TITLES, STEPS, Failed, FitDone, Identified, Progress, Prompt, Retry,
                                    StepDone, Warning, step_number)
@@ -352,27 +355,18 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 130 interrupted. The session
     recording is kept in --out in every case.
     """
-    from magcal.cli_devices import open_device
-    from magcal.earth_field import from_location, parse_earth_field
-    from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
-
     out = sys.stderr if as_json else sys.stdout
     view = TerminalView(out, live=out.isatty())
-    try:
-        if earth_field and location:
-            raise UsageError("give either --earth-field or --location, not both.")
-        field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
-        plans = _parse_sim_hand(sim_hand) if sim_hand else None
-        _make_out_dir(Path(out_dir))
-        board = open_device(device)
-    except MagcalError as exc:
-        click.echo(f"magcal: {exc}", err=True)
-        ctx.exit(exc.exit_code)
+    if earth_field and location:
+        raise UsageError("give either --earth-field or --location, not both.")
+    field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
+    plans = _parse_sim_hand(sim_hand) if sim_hand else None
+    _make_out_dir(Path(out_dir))
+    board = open_device(device)
     hand = virtual_hand_for(board, plans)
     if plans and hand is None:
-        board.close()
-        click.echo("magcal: --sim-hand needs a sim:// board.", err=True)
-        ctx.exit(UsageError.exit_code)
+        close_quietly(board)
+        raise UsageError("--sim-hand needs a sim:// board.")
 
     def confirm(fit) -> bool:
         """Yes or no; no one to ask raises ConfirmationUnavailable (exit 2), which ends the session there."""
@@ -388,18 +382,14 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
                              verify_s=verify_s, address=device, earth_field=field)
     try:
         session = GuidedSession(board, options, listener=view, confirm=confirm, hand=hand)
-    except MagcalError as exc:   # e.g. a method this board cannot hold
-        board.close()
-        click.echo(f"magcal: {exc}", err=True)
-        ctx.exit(exc.exit_code)
+    except MagcalError:   # e.g. a method this board cannot hold: the group reports it
+        close_quietly(board)
+        raise
     try:
         result = session.run()
     finally:
         view.close()
-        try:
-            board.close()
-        except Exception:  # noqa: BLE001 - closing a board that already went away must not hide the result
-            pass
+        close_quietly(board)
     if result.exit_code == 0 and (result.write or {}).get("why") == "declined":
         result.exit_code = ExitCode.DECLINED  # the same code as a declined `flash` or `restore`
     if as_json:
