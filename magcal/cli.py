@@ -9,7 +9,7 @@ import sys
 
 import click
 
-from magcal import __version__
+from magcal import DISTRIBUTION
 from magcal.errors import MagcalError
 from magcal.exit_codes import ExitCode, crash_message
 
@@ -105,7 +105,7 @@ def _silence_stdout() -> None:
 
 @click.group(cls=_Group, lazy_commands=COMMANDS,
              context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
-@click.version_option(__version__, prog_name="magcal")
+@click.version_option(package_name=DISTRIBUTION, prog_name="magcal")  # read from the metadata only when asked
 @click.option("--debug", is_flag=True, help="Show a full traceback when something fails.")
 @click.pass_context
 def cli(ctx, debug):
