@@ -3,10 +3,10 @@ full 1M-row fit. Targets: ellipsoid under 100 ms at 100k readings; the 1M-row fi
 
 Run by hand: `python bench/fit.py [--runs 3] [--skip-1m-for joint,auto]`. The readings are simulated turns
 (place B, one continuous recording of the size with as many turns as fit), with the attitude track computed
-beforehand, so the times are the fits alone. BLAS runs single-threaded (set before numpy loads): on a shared machine threaded BLAS
-only adds contention for these tall, thin matrices. Each memory figure comes from a fresh subprocess (ru_maxrss)
-that loads a simulated 1M-row recording (saved as .npz by the parent) and runs `fit(rec, method)` on it, EKF
-included. "about linear" allows up to 1.5x per reading from 100k to 1M (caches).
+beforehand, so the times are the fits alone. BLAS runs single-threaded (set before numpy loads): on a shared
+machine threaded BLAS only adds contention for these tall, thin matrices. Each memory figure comes from a fresh
+subprocess (ru_maxrss) that loads a simulated 1M-row recording (saved as .npz by the parent) and runs
+`fit(rec, method)` on it, EKF included. "about linear" allows up to 1.5x per reading from 100k to 1M (caches).
 """
 
 import os

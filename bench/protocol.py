@@ -206,7 +206,8 @@ def main(argv=None):
     count = min(args.frames, 200_000)
     chunks = [f[:-1] for f in frames[:count]]
     bodies = [cobs_codec.decode_raw(c) for c in chunks]
-    sub_pieces = [b"".join(frames[:count])[i:i + args.chunk] for i in range(0, len(b"".join(frames[:count])), args.chunk)]
+    joined = b"".join(frames[:count])
+    sub_pieces = [joined[i:i + args.chunk] for i in range(0, len(joined), args.chunk)]
     print(f"COBS on {count} SAMPLE bodies ({len(bodies[0])} bytes each), median of {args.runs}:")
     results = {}
     for label, decode, encode in (("cobs package", cobs_codec.decode_raw, cobs_codec.encode_raw),

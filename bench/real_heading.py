@@ -9,9 +9,9 @@ on test.csv with it and with the identity calibration, and the RMS heading error
 computed with rows matched on t within 1e-6 s and differences wrapped to +-180.
 `f_vqf` is meta.json's `baselines.f_vqf_ellipsoid`; `--vqf` also runs vqf (default parameters) on the same inputs:
 `vqf_here` is the causal `vqf.VQF` the baseline used (it reproduces f_vqf to ~0.3°), `vqf_off` is `vqf.offlineVQF`,
-which, like magcal's filter, sees the whole recording; and `--check` reproduces `d_ellipsoid` (accelerometer tilt and the calibrated
-magnetometer, no filter) to confirm the W / center convention. A case without an ellipsoid fit (the planar
-iphone5_texting_turn) uses meta.json's sphere fit instead and is compared with the best baseline.
+which, like magcal's filter, sees the whole recording; and `--check` reproduces `d_ellipsoid` (accelerometer tilt
+and the calibrated magnetometer, no filter) to confirm the W / center convention. A case without an ellipsoid fit
+(the planar iphone5_texting_turn) uses meta.json's sphere fit instead and is compared with the best baseline.
 """
 
 from __future__ import annotations

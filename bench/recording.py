@@ -31,7 +31,8 @@ def make_file(path: Path, rows: int):
     """A recording shaped like a real one: 100 Hz IMU, magnetometer on every other row, one extra column."""
     rng = np.random.default_rng(0)
     t = np.arange(rows) * 0.01
-    data = np.column_stack([t, rng.normal(0, 0.1, (rows, 2)), rng.normal(-9.81, 0.1, rows), rng.normal(0, 0.01, (rows, 3)),
+    data = np.column_stack([t, rng.normal(0, 0.1, (rows, 2)), rng.normal(-9.81, 0.1, rows),
+                            rng.normal(0, 0.01, (rows, 3)),
                             rng.normal(20, 5, (rows, 3)), rng.uniform(0, 360, rows)])
     with open(path, "w") as f:
         f.write("# source: bench/recording.py\nt,ax,ay,az,gx,gy,gz,mx,my,mz,heading_true\n")
@@ -55,12 +56,14 @@ def main():
         path = Path(tmp) / "big.csv"
         make_file(path, args.rows)
         print(f"file: {args.rows} rows, {path.stat().st_size / 1e6:.0f} MB")
-        runs = [json.loads(subprocess.check_output([sys.executable, "-c", CHILD, str(path)])) for _ in range(args.repeat)]
+        runs = [json.loads(subprocess.check_output([sys.executable, "-c", CHILD, str(path)]))
+                for _ in range(args.repeat)]
     seconds = statistics.median(r["seconds"] for r in runs)
     peak = statistics.median(r["peak_mb"] for r in runs)
     times = ", ".join(f"{r['seconds']:.2f}" for r in runs)
     print(f"read time per run: {times} s (target < 3 s)")
-    print(f"peak memory: {peak:.0f} MB, of which interpreter + imports {runs[0]['baseline_mb']:.0f} MB (target < 500 MB)")
+    print(f"peak memory: {peak:.0f} MB, of which interpreter + imports {runs[0]['baseline_mb']:.0f} MB "
+          "(target < 500 MB)")
     print(f"recording_read_1M: {seconds:.2f} s")
 
 

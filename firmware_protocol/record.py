@@ -145,7 +145,8 @@ class CalibrationRecord:
         stored = int.from_bytes(data[88:92], "little")
         computed = crc32(data[:88])
         if stored != computed:
-            raise RecordError("bad_crc", f"Calibration record CRC-32 is 0x{stored:08X}; its bytes give 0x{computed:08X}.")
+            raise RecordError("bad_crc",
+                              f"Calibration record CRC-32 is 0x{stored:08X}; its bytes give 0x{computed:08X}.")
         v = _BODY.unpack(data[:88])
         record = cls(format_version=v[0], method=v[1], flags=v[2], hard_iron_uT=v[3:6], soft_iron=v[6:15],
                      deviation_deg=v[15:20], field_uT=v[20], dip_deg=v[21], quality_deg=v[22], timestamp=v[23])

@@ -311,7 +311,8 @@ def _parse_sim_hand(text: str) -> list[dict]:
 
 
 def _make_out_dir(path: Path) -> None:
-    """The session folder, made before the board is opened: a bad --out is the user's to fix (exit 2), not the board's."""
+    """The session folder, made before the board is opened: a bad --out is the user's to fix (exit 2), not the
+    board's."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

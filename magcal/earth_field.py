@@ -2,8 +2,8 @@
 
 A level turn shows the board only the horizontal field, so it cannot tell the vertical hard iron from the
 vertical field: both are constant in the board's z axis. The field's dip settles it
-(`magcal.fit.vertical.vertical_from_dip`). The World Magnetic Model comes from the `pygeomag` package (a port of NOAA's WMM with its coefficients), so no model
-is written here.
+(`magcal.fit.vertical.vertical_from_dip`). The World Magnetic Model comes from the `pygeomag` package (a port
+of NOAA's WMM with its coefficients), so no model is written here.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ def parse_earth_field(text: str) -> EarthField:
     """`--earth-field STRENGTH_uT,DIP_deg`."""
     strength, dip = _numbers(text, "--earth-field", (2,))
     if not 10.0 <= strength <= 100.0:
-        raise UsageError(f"--earth-field strength {strength:g} µT is outside 10-100 µT (the Earth's field is 22-67 µT).")
+        raise UsageError(f"--earth-field strength {strength:g} µT is outside 10-100 µT "
+                         "(the Earth's field is 22-67 µT).")
     if not -90.0 <= dip <= 90.0:
         raise UsageError(f"--earth-field dip {dip:g}° is outside -90..90°.")
     return EarthField(strength, dip, None, "given")

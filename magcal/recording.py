@@ -290,7 +290,8 @@ def _validate(columns, line_of, source):
         i = bad[0] + 1
         raise RecordingError(
             source, line_of(i),
-            f"time does not increase (t = {columns['t'][i]:g} after {columns['t'][i - 1]:g}); times must be strictly increasing",
+            f"time does not increase (t = {columns['t'][i]:g} after {columns['t'][i - 1]:g}); "
+            "times must be strictly increasing",
         )
 
 

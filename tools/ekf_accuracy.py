@@ -44,7 +44,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     args = parser.parse_args()
-    print(f"{'case':<30} {'roll RMS':>9} {'pitch RMS':>10} {'|yaw err| bias removed':>23} {'|yaw err| no bias handling':>27}")
+    print(f"{'case':<30} {'roll RMS':>9} {'pitch RMS':>10} {'|yaw err| bias removed':>23} "
+          f"{'|yaw err| no bias handling':>27}")
     # The magnetometer plays no part here, so the place does not matter; the hand and the gyro's scale error do.
     cases = [
         ("hand-held (simulator default)", "A", {}),
@@ -55,7 +56,8 @@ def main():
     for label, place, options in cases:
         r = measure(place, args.seeds, **options)
         print(f"{label:<30} {r[:, 0].mean():8.2f}° {r[:, 1].mean():9.2f}° "
-              f"{np.median(r[:, 2]):10.2f}° (max {r[:, 2].max():5.2f}°) {np.median(r[:, 3]):13.2f}° (max {r[:, 3].max():5.2f}°)")
+              f"{np.median(r[:, 2]):10.2f}° (max {r[:, 2].max():5.2f}°) "
+              f"{np.median(r[:, 3]):13.2f}° (max {r[:, 3].max():5.2f}°)")
 
 
 if __name__ == "__main__":

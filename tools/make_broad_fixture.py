@@ -30,10 +30,13 @@ def main():
     cut = rec.select((rec.t >= START_S) & (rec.t < END_S))
     cut.t = np.round(cut.t - cut.t[0], 4)
     cut.metadata = {
-        "source": "BROAD dataset (Laidig, Caruso, Cereatti, Seel, Data 6(7), 2021), trial 36_disturbed_magnet_attached, CC-BY-4.0",
-        "cut": f"rows {START_S:g} <= t < {END_S:g} s of {args.source.name} (t shifted to 0) by tools/make_broad_fixture.py",
+        "source": ("BROAD dataset (Laidig, Caruso, Cereatti, Seel, Data 6(7), 2021), "
+                   "trial 36_disturbed_magnet_attached, CC-BY-4.0"),
+        "cut": (f"rows {START_S:g} <= t < {END_S:g} s of {args.source.name} (t shifted to 0) "
+                "by tools/make_broad_fixture.py"),
         "magnet": "attached during the whole excerpt: body-fixed hard iron of about 0.1 0.2 6.1 uT (FRD)",
-        "frame": "body FRD = (x_imu, -y_imu, -z_imu); heading_true from the optical reference, deg clockwise from magnetic north",
+        "frame": ("body FRD = (x_imu, -y_imu, -z_imu); heading_true from the optical reference, "
+                  "deg clockwise from magnetic north"),
     }
     args.target.parent.mkdir(parents=True, exist_ok=True)
     write_recording(args.target, cut)

@@ -386,7 +386,8 @@ def frames_text(vectors: list[Vector]) -> str:
     lines = TXT_HEADER + [
         "# vector <name> / stream <hex> / split <k>* / frame <type> <seq> <payload hex>* / "
         "counts <crc_errors> <framing_errors> <oversize> / end",
-        "# Feed the stream whole, byte by byte, and cut at the split offsets: each must give the same frames and counts.",
+        "# Feed the stream whole, byte by byte, and cut at the split offsets: each must give the same frames and "
+        "counts.",
     ]
     for v in vectors:
         lines.append(f"# {v['description']}")
