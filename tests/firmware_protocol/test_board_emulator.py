@@ -31,7 +31,8 @@ CC = shutil.which("cc") or shutil.which("gcc")
 MAKE = shutil.which("make")
 
 pytestmark = [
-    pytest.mark.skipif(CC is None or MAKE is None, reason="no C compiler (cc or gcc) or no make: cannot build the emulator"),
+    pytest.mark.skipif(CC is None or MAKE is None,
+                       reason="no C compiler (cc or gcc) or no make: cannot build the emulator"),
     pytest.mark.skipif(sys.platform == "win32", reason="the emulator needs POSIX pseudo-terminals"),
 ]
 
@@ -84,7 +85,8 @@ def write_recording(path, dt):
         a = [(c + 0.3) * f32(ACCEL_SCALE) for c in accel]
         g = [(c - 0.2) * f32(GYRO_SCALE) for c in gyro]
         mg = [f"{(c + 0.1) * f32(MAG_SCALE):.6f}" for c in mag] if has_mag(i) else ["", "", ""]
-        lines.append(",".join([f"{i * dt:.4f}", *mg, *(f"{v:.9f}" for v in a), f"{i * 6.0:.1f}", *(f"{v:.9f}" for v in g)]))
+        lines.append(",".join([f"{i * dt:.4f}", *mg, *(f"{v:.9f}" for v in a), f"{i * 6.0:.1f}",
+                               *(f"{v:.9f}" for v in g)]))
         if i == 10:
             lines.append("# a comment between rows")
     path.write_text("\n".join(lines) + "\n")
@@ -197,7 +199,8 @@ def check_sample(sample, counter, dt=DT):
 
 
 def record_a():
-    return CalibrationRecord(method=4, hard_iron_uT=(12.5, -3.0, 40.25), soft_iron=(1.02, 0.01, 0, 0.01, 0.98, 0, 0, 0, 1.0),
+    return CalibrationRecord(method=4, hard_iron_uT=(12.5, -3.0, 40.25),
+                             soft_iron=(1.02, 0.01, 0, 0.01, 0.98, 0, 0, 0, 1.0),
                              deviation_deg=(0.5, 1.0, -0.25, 0, 0), field_uT=48.2, dip_deg=64.5, quality_deg=0.7,
                              timestamp=1_700_000_000)
 
@@ -214,7 +217,8 @@ def stored_in_flash(flash):
 
 
 def test_identify_and_stream(emulator, recording, boards):
-    board = start(boards, emulator, "--fast", "--recording", recording, "--name", "bench-7", "--uid", "0011223344556677")
+    board = start(boards, emulator, "--fast", "--recording", recording, "--name", "bench-7",
+                  "--uid", "0011223344556677")
     identity = board.request(m.Identify(1, 1))
     assert isinstance(identity, m.Identity)
     assert identity.protocol_version == 1 and identity.name == "bench-7"
@@ -363,11 +367,13 @@ def test_stdio_mode_and_bad_recording(emulator, tmp_path):
 
     bad = tmp_path / "bad.csv"
     bad.write_text("t,ax,ay,az,gx,gy,gz,mx,my\n0,0,0,0,0,0,0,1,2\n")
-    result = subprocess.run([str(emulator), "--stdio", "--recording", str(bad)], capture_output=True, text=True, timeout=10)
+    result = subprocess.run([str(emulator), "--stdio", "--recording", str(bad)],
+                            capture_output=True, text=True, timeout=10)
     assert result.returncode == 2
     assert "line 1: the header lacks the column 'mz'" in result.stderr
     bad.write_text("t,ax,ay,az,gx,gy,gz,mx,my,mz\n0,0,0,0,0,0,0,1,,\n")
-    result = subprocess.run([str(emulator), "--stdio", "--recording", str(bad)], capture_output=True, text=True, timeout=10)
+    result = subprocess.run([str(emulator), "--stdio", "--recording", str(bad)],
+                            capture_output=True, text=True, timeout=10)
     assert result.returncode == 2 and "line 2: mx, my, mz must be empty together" in result.stderr
 
 

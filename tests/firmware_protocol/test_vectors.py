@@ -25,7 +25,8 @@ def load_generator():
 def test_committed_vectors_equal_a_fresh_run(tmp_path):
     load_generator().main(["--out", str(tmp_path)])
     for name in FILES:
-        assert (tmp_path / name).read_bytes() == (VECTORS_DIR / name).read_bytes(), f"{name} is stale: rerun generate.py"
+        fresh, committed = (tmp_path / name).read_bytes(), (VECTORS_DIR / name).read_bytes()
+        assert fresh == committed, f"{name} is stale: rerun generate.py"
 
 
 def test_every_message_type_has_a_golden_vector(frame_vectors):

@@ -108,8 +108,10 @@ def test_flash_text_prints_the_backup_and_restore_brings_it_back(run, board, tmp
     assert holds(json.loads(read(run, board, "--json").stdout)["stored"], cal_a())
 
 
-@pytest.mark.parametrize("answer, code, why", [("", 2, "no terminal to confirm the write on (end of input); pass --yes"),
-                                               ("n\n", 4, "the write was declined; pass --yes")])
+@pytest.mark.parametrize("answer, code, why", [
+    ("", 2, "no terminal to confirm the write on (end of input); pass --yes"),
+    ("n\n", 4, "the write was declined; pass --yes"),
+])
 def test_flash_asks_and_no_or_end_of_input_writes_nothing(run, board, tmp_path, answer, code, why):
     """README "Exit codes": a declined write is 4; no one to ask (end of input) is 2 and says to pass --yes."""
     assert flash(run, board, write_file(tmp_path, cal_a(), "a.json"), "--yes").exit_code == 0

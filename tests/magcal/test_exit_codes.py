@@ -147,7 +147,8 @@ CASES = {
 ELSEWHERE = {
     ("calibrate", "ok"): "test_calibrate_cli.py::test_unattended_sim_session_with_json",
     ("calibrate", "declined"): "test_calibrate_cli.py::test_confirm_yes_writes_and_no_does_not",
-    ("calibrate", "no_terminal"): "test_calibrate_cli.py::test_end_of_input_at_the_question_asks_for_yes_and_writes_nothing",
+    ("calibrate", "no_terminal"):
+        "test_calibrate_cli.py::test_end_of_input_at_the_question_asks_for_yes_and_writes_nothing",
 }
 # What the user types at the confirmation question in each situation (end of input is "no terminal").
 ANSWERS = {"no_terminal": "", "declined": "n\n"}
@@ -155,7 +156,8 @@ ANSWERS = {"no_terminal": "", "declined": "n\n"}
 MESSAGES = {"no_terminal": "pass --yes", "declined": "declined"}
 # Arguments that get each command past click's parsing into its callback.
 CALLABLE = {"simulate": ["-o", "x.csv"], "fit": ["x.csv"], "heading": ["x.csv", "-c", "c.json"], "compare": ["x.csv"],
-            "convert": ["x.csv", "-o", "y.csv"], "evaluate": [], "export": ["c.json", "--format", "c"], "plot": ["x.csv", "-o", "p.png"],
+            "convert": ["x.csv", "-o", "y.csv"], "evaluate": [], "export": ["c.json", "--format", "c"],
+            "plot": ["x.csv", "-o", "p.png"],
             "calibrate": ["sim://"], "devices": [], "stream": ["sim://"], "record": ["sim://", "-o", "x.csv"],
             "read": ["sim://"], "flash": ["c.json", "sim://"], "restore": ["c.json", "sim://"]}
 
