@@ -238,7 +238,7 @@ def compare(recording, current_path, gyro_bias, as_json, log_options):
     heading error over the moving rows.
     """
     from magcal.calibration import Calibration
-    from magcal.evaluate import compare_methods, format_comparison
+    from magcal.fit.comparison import compare_methods, format_comparison
     from magcal.fit.gyro_bias import parse_gyro_bias
     from magcal.recording import read_recording
 

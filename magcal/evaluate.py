@@ -18,17 +18,17 @@ import math
 
 import numpy as np
 
-from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.ekf import track_attitude
-from magcal.errors import CalibrationRefused
-from magcal.fit import DATA_FITS, auto
 from magcal.fit.common import heading_2d, heading_tilt, prepare
-from magcal.recording import Recording
+from magcal.fit.comparison import moving_rows, rms_error
+from magcal.fit.session_fit import SessionFit, fit_session
+from magcal.methods import AUTO, PAPER_ORDER
+from magcal.recording import Recording, read_recording
 from magcal.simulation import simulated_recording
 
 PLACES = ("A", "B", "C")
-METHOD_ROWS = ("conventional", "linear", "sinusoidal", "ellipsoid", "joint", "auto")
+METHOD_ROWS = (*PAPER_ORDER, AUTO.name)
 PAPER_TABLE_I = {  # RMS azimuth error, degrees, places A, B, C (Oh, Table I)
     "none": (13.3, 18.5, 42.5),
     "conventional": (6.5, 13.4, 29.0),
@@ -49,11 +49,6 @@ def turn_mask(rec: Recording) -> np.ndarray:
     return (t >= float(rec.metadata["turn_start_s"])) & (t <= float(rec.metadata["turn_end_s"]))
 
 
-def rms_error(heading_deg: np.ndarray, truth_deg: np.ndarray) -> float:
-    err = wrap_180(np.asarray(heading_deg) - np.asarray(truth_deg))
-    return float(np.sqrt(np.mean(err**2)))
-
-
 def oracle_heading(rec: Recording) -> np.ndarray:
     """The true calibration (from the metadata) with the true roll and pitch: the magnetometer-only floor."""
     rows = rec.has_mag
@@ -63,13 +58,15 @@ def oracle_heading(rec: Recording) -> np.ndarray:
     return heading_tilt(corrected, np.radians(rec.extra["roll_true"][rows]), np.radians(rec.extra["pitch_true"][rows]))
 
 
-def _fit(name, data):
-    """Fit one method past its gates (Table I needs a number even where a gate would refuse); note refusals."""
-    if name == "auto":
-        result = auto.fit_from_data(data, force=False)
-        return result, []
-    result = DATA_FITS[name](data, force=True)
-    return result, result.warnings
+def _forced(session: SessionFit, name: str):
+    """One method past its gates (Table I needs a number even where a gate would refuse), or auto's choice; with
+    the refusals it was forced past."""
+    if name == AUTO.name:
+        return session.result(), []
+    fit = session.fits[name]
+    if fit.forced is None:
+        raise fit.failure
+    return fit.forced, fit.forced.warnings
 
 
 def _saved_and_loaded(cal: Calibration) -> Calibration:
@@ -81,6 +78,7 @@ def evaluate_one(place: str, seed: int, methods=METHOD_ROWS, cross_session: bool
     """Errors (deg) of every method for one simulated turn, plus refusals and auto's pick."""
     rec = simulated(place, seed)
     data = prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro))
+    session = fit_session(data, every_method=True)
     truth = rec.extra["heading_true"][rec.has_mag]
     turn = turn_mask(rec)
     out = {"errors": {}, "cross": {}, "refused": {}, "auto_pick": None}
@@ -93,7 +91,7 @@ def evaluate_one(place: str, seed: int, methods=METHOD_ROWS, cross_session: bool
         rows = other.has_mag
         other_truth, other_turn = other.extra["heading_true"][rows], turn_mask(other)
     for name in methods:
-        result, warnings = _fit(name, data)
+        result, warnings = _forced(session, name)
         out["errors"][name] = rms_error(result.heading[turn], truth[turn])
         if warnings:
             out["refused"][name] = warnings[0]
@@ -144,7 +142,7 @@ def check_targets(result: dict) -> dict:
     rows, checks = result["rows"], {}
     for place in result["places"]:
         floor = 1.3 * rows["oracle"][place]["mean"] + 0.5
-        candidates = [m for m in ("conventional", "linear", "sinusoidal", "ellipsoid", "joint") if m in rows]
+        candidates = [m for m in PAPER_ORDER if m in rows]
         best = min(candidates, key=lambda m: rows[m][place]["mean"])
         checks[f"best_within_floor_{place}"] = {"best": best, "value": rows[best][place]["mean"], "limit": floor,
                                                 "ok": rows[best][place]["mean"] <= floor}
@@ -188,13 +186,6 @@ def format_table(result: dict) -> str:
 # Real recordings with a reference heading
 
 
-def moving_rows(rec: Recording, track) -> np.ndarray:
-    """Among the magnetometer rows: those with a reference heading that are not in a still period."""
-    rows = rec.has_mag
-    moving = ~track.still[rows] if track.still is not None else np.ones(int(rows.sum()), dtype=bool)
-    return moving & np.isfinite(rec.extra["heading_true"][rows])
-
-
 def evaluate_recording(rec: Recording, methods=METHOD_ROWS) -> dict:
     """Same-session RMS heading error of each method on one recording with `heading_true` (NaN where refused)."""
     if "heading_true" not in rec.extra:
@@ -206,24 +197,24 @@ def evaluate_recording(rec: Recording, methods=METHOD_ROWS) -> dict:
     out = {"source": rec.source, "rows_scored": int(use.sum()), "errors": {}, "gated": {}, "auto_pick": None}
     # The raw heading with the filter's tilt: what the recording gives with no calibration at all.
     out["errors"]["none (tilt-compensated)"] = rms_error(heading_tilt(data.mag, data.roll, data.pitch)[use], truth)
+    session = fit_session(data, every_method=True)
     for name in methods:
-        try:
-            result = (auto.fit_from_data(data) if name == "auto" else DATA_FITS[name](data, force=False))
-        except CalibrationRefused as exc:
-            out["gated"][name] = str(exc)
-            try:
-                result = None if name == "auto" else DATA_FITS[name](data, force=True)
-            except CalibrationRefused:
-                result = None
-        if name == "auto" and result is not None:
-            out["auto_pick"] = result.method
+        if name == AUTO.name:
+            result = session.chosen
+            if result is None:
+                out["gated"][name] = str(session.refusal)
+            else:
+                out["auto_pick"] = result.method
+        else:
+            fit = session.fits[name]
+            result = fit.forced
+            if fit.refused is not None:
+                out["gated"][name] = fit.refused
         out["errors"][name] = rms_error(result.heading[use], truth) if result is not None else math.nan
     return out
 
 
 def evaluate_recordings(paths, methods=METHOD_ROWS) -> list[dict]:
-    from magcal.recording import read_recording
-
     return [evaluate_recording(read_recording(p), methods) for p in paths]
 
 
@@ -238,79 +229,3 @@ def format_recordings(results: list[dict]) -> str:
         if r["auto_pick"]:
             lines.append(f"  auto picked {r['auto_pick']}")
     return "\n".join(lines)
-
-
-def compare_methods(rec: Recording, gyro_bias=None, current=None) -> dict:
-    """Every method on one recording: fit residual, the evidence auto judges by (held-out, against the gyro), the
-    current calibration on the same evidence, auto's pick, and the true RMS heading error over the moving rows
-    when the recording has `heading_true`. A method refused by a gate is reported with the reason, and its numbers
-    come from a forced fit."""
-    from magcal.calibration import Calibration
-    from magcal.fit.gyro_bias import estimate_gyro_bias
-
-    bias = estimate_gyro_bias(rec, gyro_bias)
-    track = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias.bias)
-    data = prepare(rec, track)
-    data.gyro_bias = bias
-    current = current if current is not None else Calibration.identity()
-    judge = auto.Judge(data)
-    truth = rec.extra.get("heading_true")
-    use = moving_rows(rec, track) if truth is not None else None
-    rows = []
-    for name in list(DATA_FITS) + ["current"]:
-        row = {"method": name, "refused": None}
-        if name == "current":
-            result = auto.keep_current(current, data, "")
-            row["method"] = f"current ({current.method})"
-            row["evidence_deg"] = judge.current(current).rms
-        else:
-            try:
-                result = DATA_FITS[name](data, force=False)
-            except CalibrationRefused as exc:
-                row["refused"] = str(exc)
-                try:
-                    result = DATA_FITS[name](data, force=True)
-                except CalibrationRefused:
-                    result = None
-            scored = judge.candidate(DATA_FITS[name]) if result is not None else None
-            row["evidence_deg"] = scored.rms if scored is not None else None
-        if result is not None:
-            q = result.quality
-            row["fit_residual"] = q.get("fit_rms_uT", q.get("fit_rms_deg"))
-            row["fit_residual_unit"] = "uT" if "fit_rms_uT" in q else "deg"
-            if use is not None and use.any():
-                row["true_rms_deg"] = rms_error(result.heading[use], truth[rec.has_mag][use])
-        rows.append(row)
-    try:
-        picked = auto.fit_from_data(data, current=current)
-        pick = {"method": picked.method, "reason": picked.reason}
-    except CalibrationRefused as exc:
-        pick = {"method": None, "reason": str(exc)}
-    return {"recording": rec.source, "evidence": judge.kind, "gyro_bias": bias.summary(), "methods": rows,
-            "auto": pick}
-
-
-def format_comparison(result: dict) -> str:
-    has_truth = any("true_rms_deg" in r for r in result["methods"])
-    header = (f"{'method':<22}{'fit residual':>13} {'unit':<5}{'evidence':>10}" +
-              (f"{'true RMS':>10}" if has_truth else ""))
-    lines = [f"evidence: {result['evidence']}, held out (degrees; lower is better)", header]
-    notes = []
-    for r in result["methods"]:
-        if "fit_residual" not in r:
-            lines.append(f"{r['method']:<22}{'no calibration':>13}")
-        else:
-            resid = f"{r['fit_residual']:.2f}" if r["fit_residual"] is not None else "-"
-            unit = "µT" if r["fit_residual_unit"] == "uT" else "deg"
-            if r["fit_residual"] is None:
-                unit = ""
-            ev = f"{r['evidence_deg']:.2f}°" if r.get("evidence_deg") is not None else "-"
-            true = f"{r['true_rms_deg']:.2f}°" if "true_rms_deg" in r else ""
-            flag = " *" if r["refused"] else ""
-            lines.append(f"{r['method']:<22}{resid:>13} {unit:<5}{ev:>10}" + (f"{true:>10}" if has_truth else "")
-                         + flag)
-        if r["refused"]:
-            notes.append(f"* {r['method']}: refused by a quality gate ({r['refused']}); numbers from a forced fit")
-    pick = result["auto"]
-    lines.append(f"auto picks: {pick['method']} ({pick['reason']})" if pick["method"] else f"auto: {pick['reason']}")
-    return "\n".join(lines + notes)

@@ -20,30 +20,23 @@ raises CalibrationRefused unless force=True.
 from __future__ import annotations
 
 from magcal.errors import UsageError
-from magcal.fit import auto, conventional, ellipsoid, joint, linear, sinusoidal
+from magcal.fit import auto
 from magcal.fit.common import FitData, FitInputError, FitResult, prepare
+from magcal.fit.registry import DATA_FITS, RECORDING_FITS
+from magcal.fit.session_fit import SessionFit, fit_session
+from magcal.methods import AUTO, METHOD_NAMES
 
-# Most general first: auto tries them in this order and, forced with everything refused, uses the first.
-DATA_FITS = {
-    "joint": joint.fit_from_data,
-    "ellipsoid": ellipsoid.fit_from_data,
-    "sinusoidal": sinusoidal.fit_from_data,
-    "linear": linear.fit_from_data,
-    "conventional": conventional.fit_from_data,
-}
-
-METHODS = {
-    "auto": auto.fit_auto,
-    "conventional": conventional.fit_conventional,
-    "linear": linear.fit_linear,
-    "sinusoidal": sinusoidal.fit_sinusoidal,
-    "ellipsoid": ellipsoid.fit_ellipsoid,
-    "joint": joint.fit_joint,
-}
+# name -> fit_<name>(rec, attitude=None, force=False), in the order --method lists them
+METHODS = {name: auto.fit_auto if name == AUTO.name else RECORDING_FITS[name] for name in METHOD_NAMES}
 
 
 class UnknownMethodError(UsageError, ValueError):
     """The method name is not one of METHODS."""
+
+
+def check_method(method: str) -> None:
+    if method not in METHODS:
+        raise UnknownMethodError(f"unknown fit method {method!r}; choose one of {', '.join(METHODS)}.")
 
 
 def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias=None, current=None,
@@ -52,23 +45,20 @@ def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias
     `gyro_bias` (rad/s) or the bias estimated from the recording when that is None too.
 
     `current` is the calibration the board holds now (identity for a raw recording). The result replaces it only
-    when clearly better on the recording's own evidence (`magcal.fit.auto`); otherwise the result is `current`,
-    with method "identity" or "current" and a reason saying so. force=True takes the fitted calibration anyway.
-    `earth_field` (magcal.earth_field.EarthField) gives a level turn its vertical hard iron; deviation=False
-    drops the deviation curve (for a board that cannot store one).
+    when clearly better on the recording's own evidence (`magcal.fit.session_fit`); otherwise the result is
+    `current`, with method "identity" or "current" and a reason saying so. force=True takes the fitted calibration
+    anyway. `earth_field` (magcal.earth_field.EarthField) gives a level turn its vertical hard iron;
+    deviation=False drops the deviation curve (for a board that cannot store one).
     """
-    if method not in METHODS:
-        raise UnknownMethodError(f"unknown fit method {method!r}; choose one of {', '.join(METHODS)}.")
+    check_method(method)
     data = prepare(rec, attitude, gyro_bias)
-    if method == "auto":
-        result = auto.fit_from_data(data, force, current=current, earth_field=earth_field, deviation=deviation)
-    else:
-        result = auto.fit_from_data(data, force, candidates=[method], current=current, refuse_like_the_method=True,
-                                    earth_field=earth_field, deviation=deviation)
+    result = fit_session(data, method, force=force, current=current, earth_field=earth_field,
+                         deviation=deviation).result()
     if data.gyro_bias is not None:
         result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))
     result.gyro_bias = data.gyro_bias
     return result
 
 
-__all__ = ["DATA_FITS", "FitData", "FitInputError", "FitResult", "METHODS", "UnknownMethodError", "fit", "prepare"]
+__all__ = ["DATA_FITS", "FitData", "FitInputError", "FitResult", "METHODS", "SessionFit", "UnknownMethodError",
+           "check_method", "fit", "fit_session", "prepare"]

@@ -20,6 +20,18 @@ MAX_FIELD_SPREAD = 0.35  # std/mean of the corrected field magnitude; the simula
 #   place, which its methods still calibrate) reaches 0.28; a magnet swept past the board goes far beyond
 
 
+FORCED_PREFIX = "forced past a quality gate: "
+
+
+class NoCalibration(CalibrationRefused):
+    """A fit that cannot give any calibration, even forced. `unforced_reason` is the refusal the same fit gives
+    unforced (an earlier gate's, when one failed first), so a caller that fits once, forced, can still say it."""
+
+    def __init__(self, message: str, unforced_reason: str):
+        super().__init__(message)
+        self.unforced_reason = unforced_reason
+
+
 class Gates:
     """Runs the gates for one fit; collects warnings when forced."""
 
@@ -32,13 +44,14 @@ class Gates:
         if not bad:
             return
         if self.force:
-            self.warnings.append(f"forced past a quality gate: {message}")
+            self.warnings.append(f"{FORCED_PREFIX}{message}")
             return
         raise CalibrationRefused(message)
 
     def impossible(self, message: str) -> None:
         """A fit that cannot give any calibration at all: refused even when forced."""
-        raise CalibrationRefused(f"the {self.method} fit cannot give a calibration: {message}.")
+        message = f"the {self.method} fit cannot give a calibration: {message}."
+        raise NoCalibration(message, unforced_reason(self.warnings) or message)
 
     def readings(self, n: int, minimum: int = MIN_READINGS) -> float:
         self.refuse_if(
@@ -141,3 +154,8 @@ def matrix_bound_problems(soft_iron: np.ndarray, field_uT: float) -> list[str]:
     if not (5.0 <= field_uT <= 200.0):
         problems.append(f"field strength {field_uT:.1f} µT outside 5-200 µT")
     return problems
+
+
+def unforced_reason(warnings: list[str]) -> str | None:
+    """The refusal an unforced fit gives, from the warnings of the same fit forced (None: it passed every gate)."""
+    return warnings[0].removeprefix(FORCED_PREFIX) if warnings else None

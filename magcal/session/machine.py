@@ -28,16 +28,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from devices.axes import format_axes
 from magcal.angles import wrap_180
-from magcal.ekf import AttitudeEKF, FilterSettings
+from magcal.ekf import AttitudeEKF, AttitudeTrack, FilterSettings, track_attitude
 from magcal.errors import CalibrationRefused, UsageError
+from magcal.fit import check_method, prepare
+from magcal.fit.common import MIN_SPREAD_RATIO, calibration_heading, spread_ratio
+from magcal.fit.session_fit import SessionFit, fit_session
+from magcal.fit.vertical import vertical_from_tilted_circle
+from magcal.recording import Recording
 from magcal.session.coverage import CoverageRing
 from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Retry, StepDone, Warning
 from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
 from magcal.session.stillness import StillDetector, StillLimits
+from magcal.session.verdict import verdict
 
 TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
 CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
+
+
+@dataclass
+class FittedPart:
+    """What the fit step fitted: the attempt's level recording, its attitude track and every method's fit."""
+
+    recording: Recording
+    track: AttitudeTrack
+    session: SessionFit
 
 
 @dataclass(frozen=True)
@@ -90,10 +106,7 @@ class CalibrationMachine:
         auto_mount: at the first still, ask (a Remount event) for the quarter-turn map that makes the board level
         where gravity shows it lying on another face; the session applies it and the still starts again.
         axis_map: a callable giving the board's chip-to-body map (or None), for the sentence that names axes=."""
-        from magcal.fit import METHODS, UnknownMethodError
-
-        if method not in METHODS:
-            raise UnknownMethodError(f"unknown fit method {method!r}; choose one of {', '.join(METHODS)}.")
+        check_method(method)
         if candidates is not None and method != "auto" and method not in candidates:
             raise UsageError(f"this board cannot hold a {method} calibration; choose --method auto or one of "
                              f"{', '.join(candidates)}.")
@@ -115,6 +128,7 @@ class CalibrationMachine:
         self.auto_mount = auto_mount
         self.mount = None          # the Remount asked for, if any
         self._axis_map = axis_map or (lambda: None)
+        self.fitted: FittedPart | None = None   # the last fit step's recording, track and fits (for the plot)
 
     @property
     def running(self) -> bool:
@@ -352,8 +366,6 @@ class CalibrationMachine:
     def _needs_tilted_turn(self) -> bool:
         if not self.settings.tilted_turn or self.tilted_done or self.earth_field is not None:
             return False
-        from magcal.fit.common import MIN_SPREAD_RATIO, spread_ratio
-
         mag = np.array([smp.mag for smp in self.samples if smp.mag is not None], dtype=float)
         return len(mag) > 10 and spread_ratio(mag) < MIN_SPREAD_RATIO  # the readings lie in one plane
 
@@ -414,10 +426,6 @@ class CalibrationMachine:
     # --- step 5: fit --------------------------------------------------------------------------------------
 
     def _fit(self) -> list:
-        from magcal.ekf import track_attitude
-        from magcal.evaluate import compare_methods
-        from magcal.fit import auto, prepare
-
         self.state = "fit"
         rec = self.recording()
         tilted = None
@@ -425,29 +433,23 @@ class CalibrationMachine:
             rows = np.arange(len(rec))                                  # gives its vertical afterwards
             tilted = rec.select(rows >= self._tilted_from)
             rec = rec.select(rows < self._tilted_from)
-        data = prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro))
-        named = self.method != "auto"
+        track = track_attitude(rec.t, rec.accel, rec.gyro)
+        data = prepare(rec, track)
+        session = fit_session(data, self.method, candidates=self.candidates, every_method=True,
+                              current=self.current, earth_field=self.earth_field, deviation=self.deviation)
+        self.fitted = FittedPart(rec, track, session)
         try:
-            result = auto.fit_from_data(data, candidates=[self.method] if named else self.candidates,
-                                        refuse_like_the_method=named, deviation=self.deviation,
-                                        earth_field=self.earth_field, current=self.current)
+            result = session.result()
         except CalibrationRefused as exc:
             return self._retry("fit", f"The {self.method} fit was refused: {exc}",
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")
         if tilted is not None and not result.quality.get("kept_current"):
             self._vertical_from_tilted(result, data, tilted)
-        table = []
-        for row in compare_methods(rec)["methods"]:
-            if row["method"].startswith("current"):
-                continue
-            table.append({
-                "method": row["method"], "est_heading_rms_deg": row.get("evidence_deg"),
-                "fit_residual": row.get("fit_residual"), "fit_residual_unit": row.get("fit_residual_unit"),
-                "refused": row["refused"], "chosen": row["method"] == result.method,
-                "board_can_hold": self.candidates is None or row["method"] in self.candidates,
-            })
-        from magcal.session.verdict import verdict
-
+        table = [{"method": row["method"], "est_heading_rms_deg": row["evidence_deg"],
+                  "fit_residual": row.get("fit_residual"), "fit_residual_unit": row.get("fit_residual_unit"),
+                  "refused": row["refused"], "chosen": row["method"] == result.method,
+                  "board_can_hold": self.candidates is None or row["method"] in self.candidates}
+                 for row in session.rows()]
         self.state = "fitted"
         quality = dict(result.quality)
         self.result = FitDone(result.calibration, result.method, result.reason, quality, table,
@@ -458,9 +460,6 @@ class CalibrationMachine:
     def _vertical_from_tilted(self, result, level, tilted) -> None:
         """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
         part's FitData, `tilted` the tilted circle's Recording."""
-        from magcal.fit.common import calibration_heading
-        from magcal.fit.vertical import vertical_from_tilted_circle
-
         better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])
         if better is None:
             result.quality["vertical_undetermined"] = 1.0
@@ -473,8 +472,6 @@ class CalibrationMachine:
 
     def recording(self):
         """The current attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""
-        from magcal.recording import Recording
-
         n = len(self.samples)
         mag = np.full((n, 3), np.nan)
         for i, s in enumerate(self.samples):
@@ -504,8 +501,6 @@ class CalibrationMachine:
 
     def _mirrored_magnetometer(self) -> list:
         """The field turned the same way as the gyro: no rotation of the board fixes that, only the axes= map."""
-        from devices.axes import format_axes
-
         current = self._axis_map()
         imu = np.eye(3) if current is None else np.asarray(current, dtype=float)
         mag = np.diag([1.0, -1.0, 1.0]) @ imu

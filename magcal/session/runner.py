@@ -448,7 +448,8 @@ class GuidedSession:
             return
         path = self.options.out_dir / f"{self._stem('session')}.png"
         try:
-            save_session_plot(self.machine.recording(), {"chosen": fit.fit_result}, path)
+            fitted = self.machine.fitted   # the recording and attitude track the fit used: nothing tracked twice
+            save_session_plot(fitted.recording, {"chosen": fit.fit_result}, path, attitude=fitted.track)
         except (MagcalError, ValueError, TypeError):
             return   # the plot is a bonus; the calibration and the recording are what count
         self.result.plot_path = path
