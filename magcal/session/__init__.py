@@ -8,6 +8,8 @@
 - events:     the dataclasses a session emits (Identified, Prompt, Progress, Warning, StepDone, Retry, FitDone, Failed)
 - stillness:  is the board still; gyro bias, gravity and noise of a still spell
 - coverage:   the ring of 36 ten-degree sectors a turn fills in
+- follower:   the live attitude (the incremental EKF, turn rate, tilt), for the turn and the verify step
+- turn_watch: one circle's ring and its too-fast and too-tilted counts
 - machine:    CalibrationMachine, steps hold still -> turn -> hold still -> fit, with quality gates and retries
 - runner:     GuidedSession: identify, the machine, confirm, write-back, verify, and the files it keeps
 - hand:       the virtual-hand hook that acts the prompts out on a sim:// board

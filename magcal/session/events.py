@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-# The steps of a session, in the order the user meets them (the issue's numbering, 1-based).
+# The steps of a session, in the order the user meets them; a step's number (1-based) is its place here: 1 identify
+# the board, 2 hold it still, 3 turn one circle, 4 hold it still again, 5 fit, 6 confirm, 7 write, 8 verify.
 STEPS = ("identify", "hold_still", "turn", "hold_still_end", "fit", "confirm", "write", "verify")
 PART_OF = {"tilted_turn": "turn"}  # a second circle, asked for when a level turn leaves the vertical undetermined
 STEP_TITLES = {
@@ -113,7 +114,7 @@ class FitDone:
 
 @dataclass
 class Failed:
-    """The session ends without a calibration on the board; exit_code as DESIGN.md (1 refused, 3 device)."""
+    """The session ends without a calibration on the board; exit_code from magcal.exit_codes (1 refused, 3 device)."""
 
     step: str
     message: str

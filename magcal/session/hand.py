@@ -9,6 +9,8 @@ fast first and well the second time; {"roll": 25} tilts the board before turning
 
 from __future__ import annotations
 
+from magcal.session.machine import TILTED_TURN_DEG
+
 GOOD_TURN = {"degrees": 360.0, "rate_dps": 24.0}   # a full circle in 15 s: what the prompt asks for
 VERIFY_TURN = {"degrees": 90.0, "rate_dps": 20.0}  # point the board at a few headings while the new one is checked
 
@@ -39,9 +41,7 @@ class SimulatedHand:
                 self._do("level", seconds=1.0)
                 self._tilted = False
             self._do("turn", **plan)
-        elif prompt.action == "tilted_turn":  # tip up on one edge and turn again (machine.TILTED_TURN_DEG)
-            from magcal.session.machine import TILTED_TURN_DEG
-
+        elif prompt.action == "tilted_turn":  # tip up on one edge and turn again
             self._do("tilt", roll=TILTED_TURN_DEG, pitch=0.0, seconds=1.5)
             self._tilted = True
             self._do("turn", **GOOD_TURN)

@@ -9,11 +9,13 @@
 States, driven only by the data (so a board that replays a recorded turn works as well as a user):
   hold_still      the board must be still for `still_s`: gyro bias, gravity and noise are measured; while it
                   moves the machine waits and warns.
-  turn            an incremental AttitudeEKF gives yaw (rotation since the turn began); every magnetometer reading
-                  fills its 10-degree sector of the coverage ring; turn rate and tilt are watched. The step ends by
-                  itself when every sector is filled and the board is back near where it started.
+  turn            the live attitude (follower.AttitudeFollower) gives yaw (rotation since the turn began); every
+                  magnetometer reading fills its 10-degree sector of the coverage ring (turn_watch.TurnWatch);
+                  turn rate and tilt are watched. The step ends by itself when every sector is filled and the
+                  board is back near where it started.
+  tilted_turn     (when a level turn leaves the vertical undetermined) one more circle, the board tipped up.
   hold_still_end  still again: the closing gyro bias and the drift check.
-  fit             the attempt's samples are fitted (magcal.fit, quality gates) and every method is scored.
+  fit             the attempt's samples are fitted and every method is scored, once (magcal.fit.session_fit).
   fitted / failed the machine is done.
 A turn that was too fast, too tilted or incomplete, and a fit a quality gate refuses, give a Retry with guidance and
 the session starts again from hold_still, up to `max_attempts`; then it fails (exit code 1): never a bad calibration.
@@ -23,37 +25,29 @@ Nothing here prints or touches a board.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from devices.axes import format_axes
 from magcal.angles import wrap_180
-from magcal.ekf import AttitudeEKF, AttitudeTrack, FilterSettings, track_attitude
+from magcal.ekf import AttitudeTrack, track_attitude
 from magcal.errors import CalibrationRefused, UsageError
 from magcal.fit import check_method, prepare
 from magcal.fit.common import MIN_SPREAD_RATIO, calibration_heading, spread_ratio
 from magcal.fit.session_fit import SessionFit, fit_session
 from magcal.fit.vertical import vertical_from_tilted_circle
 from magcal.recording import Recording
-from magcal.session.coverage import CoverageRing
 from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Retry, StepDone, Warning
+from magcal.session.follower import AttitudeFollower
 from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
-from magcal.session.stillness import StillDetector, StillLimits
+from magcal.session.stillness import StillDetector, StillFigures, StillLimits
+from magcal.session.turn_watch import TurnWatch
 from magcal.session.verdict import verdict
 
 TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
 CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
-
-
-@dataclass
-class FittedPart:
-    """What the fit step fitted: the attempt's level recording, its attitude track and every method's fit."""
-
-    recording: Recording
-    track: AttitudeTrack
-    session: SessionFit
+MIN_SWEEP_DEG = 30.0  # less than this of a circle is not yet a turn (a stop before it is no "stopped halfway")
 
 
 @dataclass(frozen=True)
@@ -94,6 +88,81 @@ class SessionSettings:
     limits: StillLimits = StillLimits()
 
 
+class Capture:
+    """The current attempt's samples, in strictly increasing time (the fits need it), handed over in chunks."""
+
+    def __init__(self):
+        self.samples: list = []
+        self.skipped = 0             # samples whose time did not increase, over the whole session
+        self.last_t = -math.inf
+        self.level_end: int | None = None   # where the tilted circle's samples begin, once it is asked for
+
+    def new_attempt(self) -> None:
+        self.samples = []
+        self.level_end = None
+
+    def chunks(self, samples):
+        """The new samples in slices of CHUNK_S board time; those whose time does not increase are skipped."""
+        chunk = []
+        for s in samples:
+            if s.t <= self.last_t:
+                self.skipped += 1
+                continue
+            self.last_t = s.t
+            chunk.append(s)
+            if chunk[-1].t - chunk[0].t >= CHUNK_S:
+                yield chunk
+                chunk = []
+        if chunk:
+            yield chunk
+
+    def recording(self, attempt: int) -> Recording:
+        """The attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""
+        n = len(self.samples)
+        mag = np.full((n, 3), np.nan)
+        for i, s in enumerate(self.samples):
+            if s.mag is not None:
+                mag[i] = s.mag
+        return Recording(
+            t=np.array([s.t for s in self.samples], dtype=float),
+            accel=np.array([s.accel for s in self.samples], dtype=float).reshape(n, 3),
+            gyro=np.array([s.gyro for s in self.samples], dtype=float).reshape(n, 3),
+            mag=mag, metadata={"attempt": str(attempt)}, source=f"session attempt {attempt}",
+        )
+
+
+class StepClock:
+    """When the current step began, when it last showed progress, and whether it has warned that the board moves."""
+
+    def __init__(self, progress_every_s: float):
+        self.progress_every_s = progress_every_s
+        self.started: float | None = None   # the step's first chunk
+        self.timeout_from: float | None = None   # what its timeout counts from, when not `started`
+        self.last_progress = -math.inf
+        self.moving_warned = False
+
+    def restart(self, timeout_from: float | None = None) -> None:
+        self.started = None
+        self.timeout_from = timeout_from
+        self.last_progress = -math.inf
+        self.moving_warned = False
+
+    def progress_due(self, t: float) -> bool:
+        if t - self.last_progress >= self.progress_every_s:
+            self.last_progress = t
+            return True
+        return False
+
+
+@dataclass
+class FittedPart:
+    """What the fit step fitted: the attempt's level recording, its attitude track and every method's fit."""
+
+    recording: Recording
+    track: AttitudeTrack
+    session: SessionFit
+
+
 class CalibrationMachine:
     """See the module docstring. `samples` holds the current attempt's samples (for the fit and for tests)."""
 
@@ -115,24 +184,45 @@ class CalibrationMachine:
         self.deviation = deviation
         self.earth_field = earth_field
         self.current = None        # the calibration the board holds (set by the session): kept unless beaten
-        self.tilted_done = False   # the second, tilted circle was turned (or skipped) in this attempt
         self.settings = settings or SessionSettings()
+        self.auto_mount = auto_mount
+        self.mount: Remount | None = None   # the Remount asked for, if any
+        self._axis_map = axis_map or (lambda: None)
         self.state = "idle"
         self.attempt = 1
-        self.samples: list = []
+        self.capture = Capture()
+        self.clock = StepClock(self.settings.progress_every_s)
+        self._still = StillDetector(self.settings.limits)
+        self.start_still: StillFigures | None = None   # the first still's figures: the filter starts from them
+        self.follower: AttitudeFollower | None = None  # the live attitude, from the turn on
+        self.turn: TurnWatch | None = None             # the circle being turned
+        self.tilted_done = False   # the second, tilted circle was turned (or skipped) in this attempt
+        self._latest_mag = (None, None)   # the latest raw horizontal magnetometer point, for the live plot
+        self.fitted: FittedPart | None = None   # the last fit step's recording, track and fits (for the plot)
         self.result: FitDone | None = None
         self.failure: Failed | None = None
-        self.skipped_samples = 0   # samples whose time did not increase (the fits need strictly increasing time)
-        self._last_t = -math.inf
-        self._still = StillDetector(self.settings.limits)
-        self.auto_mount = auto_mount
-        self.mount = None          # the Remount asked for, if any
-        self._axis_map = axis_map or (lambda: None)
-        self.fitted: FittedPart | None = None   # the last fit step's recording, track and fits (for the plot)
+        self._handlers = {"hold_still": self._on_hold_still, "turn": self._on_turn, "tilted_turn": self._on_turn,
+                          "hold_still_end": self._on_hold_still_end}
 
     @property
     def running(self) -> bool:
-        return self.state in ("hold_still", "turn", "tilted_turn", "hold_still_end")
+        return self.state in self._handlers
+
+    @property
+    def samples(self) -> list:
+        return self.capture.samples
+
+    @property
+    def skipped_samples(self) -> int:
+        return self.capture.skipped
+
+    @property
+    def turn_t0(self) -> float | None:
+        """Board time at which the current circle began (its yaw is zero there for the level turn)."""
+        return self.turn.t0 if self.turn is not None else None
+
+    def recording(self) -> Recording:
+        return self.capture.recording(self.attempt)
 
     # --- driving ------------------------------------------------------------------------------------------
 
@@ -142,46 +232,22 @@ class CalibrationMachine:
     def feed(self, samples) -> list:
         """Advance with a batch of devices.board.Sample; returns the events it caused."""
         events = []
-        chunk = []
-        for s in samples:
-            if s.t <= self._last_t:
-                self.skipped_samples += 1
-                continue
-            self._last_t = s.t
-            chunk.append(s)
-            if chunk[-1].t - chunk[0].t >= CHUNK_S:
-                events += self._feed_chunk(chunk)
-                chunk = []
-        if chunk:
-            events += self._feed_chunk(chunk)
+        for chunk in self.capture.chunks(samples):
+            if not self.running:
+                continue  # the rest is not used, but its times still count as seen
+            self.capture.samples += chunk
+            self._still.add(chunk)
+            events += self._handlers[self.state](chunk)
         return events
 
-    def _feed_chunk(self, chunk) -> list:
-        if not self.running:
-            return []
-        self._last_chunk = chunk
-        self.samples += chunk
-        self._still.add(chunk)
-        handler = {"hold_still": self._on_hold_still, "turn": self._on_turn, "tilted_turn": self._on_turn,
-                   "hold_still_end": self._on_hold_still_end}
-        return handler[self.state](chunk)
-
-    def _progress_due(self, t: float) -> bool:
-        if t - self._last_progress >= self.settings.progress_every_s:
-            self._last_progress = t
-            return True
-        return False
-
-    # --- step 2: hold still -------------------------------------------------------------------------------
+    # --- hold still ---------------------------------------------------------------------------------------
 
     def _enter_hold_still(self) -> list:
         self.state = "hold_still"
-        self.samples = []
+        self.capture.new_attempt()
         self.tilted_done = False
         self._still.reset()
-        self._step_t0 = None
-        self._last_progress = -math.inf
-        self._moving_warned = False
+        self.clock.restart()
         return [Prompt("hold_still", "hold_still", "Hold the board still, level, the way you will hold it while "
                        "turning.", self.attempt)]
 
@@ -189,17 +255,17 @@ class CalibrationMachine:
         """Shared by both hold-still steps: progress, a warning when the board moves, None until still enough."""
         s = self.settings
         t = chunk[-1].t
-        if self._step_t0 is None:
-            self._step_t0 = chunk[0].t
+        if self.clock.started is None:
+            self.clock.started = chunk[0].t
         events = []
         still_for = self._still.still_for
         grace = s.settle_s + s.limits.window_s   # time to come to rest after the prompt before being nagged
-        if still_for == 0.0 and t - self._step_t0 > grace and not self._moving_warned:
+        if still_for == 0.0 and t - self.clock.started > grace and not self.clock.moving_warned:
             events.append(Warning(step, "moving", "The board is moving; hold it still."))
-            self._moving_warned = True
+            self.clock.moving_warned = True
         elif still_for > 0.0:
-            self._moving_warned = False
-        if self._progress_due(t) or still_for >= s.still_s + s.settle_s:   # always show the full bar at the end
+            self.clock.moving_warned = False
+        if self.clock.progress_due(t) or still_for >= s.still_s + s.settle_s:   # always show the full bar at the end
             events.append(Progress(step, t, still_s=still_for, still_needed_s=s.still_s + s.settle_s))
         return events
 
@@ -212,7 +278,7 @@ class CalibrationMachine:
                 return events + [remount] + self._enter_hold_still()
             events.append(StepDone("hold_still", self.start_still.summary()))
             events += self._enter_turn(chunk[-1])
-        elif chunk[-1].t - self._step_t0 > self.settings.still_timeout_s:
+        elif chunk[-1].t - self.clock.started > self.settings.still_timeout_s:
             events += self._fail("hold_still", f"The board was never still for {self.settings.still_s:g} s in "
                                  f"{self.settings.still_timeout_s:g} s; put it down or hold it steady and start again.")
         return events
@@ -229,139 +295,106 @@ class CalibrationMachine:
                              "it lies now. Hold it still again.")
         return self.mount
 
-    # --- step 3: turn -------------------------------------------------------------------------------------
+    # --- turn ---------------------------------------------------------------------------------------------
+
+    def _new_circle(self, t0: float) -> TurnWatch:
+        return TurnWatch(t0, self.follower.yaw_deg, self.settings.max_rate_dps, self.settings.max_tilt_deg)
 
     def _enter_turn(self, last) -> list:
-        figures = self.start_still
         self.state = "turn"
-        self._ekf = AttitudeEKF(gyro_bias=figures.gyro_bias, initial_accel=figures.accel_mean,
-                                settings=FilterSettings(gravity=figures.gravity))
-        self._ring = CoverageRing()
-        self.turn_t0 = last.t
-        self._t_prev = last.t
-        self._yaw = self._yaw_min = self._yaw_max = self._yaw_start = 0.0
-        self._roll = self._pitch = 0.0
-        self._recent = deque([(last.t, 0.0)])
-        self._rate = 0.0
-        self._tilt = 0.0
-        self._mxy = (None, None)
-        self._n_mag = self._n_fast = self._n_tilted = 0
-        self._max_rate = 0.0
-        self._tilts = []
-        self._turn_mag = []        # (yaw, mx, my) of the turn's readings: which way the field turns
-        self._warned = {"too_fast": False, "too_tilted": False}
-        self._last_progress = -math.inf
+        self.follower = AttitudeFollower(self.start_still, last.t, self.settings.rate_window_s)
+        self.turn = self._new_circle(last.t)
+        self._latest_mag = (None, None)
+        self.clock.restart()
         return [Prompt("turn", "turn", "Turn slowly on the spot one full circle (about 20 s), keeping the board "
                        "level like a compass.", self.attempt)]
 
     def _track(self, chunk, count_readings: bool) -> None:
-        """Run the EKF over the chunk; update yaw, rate, tilt and (during the turn) the ring and its counters."""
-        s = self.settings
+        """Step the live attitude over the chunk; during a turn, count its readings into the circle."""
+        follower, turn = self.follower, self.turn
         for sample in chunk:
-            dt = sample.t - self._t_prev
-            self._t_prev = sample.t
-            roll, pitch, yaw = self._ekf.update(dt, sample.gyro, sample.accel)
-            self._roll, self._pitch = roll, pitch
-            self._yaw = math.degrees(yaw)
-            self._yaw_min = min(self._yaw_min, self._yaw)
-            self._yaw_max = max(self._yaw_max, self._yaw)
-            recent = self._recent
-            recent.append((sample.t, self._yaw))
-            while len(recent) > 2 and recent[1][0] <= sample.t - s.rate_window_s:
-                recent.popleft()
-            span = sample.t - recent[0][0]
-            self._rate = abs(self._yaw - recent[0][1]) / span if span > 0 else 0.0
-            self._tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+            follower.step(sample)
+            turn.follow(follower.yaw_deg)
             if sample.mag is not None:
-                self._mxy = (sample.mag[0], sample.mag[1])
+                self._latest_mag = (sample.mag[0], sample.mag[1])
                 if count_readings:
-                    self._ring.add(self._yaw)
-                    self._n_mag += 1
-                    self._n_fast += self._rate > s.max_rate_dps
-                    self._n_tilted += self._tilt > s.max_tilt_deg
-                    self._max_rate = max(self._max_rate, self._rate)
-                    self._tilts.append(self._tilt)
-                    self._turn_mag.append((self._yaw, sample.mag[0], sample.mag[1]))
+                    turn.reading(follower.yaw_deg, follower.rate_dps, follower.tilt_deg, sample.mag)
 
     def _turn_progress(self, step: str, t: float) -> Progress:
-        return Progress(step, t, yaw_deg=self._yaw, coverage=tuple(self._ring.filled), rate_dps=self._rate,
-                        tilt_deg=self._tilt, mx=self._mxy[0], my=self._mxy[1], swept_deg=self._yaw_max - self._yaw_min)
+        f = self.follower
+        return Progress(step, t, yaw_deg=f.yaw_deg, coverage=tuple(self.turn.ring.filled), rate_dps=f.rate_dps,
+                        tilt_deg=f.tilt_deg, mx=self._latest_mag[0], my=self._latest_mag[1],
+                        swept_deg=self.turn.swept_deg)
 
     def _on_turn(self, chunk) -> list:
-        s = self.settings
+        s, f, turn = self.settings, self.follower, self.turn
         step = self.state  # "turn", or "tilted_turn" (which is meant to be tilted)
         self._track(chunk, count_readings=True)
         t = chunk[-1].t
         events = []
-        checks = [("too_fast", self._rate > s.max_rate_dps, self._rate < 0.8 * s.max_rate_dps,
-                   f"Too fast ({self._rate:.0f}°/s): slow down, keep below {s.max_rate_dps:.0f}°/s.")]
+        checks = [("too_fast", f.rate_dps > s.max_rate_dps, f.rate_dps < 0.8 * s.max_rate_dps,
+                   f"Too fast ({f.rate_dps:.0f}°/s): slow down, keep below {s.max_rate_dps:.0f}°/s.")]
         if step == "turn":
-            checks.append(("too_tilted", self._tilt > s.max_tilt_deg, self._tilt < 0.8 * s.max_tilt_deg,
-                           f"Too tilted ({self._tilt:.0f}°): hold the board level, within {s.max_tilt_deg:.0f}°."))
+            checks.append(("too_tilted", f.tilt_deg > s.max_tilt_deg, f.tilt_deg < 0.8 * s.max_tilt_deg,
+                           f"Too tilted ({f.tilt_deg:.0f}°): hold the board level, within {s.max_tilt_deg:.0f}°."))
         for kind, bad, calm, text in checks:
-            if bad and not self._warned[kind]:
+            if bad and not turn.warned[kind]:
                 events.append(Warning(step, kind, text))
-                self._warned[kind] = True
+                turn.warned[kind] = True
             elif calm:
-                self._warned[kind] = False
-        if self._progress_due(t):
+                turn.warned[kind] = False
+        if self.clock.progress_due(t):
             events.append(self._turn_progress(step, t))
-        swept = self._yaw_max - self._yaw_min
-        back_near_start = swept >= 360.0 - s.close_deg and abs(wrap_180(self._yaw - self._yaw_start)) <= s.close_deg
-        if self._ring.complete and back_near_start:
+        swept = turn.swept_deg
+        back_near_start = swept >= 360.0 - s.close_deg and abs(wrap_180(f.yaw_deg - turn.yaw_start)) <= s.close_deg
+        if turn.ring.complete and back_near_start:
             return events + [self._turn_progress(step, t)] + self._end_turn(t)  # the full ring, drawn once
-        if step == "tilted_turn" and swept < 30.0 and t - self.turn_t0 > s.extra_wait_s:
+        if step == "tilted_turn" and swept < MIN_SWEEP_DEG and t - turn.t0 > s.extra_wait_s:
             return events + self._skip_tilted_turn()
-        stopped = swept > 30.0 and self._still.still_for >= s.stop_s
-        if stopped or t - self.turn_t0 > s.turn_timeout_s:
-            missing = len(self._ring.missing())
+        stopped = swept > MIN_SWEEP_DEG and self._still.still_for >= s.stop_s
+        if stopped or t - turn.t0 > s.turn_timeout_s:
+            missing = len(turn.ring.missing())
             why = "you stopped" if stopped else f"{s.turn_timeout_s:g} s passed"
             return events + self._retry(
-                "turn", f"The circle is incomplete: {why} with {missing * self._ring.sector_deg:.0f}° of the ring "
+                "turn", f"The circle is incomplete: {why} with {missing * turn.ring.sector_deg:.0f}° of the ring "
                         f"still empty (the turn swept {swept:.0f}°).",
                 "Turn one full circle without stopping, until every sector of the ring is filled.")
         return events
 
     def _end_turn(self, t: float) -> list:
-        s = self.settings
-        n = max(self._n_mag, 1)
-        fast, tilted = self._n_fast / n, self._n_tilted / n
+        s, turn = self.settings, self.turn
+        fast, tilted = turn.fast_fraction, turn.tilted_fraction
         if self.state == "tilted_turn":
             self.tilted_done = True
-            summary = {"duration_s": round(t - self.turn_t0, 3), "swept_deg": round(self._yaw_max - self._yaw_min, 2),
-                       "mag_readings": self._n_mag,
-                       "tilt_median_deg": round(float(np.median(self._tilts)), 2) if self._tilts else None}
+            summary = {"duration_s": round(t - turn.t0, 3), "swept_deg": round(turn.swept_deg, 2),
+                       "mag_readings": turn.n_mag, "tilt_median_deg": turn.tilt_percentile(50)}
             return [StepDone("tilted_turn", summary)] + self._enter_hold_still_end(t)
         if fast > s.too_fast_fraction:
             return self._retry(
                 "turn", f"The turn was too fast: {100 * fast:.0f}% of the readings were taken above "
-                        f"{s.max_rate_dps:.0f}°/s (up to {self._max_rate:.0f}°/s).",
+                        f"{s.max_rate_dps:.0f}°/s (up to {turn.fastest_dps:.0f}°/s).",
                 f"Turn again more slowly: a full circle should take 15 to 30 s, never above {s.max_rate_dps:.0f}°/s.")
         if tilted > s.too_tilted_fraction:
             return self._retry(
                 "turn", f"The board was too tilted: {100 * tilted:.0f}% of the readings were taken more than "
-                        f"{s.max_tilt_deg:.0f}° from level (up to {max(self._tilts):.0f}°).",
+                        f"{s.max_tilt_deg:.0f}° from level (up to {max(turn.tilts):.0f}°).",
                 "Turn again holding the board level, like a compass.")
-        if self._turn_mag and mag_turns_with_gyro(*np.array(self._turn_mag).T):
+        if turn.mag and mag_turns_with_gyro(*np.array(turn.mag).T):
             return self._mirrored_magnetometer()
         summary = {
-            "duration_s": round(t - self.turn_t0, 3), "swept_deg": round(self._yaw_max - self._yaw_min, 2),
-            "coverage_deg": self._ring.covered_deg, "mag_readings": self._n_mag,
-            "max_rate_dps": round(self._max_rate, 2), "fast_fraction": round(fast, 4),
-            "tilt_p95_deg": round(float(np.percentile(self._tilts, 95)), 2) if self._tilts else None,
-            "tilted_fraction": round(tilted, 4),
+            "duration_s": round(t - turn.t0, 3), "swept_deg": round(turn.swept_deg, 2),
+            "coverage_deg": turn.ring.covered_deg, "mag_readings": turn.n_mag,
+            "max_rate_dps": round(turn.fastest_dps, 2), "fast_fraction": round(fast, 4),
+            "tilt_p95_deg": turn.tilt_percentile(95), "tilted_fraction": round(tilted, 4),
         }
         return [StepDone("turn", summary)] + self._enter_hold_still_end(t)
 
     def _enter_hold_still_end(self, t: float) -> list:
         self.state = "hold_still_end"
-        self._step_t0 = None
-        self._moving_warned = False
-        self._last_progress = -math.inf
-        self._end_t0 = t
+        self.clock.restart(timeout_from=t)
         return [Prompt("hold_still_end", "hold_still", "Stop and hold the board still again.", self.attempt)]
 
-    # --- step 3b: a tilted circle, when a level turn leaves the vertical undetermined -----------------------
+    # --- a tilted circle, when a level turn leaves the vertical undetermined --------------------------------
 
     def _needs_tilted_turn(self) -> bool:
         if not self.settings.tilted_turn or self.tilted_done or self.earth_field is not None:
@@ -369,17 +402,12 @@ class CalibrationMachine:
         mag = np.array([smp.mag for smp in self.samples if smp.mag is not None], dtype=float)
         return len(mag) > 10 and spread_ratio(mag) < MIN_SPREAD_RATIO  # the readings lie in one plane
 
-    def _enter_tilted_turn(self, last) -> list:
+    def _enter_tilted_turn(self, last, chunk) -> list:
         """The second circle: the attitude filter runs on, a new ring is filled, the tilt is what it is for."""
         self.state = "tilted_turn"
-        self._tilted_from = len(self.samples) - len(self._last_chunk)  # the level part ends with the end still
-        self._ring = CoverageRing()
-        self.turn_t0 = last.t
-        self._yaw_min = self._yaw_max = self._yaw_start = self._yaw
-        self._n_mag = self._n_fast = self._n_tilted = 0
-        self._tilts = []
-        self._warned = {"too_fast": False, "too_tilted": False}
-        self._last_progress = -math.inf
+        self.capture.level_end = len(self.samples) - len(chunk)  # the level part ends with the end still
+        self.turn = self._new_circle(last.t)
+        self.clock.restart()
         return [Prompt("tilted_turn", "tilted_turn",
                        f"One more circle for the vertical: tip the board up on one edge, about {TILTED_TURN_DEG:.0f}° "
                        "from level, and turn slowly one full circle like that (or give --earth-field or "
@@ -387,7 +415,7 @@ class CalibrationMachine:
 
     def skip_tilted_turn(self) -> list:
         """For the session: the board stopped sending while the tilted circle was awaited (a recording that ends)."""
-        if self.state != "tilted_turn" or self._yaw_max - self._yaw_min >= 30.0:
+        if self.state != "tilted_turn" or self.turn.swept_deg >= MIN_SWEEP_DEG:
             return []
         return self._skip_tilted_turn()
 
@@ -398,7 +426,7 @@ class CalibrationMachine:
                         "The tilted circle did not come, so the vertical hard iron stays undetermined; the level "
                         "calibration is used (--earth-field or --location gives the vertical).")] + self._fit()
 
-    # --- step 4: hold still again -------------------------------------------------------------------------
+    # --- hold still again ---------------------------------------------------------------------------------
 
     def _on_hold_still_end(self, chunk) -> list:
         s = self.settings
@@ -416,23 +444,23 @@ class CalibrationMachine:
                                       f"The gyro's yaw bias changed by {change:.2f}°/s during the turn (more than "
                                       f"{s.max_bias_change_dps:g}°/s); the board may still be warming up."))
             if self._needs_tilted_turn():
-                return events + self._enter_tilted_turn(chunk[-1])
+                return events + self._enter_tilted_turn(chunk[-1], chunk)
             return events + self._fit()
-        if t - self._end_t0 > s.still_timeout_s:
+        if t - self.clock.timeout_from > s.still_timeout_s:
             return events + self._retry("hold_still_end", f"The board was not held still after the turn for "
                                         f"{s.still_s:g} s.", "After the turn, hold the board still until asked.")
         return events
 
-    # --- step 5: fit --------------------------------------------------------------------------------------
-
+    # --- fit ----------------------------------------------------------------------------------------------
     def _fit(self) -> list:
         self.state = "fit"
         rec = self.recording()
         tilted = None
-        if self.tilted_done and getattr(self, "_tilted_from", None):  # fit the level part; the tilted circle
-            rows = np.arange(len(rec))                                  # gives its vertical afterwards
-            tilted = rec.select(rows >= self._tilted_from)
-            rec = rec.select(rows < self._tilted_from)
+        level_end = self.capture.level_end
+        if self.tilted_done and level_end:  # fit the level part; the tilted circle gives its vertical afterwards
+            rows = np.arange(len(rec))
+            tilted = rec.select(rows >= level_end)
+            rec = rec.select(rows < level_end)
         track = track_attitude(rec.t, rec.accel, rec.gyro)
         data = prepare(rec, track)
         session = fit_session(data, self.method, candidates=self.candidates, every_method=True,
@@ -469,20 +497,6 @@ class CalibrationMachine:
         better.quality = dict(result.quality)
         result.calibration = better
         result.heading = calibration_heading(better, level)
-
-    def recording(self):
-        """The current attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""
-        n = len(self.samples)
-        mag = np.full((n, 3), np.nan)
-        for i, s in enumerate(self.samples):
-            if s.mag is not None:
-                mag[i] = s.mag
-        return Recording(
-            t=np.array([s.t for s in self.samples], dtype=float),
-            accel=np.array([s.accel for s in self.samples], dtype=float).reshape(n, 3),
-            gyro=np.array([s.gyro for s in self.samples], dtype=float).reshape(n, 3),
-            mag=mag, metadata={"attempt": str(self.attempt)}, source=f"session attempt {self.attempt}",
-        )
 
     # --- retry and failure --------------------------------------------------------------------------------
 

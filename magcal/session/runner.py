@@ -30,10 +30,18 @@ from pathlib import Path
 import numpy as np
 
 import magcal
+from devices.axes import format_axes
+from devices.errors import DeviceDisconnected, DeviceTimeout
+from devices.errors import DeviceError as BoardError
 from magcal.errors import DeviceError, MagcalError, UsageError
+from magcal.fit.common import heading_rms_vs_gyro
+from magcal.methods import PLAIN_IRON_NAMES
+from magcal.recording import RecordingWriter
 from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
+from magcal.session.follower import AttitudeFollower
 from magcal.session.machine import CalibrationMachine, SessionSettings
+from magcal.writeback import board_identity, board_label, read_calibration, write_calibration
 
 VERIFY_GAP_S = 1.0   # the verify rows follow the fit's rows this much later in the recording
 
@@ -94,11 +102,12 @@ class SessionResult:
         }
 
 
-# Pure hard/soft-iron corrections with a symmetric soft-iron matrix and no deviation terms: all that a board with
-# `no_deviation_terms` / `symmetric_soft_iron_only` (a MotionCal sketch, an ArduPilot vehicle) can hold. The joint
-# fit's hard and soft iron qualify once its deviation curve is dropped (magcal.fit.auto.without_deviation); linear
-# is a deviation curve only, and sinusoidal gives an asymmetric 2-D matrix.
-PLAIN_IRON_METHODS = ("joint", "ellipsoid", "conventional")
+# Pure hard/soft-iron corrections with a symmetric soft-iron matrix and no deviation terms (magcal.methods'
+# plain_iron): all that a board with `no_deviation_terms` / `symmetric_soft_iron_only` (a MotionCal sketch, an
+# ArduPilot vehicle) can hold. The joint fit's hard and soft iron qualify once its deviation curve is dropped
+# (magcal.fit.session_fit.without_deviation); linear is a deviation curve only, and sinusoidal gives an
+# asymmetric 2-D matrix.
+PLAIN_IRON_METHODS = PLAIN_IRON_NAMES
 
 
 def methods_the_board_can_hold(info) -> tuple | None:
@@ -164,8 +173,6 @@ class GuidedSession:
         except MagcalError as exc:
             r.exit_code, r.message = exc.exit_code, str(exc)
         except Exception as exc:  # a devices-layer DeviceError (or a stray OSError from a transport)
-            from devices.errors import DeviceError as BoardError
-
             if not isinstance(exc, (BoardError, OSError)):
                 raise
             r.exit_code, r.message = DeviceError.exit_code, str(exc) or type(exc).__name__
@@ -193,8 +200,6 @@ class GuidedSession:
     # --- step 1 -------------------------------------------------------------------------------------------
 
     def _identify(self) -> None:
-        from magcal.writeback import board_identity, read_calibration
-
         info = self.board.info
         self.result.board = {**board_identity(self.board), "sensors": list(info.sensors),
                              "rates_hz": dict(info.rates_hz), "can_store": info.can_store}
@@ -210,13 +215,9 @@ class GuidedSession:
         self._emit(StepDone("identify", {"board": info.name, "firmware": info.firmware, "uid": info.uid}))
 
     def _stem(self, kind: str) -> str:
-        from magcal.writeback import board_label
-
         return f"{kind}-{board_label(self.board)}-{self.stamp}"
 
     def _open_recording(self) -> None:
-        from magcal.recording import RecordingWriter
-
         info = self.board.info
         meta = {"recorded_by": f"magcal {magcal.__version__} calibrate", "device": self.options.address,
                 "board": info.name, "board_kind": info.kind, "firmware": info.firmware, "uid": info.uid,
@@ -246,8 +247,6 @@ class GuidedSession:
 
     def _read(self):
         """The next batch of samples; a board silent for no_data_s (wall time) has stopped streaming."""
-        from devices.errors import DeviceDisconnected
-
         deadline = time.monotonic() + self.options.no_data_s
         while True:
             try:
@@ -305,10 +304,6 @@ class GuidedSession:
 
     def _remount(self, event: Remount) -> None:
         """Turn the board's axes by the machine's quarter-turn map, and the rows recorded so far with them."""
-        from devices.axes import format_axes
-
-        from magcal.recording import RecordingWriter
-
         set_mount = getattr(self.board, "set_mount", None)
         if set_mount is None:
             current = getattr(self.board, "axis_map", None)
@@ -328,8 +323,6 @@ class GuidedSession:
             self._record([turned], step, attempt)
 
     def _save_calibration(self, fit: FitDone) -> None:
-        from magcal.writeback import board_identity
-
         fit.calibration = replace(fit.calibration, device={**board_identity(self.board),
                                                            "address": self.options.address})
         path = self.options.out_dir / f"{self._stem('calibration')}.json"
@@ -339,8 +332,6 @@ class GuidedSession:
     # --- step 6 -------------------------------------------------------------------------------------------
 
     def _write(self, fit: FitDone) -> None:
-        from magcal.writeback import write_calibration
-
         o = self.options
         if o.dry_run:
             self.result.write = {"written": False, "why": "dry run"}
@@ -356,8 +347,6 @@ class GuidedSession:
                 self._emit(StepDone("confirm", {"confirmed": False}))
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
-        from devices.errors import DeviceTimeout
-
         try:
             done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
         except Exception as exc:
@@ -376,10 +365,6 @@ class GuidedSession:
 
     def _verify(self, fit: FitDone) -> None:
         """Stream a few seconds and show the heading the calibration in force gives; compare it with the gyro."""
-        from magcal.ekf import AttitudeEKF, FilterSettings
-        from magcal.fit.common import heading_rms_vs_gyro
-        from magcal.writeback import read_calibration
-
         cal = fit.calibration
         source = "host (not written)"
         if self.result.written and self.result.write.get("committed"):
@@ -387,30 +372,28 @@ class GuidedSession:
             source = "board"
         elif self.result.written:
             source = "staged on the board"
-        still = self.machine.start_still
-        ekf = AttitudeEKF(gyro_bias=still.gyro_bias, initial_accel=still.accel_mean,
-                          settings=FilterSettings(gravity=still.gravity))
         self._emit(Prompt("verify", "verify", "Point the board in a few directions and check the heading.",
                           fit.attempt))
         self._t_shift = self._last_t + VERIFY_GAP_S
         self.board.start_stream()
-        first = prev = None
+        follower = None   # the same live attitude as the turn's, from the first still's figures
+        first = None
         headings, yaws = [], []
         last_progress = -math.inf
-        while first is None or prev - first < self.options.verify_s:
+        while follower is None or follower.t - first < self.options.verify_s:
             batch = self._read()
-            if first is None:
+            if follower is None:
                 self._t_shift -= batch[0].t
+                first = batch[0].t
+                follower = AttitudeFollower(self.machine.start_still, first, self.options.settings.rate_window_s)
             self._record(batch, "verify", fit.attempt)
             for s in batch:
-                if first is None:
-                    first = prev = s.t
-                if s.t <= prev and headings:
+                if s.t <= follower.t and headings:
                     continue
-                roll, pitch, yaw = ekf.update(max(s.t - prev, 1e-4), s.gyro, s.accel)
-                prev = s.t
+                follower.step(s)
                 if s.mag is None:
                     continue
+                roll, pitch, yaw = follower.roll, follower.pitch, follower.yaw
                 h = float(cal.heading(np.asarray(s.mag), roll, pitch)) if cal.heading_mode == "tilt" else \
                     float(cal.heading(np.asarray(s.mag)))
                 headings.append(h)
@@ -419,6 +402,7 @@ class GuidedSession:
                     last_progress = s.t
                     self._emit(Progress("verify", s.t, heading_deg=h, yaw_deg=math.degrees(yaw),
                                         mx=s.mag[0], my=s.mag[1]))
+        prev = follower.t
         self.board.stop_stream()
         self._writer.flush()
         headings, yaws = np.array(headings), np.array(yaws)
