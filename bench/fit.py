@@ -25,8 +25,14 @@ import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from devices.simulated import simulate  # noqa: E402
+from magcal.fit import DATA_FITS, auto  # noqa: E402
+from magcal.fit.common import prepare  # noqa: E402
+from magcal.methods import AUTO, PAPER_ORDER  # noqa: E402
+from magcal.recording import Recording  # noqa: E402
+
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
-METHODS = ("conventional", "linear", "sinusoidal", "ellipsoid", "joint", "auto")
+METHODS = (*PAPER_ORDER, AUTO.name)
 
 MEMORY_CHILD = r"""
 import os
@@ -47,9 +53,6 @@ print(json.dumps({"seconds": time.perf_counter() - start, "method": result.metho
 def big_recording(n_rows: int):
     """One continuous simulated recording at place B of about n_rows rows (100 Hz): 3 s still, as many full turns
     as fit at about 15°/s (at least one, faster for the small sizes), 3 s still."""
-    from devices.simulated import simulate
-    from magcal.recording import Recording
-
     turns = max(1, round(n_rows / 2400))
     sim = simulate("B", seed=1, turns=turns, turn_s=max(n_rows / 100.0 - 6.0, 2.0))
     return Recording.from_columns(sim.columns, sim.metadata)
@@ -57,15 +60,11 @@ def big_recording(n_rows: int):
 
 def fit_data(n: int):
     """FitData of the first n magnetometer readings of `big_recording(n)` (attitude tracked beforehand)."""
-    from magcal.fit.common import prepare
-
     data = prepare(big_recording(n + 1))
     return data.subset(np.arange(min(n, len(data))))
 
 
 def time_fit(method: str, data, runs: int) -> float:
-    from magcal.fit import DATA_FITS, auto
-
     fn = auto.fit_from_data if method == "auto" else DATA_FITS[method]
     times = []
     for _ in range(runs):

@@ -1,7 +1,9 @@
-"""Small angle helpers shared by the EKF and the fits: wrapping, differences, circular mean, unwrapping.
+"""Small angle helpers shared by the EKF, the fits and the calibration file: wrapping, differences, circular mean,
+unwrapping, and the two pieces of heading maths every heading uses (tilt compensation, the deviation curve).
 
-Degrees are the unit of headings (DESIGN.md); `wrap_pi` is the one radian helper, for filter innovations.
-Every function takes a scalar or an array and returns a float or an ndarray to match.
+Degrees are the unit of headings; `wrap_pi` is the one radian helper, for filter innovations. Frames: body FRD,
+nav NED, heading = atan2(-y, x) clockwise from north. Every function takes a scalar or an array and returns a float
+or an ndarray to match.
 """
 
 from __future__ import annotations
@@ -49,6 +51,23 @@ def unwrap_deg(deg):
     if x.ndim != 1:
         raise ValueError(f"unwrap_deg needs a 1-D series of angles, got shape {x.shape}.")
     return np.unwrap(x, period=360.0)
+
+
+def tilt_compensated(mx, my, mz, roll, pitch):
+    """The field's horizontal components (Xh, Yh) once roll and pitch (radians, ZYX) are undone."""
+    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    return mx * cp + my * sr * sp + mz * cr * sp, my * cr - mz * sr
+
+
+def deviation_basis(h_deg) -> np.ndarray:
+    """The compass deviation curve's terms at heading(s) h: 1, sin h, cos h, sin 2h, cos 2h (last axis)."""
+    h = np.radians(np.asarray(h_deg, dtype=float))
+    return np.stack([np.ones_like(h), np.sin(h), np.cos(h), np.sin(2 * h), np.cos(2 * h)], axis=-1)
+
+
+def deviation_deg(h_deg, coef):
+    """The deviation A + B sin h + C cos h + D sin 2h + E cos 2h (degrees) at heading(s) h, coef = A..E."""
+    return deviation_basis(h_deg) @ np.asarray(coef, dtype=float)
 
 
 def circular_mean(deg, weights=None) -> float:

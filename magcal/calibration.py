@@ -22,11 +22,13 @@ from typing import ClassVar
 import numpy as np
 
 import magcal
+from magcal.angles import deviation_deg, tilt_compensated, wrap_360
+from magcal.methods import PLANAR_NAMES
 from magcal.errors import UsageError
 
 HEADING_MODES = ("2d", "tilt")
 # Methods that calibrate only the horizontal plane of a level turn; their heading is never tilt-compensated.
-PLANAR_METHODS = ("conventional", "linear", "sinusoidal")
+PLANAR_METHODS = PLANAR_NAMES
 # The soft-iron matrix must be safely invertible: a condition number beyond this means a degenerate fit.
 MAX_SOFT_IRON_CONDITION = 1e6
 
@@ -124,9 +126,7 @@ class Calibration:
 
     def deviation_at(self, h_deg) -> np.ndarray:
         """The deviation A + B sin h + C cos h + D sin 2h + E cos 2h, degrees, at uncorrected heading(s) h."""
-        h = np.radians(np.asarray(h_deg, dtype=float))
-        a, b, c, d, e = self.deviation
-        return a + b * np.sin(h) + c * np.cos(h) + d * np.sin(2 * h) + e * np.cos(2 * h)
+        return deviation_deg(h_deg, self.deviation)
 
     def heading(self, mag, roll=None, pitch=None) -> np.ndarray:
         """Heading in degrees [0, 360) of each reading, deviation applied; NaN where mag is NaN.
@@ -139,15 +139,11 @@ class Calibration:
         if self.heading_mode == "tilt":
             if roll is None or pitch is None:
                 raise CalibrationError("A tilt-mode calibration needs roll and pitch to compute a heading.")
-            phi = np.asarray(roll, dtype=float)
-            theta = np.asarray(pitch, dtype=float)
-            sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
-            xh = mx * ct + my * sp * st + mz * cp * st
-            yh = my * cp - mz * sp
+            xh, yh = tilt_compensated(mx, my, mz, np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float))
         else:
             xh, yh = mx, my
         h = np.degrees(np.arctan2(-yh, xh))
-        return _wrap_360(h - self.deviation_at(h))
+        return np.asarray(wrap_360(h - self.deviation_at(h)))
 
     # -----------------------------------------------------------------------------------------------------------
     # The file
@@ -386,11 +382,6 @@ def _json_text(data: dict) -> str:
 
 def _json_number(value: float):
     return None if math.isnan(value) else float(value)
-
-
-def _wrap_360(deg):
-    x = np.mod(deg, 360.0)
-    return np.where(x >= 360.0, 0.0, x)
 
 
 def _unix_seconds(iso: str) -> int:

@@ -19,6 +19,7 @@ import numpy as np
 from magcal.confirmation import confirm_write
 from magcal.errors import Declined, MagcalError, UsageError
 from magcal.exit_codes import ExitCode
+from magcal.methods import METHOD_NAMES
 from magcal.session.coverage import CoverageRing
 from magcal.session.events import (STEP_TITLES, STEPS, Failed, FitDone, Identified, Progress, Prompt, Retry,
                                    StepDone, Warning, step_number)
@@ -322,7 +323,7 @@ def _make_out_dir(path: Path) -> None:
 @click.option("-y", "--yes", is_flag=True, help="Write the calibration without asking.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the final result as JSON on stdout (the live view goes to stderr).")
-@click.option("--method", type=click.Choice(["auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint"]),
+@click.option("--method", type=click.Choice(METHOD_NAMES),
               default="auto", show_default=True, help="Fit method; auto picks by cross-validation against the gyro.")
 @click.option("--dry-run", is_flag=True, help="Fit and verify, but write nothing to the board.")
 @click.option("--no-commit", is_flag=True, help="Stage the calibration on the board without making it persistent.")

@@ -8,8 +8,9 @@ import click
 import numpy as np
 
 from magcal.cli_logs import log_options
+from magcal.methods import METHOD_NAMES
 
-FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint")
+FIT_METHODS = METHOD_NAMES
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
 
 

@@ -212,12 +212,25 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1))
 
 
-def estimate_still_bias(t, gyro, accel, *, window=1.0, margin=1.0, rate_max=0.1, gyro_std_max=0.25,
-                        accel_std_max=0.5, accel_norm_tolerance=1.0, consensus=0.002) -> StillBias:
+@dataclass(frozen=True)
+class StillLimits:
+    """When a board counts as still, for the batch detector here and the session's streaming one
+    (magcal.session.stillness), so that a spell the session accepts is one the fits use too. Why these values:
+    `estimate_still_bias`."""
+
+    window_s: float = 1.0              # the test looks at this much data
+    rate_max: float = 0.1              # rad/s, mean rate on every axis over the window
+    gyro_std_max: float = 0.25         # rad/s per axis
+    accel_std_max: float = 0.5         # m/s^2 per axis
+    accel_norm_tolerance: float = 1.0  # m/s^2 around standard gravity
+
+
+def estimate_still_bias(t, gyro, accel, *, limits: StillLimits = StillLimits(), margin=1.0,
+                        consensus=0.002) -> StillBias:
     """Find the still samples of a recording and estimate the gyro bias from them.
 
-    A sample is still when, over a `window`-second window centred on it, the mean rate on every axis is below
-    `rate_max` rad/s, every gyro axis varies by less than `gyro_std_max` rad/s and every accel axis by less
+    A sample is still when, over a `limits.window_s`-second window centred on it, the mean rate on every axis is
+    below `rate_max` rad/s, every gyro axis varies by less than `gyro_std_max` rad/s and every accel axis by less
     than `accel_std_max` m/s^2, and |accel| is within `accel_norm_tolerance` m/s^2 of standard gravity. Then:
     - each still run loses `margin` seconds at an end that borders motion: the gentle start and end of a turn
       (rate still under rate_max) would otherwise leak turn rate into the bias;
@@ -240,6 +253,7 @@ def estimate_still_bias(t, gyro, accel, *, window=1.0, margin=1.0, rate_max=0.1,
     t = _as_times(t)
     gyro = _as_vectors("gyro", gyro, len(t))
     accel = _as_vectors("accel", accel, len(t))
+    window = limits.window_s
     if not (window > 0 and margin >= 0):
         raise AttitudeInputError(f"window must be positive and margin non-negative, got {window!r} and {margin!r}.")
     dt = float(np.median(np.diff(t))) if len(t) > 1 else window
@@ -247,10 +261,10 @@ def estimate_still_bias(t, gyro, accel, *, window=1.0, margin=1.0, rate_max=0.1,
     gyro_mean, gyro_std = _window_stats(gyro, half)
     _, accel_std = _window_stats(accel, half)
     still = (
-        np.all(np.abs(gyro_mean) < rate_max, axis=1)
-        & np.all(gyro_std < gyro_std_max, axis=1)
-        & np.all(accel_std < accel_std_max, axis=1)
-        & (np.abs(np.linalg.norm(accel, axis=1) - STANDARD_GRAVITY) < accel_norm_tolerance)
+        np.all(np.abs(gyro_mean) < limits.rate_max, axis=1)
+        & np.all(gyro_std < limits.gyro_std_max, axis=1)
+        & np.all(accel_std < limits.accel_std_max, axis=1)
+        & (np.abs(np.linalg.norm(accel, axis=1) - STANDARD_GRAVITY) < limits.accel_norm_tolerance)
     )
     if len(t) < 2 * half + 1:
         still[:] = False  # too short to judge stillness at all

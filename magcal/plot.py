@@ -22,9 +22,10 @@ from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused, UsageError
 from magcal.fit import DATA_FITS, METHODS, UnknownMethodError, auto, prepare
 from magcal.fit.common import FitData, FitResult, calibration_heading, gyro_offset_deg, heading_2d
+from magcal.methods import PAPER_ORDER
 
 # The paper's methods first, then the 3-D ones; "auto" is left out by default because it repeats one of these.
-DEFAULT_METHODS = ("conventional", "linear", "sinusoidal", "ellipsoid", "joint")
+DEFAULT_METHODS = PAPER_ORDER
 FIGURE_SIZE_IN = (17.0, 6.8)
 DPI = 100
 RAW_COLOUR = "0.55"

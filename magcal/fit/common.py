@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from magcal.angles import wrap_180, wrap_360
+from magcal.angles import deviation_basis, deviation_deg, tilt_compensated, wrap_180, wrap_360
 from magcal.calibration import Calibration
 from magcal.errors import UsageError
 
@@ -180,7 +180,7 @@ def evenly_spaced(n: int, limit: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Heading maths (conventions of DESIGN.md: body FRD, nav NED, heading = atan2(-y, x) clockwise from north)
+# Heading maths (conventions of magcal.angles: body FRD, nav NED, heading = atan2(-y, x) clockwise from north)
 
 
 def attitude_matrices(yaw, pitch, roll) -> np.ndarray:
@@ -200,10 +200,7 @@ def heading_2d(mag: np.ndarray) -> np.ndarray:
 
 def horizontal(mag: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The field's horizontal components (Xh, Yh) after undoing roll and pitch (ZYX)."""
-    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
-    xh = mag[:, 0] * cp + mag[:, 1] * sr * sp + mag[:, 2] * cr * sp
-    yh = mag[:, 1] * cr - mag[:, 2] * sr
-    return xh, yh
+    return tilt_compensated(mag[:, 0], mag[:, 1], mag[:, 2], roll, pitch)
 
 
 def heading_tilt(mag: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -220,12 +217,7 @@ def calibration_heading(cal: Calibration, data: FitData) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# The deviation curve: heading = h - (A + B sin h + C cos h + D sin 2h + E cos 2h)
-
-
-def deviation_basis(h_deg: np.ndarray) -> np.ndarray:
-    h = np.radians(h_deg)
-    return np.column_stack([np.ones_like(h), np.sin(h), np.cos(h), np.sin(2 * h), np.cos(2 * h)])
+# The deviation curve (magcal.angles.deviation_deg): heading = h - (A + B sin h + C cos h + D sin 2h + E cos 2h)
 
 
 def fit_deviation(h_deg: np.ndarray, reference_deg: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
@@ -248,7 +240,7 @@ def fit_deviation(h_deg: np.ndarray, reference_deg: np.ndarray, weight: np.ndarr
 
 
 def apply_deviation(h_deg: np.ndarray, coef: np.ndarray) -> np.ndarray:
-    return wrap_360(h_deg - deviation_basis(h_deg) @ np.asarray(coef, dtype=float))
+    return wrap_360(h_deg - deviation_deg(h_deg, coef))
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
                                heading_rms_vs_gyro, horizontal, make_calibration, prepare, spread_ratio)
+from magcal.fit.conventional import circle_matrix, fit_ellipse
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 
 REFINE_READINGS = 4000
@@ -107,8 +108,6 @@ def refine(mag: np.ndarray, weight: np.ndarray, hard: np.ndarray, soft: np.ndarr
 def flat_turn_fit(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """What a flat turn does determine: the horizontal ellipse. Vertical hard iron 0, vertical gain the mean of
     the horizontal ones, no cross terms; the result is scaled so that |S (m - h)| is 1 on average."""
-    from magcal.fit.conventional import circle_matrix, fit_ellipse
-
     centre, q = fit_ellipse(mag[:, 0], mag[:, 1], weight)
     w2, _ = circle_matrix(q)
     soft = np.eye(3) * float(np.mean(np.linalg.eigvalsh(w2)))

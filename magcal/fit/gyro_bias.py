@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from magcal.ekf import NoStillPeriodError, estimate_still_bias
+from magcal.errors import UsageError
 
 PAIR_LAGS_S = (1.0, 3.0, 8.0)
 MAX_PAIRS_PER_LAG = 3000
@@ -49,8 +50,6 @@ class BiasEstimate:
 
 def parse_gyro_bias(text: str | None):
     """The `--gyro-bias` option: None or 'auto' (estimate), 'zero', or 'X,Y,Z' in rad/s."""
-    from magcal.errors import UsageError
-
     if text is None or text.strip().lower() == "auto":
         return None
     if text.strip().lower() == "zero":

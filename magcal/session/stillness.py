@@ -1,6 +1,6 @@
 """Is the board being held still? A streaming test over the last second of samples, and the figures of a still spell.
 
-The thresholds are those of `magcal.ekf.estimate_still_bias` (the batch detector the fits use), so a spell the
+The thresholds are `magcal.ekf.StillLimits`, those of the batch detector the fits use, so a spell the
 session accepts as still is one the fit will use for the gyro bias too: a hand-held board sways by a degree or
 so (the gyro reads a few deg/s on x and y), which passes; a deliberate turn (10 deg/s and more) does not.
 """
@@ -14,16 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from magcal.ekf import STANDARD_GRAVITY
+from magcal.ekf import STANDARD_GRAVITY, StillLimits
 
-
-@dataclass(frozen=True)
-class StillLimits:
-    window_s: float = 1.0              # the test looks at this much of the latest data
-    rate_max: float = 0.1              # rad/s, mean rate on every axis over the window
-    gyro_std_max: float = 0.25         # rad/s per axis
-    accel_std_max: float = 0.5         # m/s^2 per axis
-    accel_norm_tolerance: float = 1.0  # m/s^2 around standard gravity
+__all__ = ["StillDetector", "StillFigures", "StillLimits"]
 
 
 @dataclass

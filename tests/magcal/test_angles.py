@@ -66,3 +66,30 @@ def test_circular_mean_refuses_bad_input():
         circular_mean([0.0, 10.0], weights=[1.0])
     with pytest.raises(ValueError, match="non-negative"):
         circular_mean([0.0, 10.0], weights=[1.0, -1.0])
+
+
+def test_tilt_compensation_undoes_roll_and_pitch():
+    from magcal.angles import tilt_compensated
+
+    # level: the horizontal components are the readings' own x and y
+    assert tilt_compensated(20.0, -5.0, 40.0, 0.0, 0.0) == (20.0, -5.0)
+    # a board rolled 90° right (FRD) sees the horizontal y field on its -z axis
+    xh, yh = tilt_compensated(20.0, 0.0, -7.0, math.pi / 2, 0.0)
+    assert xh == pytest.approx(20.0) and yh == pytest.approx(7.0)
+    # a board pitched nose up 30° sees part of the vertical (down) field on its x axis; undone, x is the north part
+    north, down, pitch = 20.0, 40.0, math.radians(30.0)
+    mx, mz = north * math.cos(pitch) - down * math.sin(pitch), north * math.sin(pitch) + down * math.cos(pitch)
+    xh, yh = tilt_compensated(mx, 0.0, mz, 0.0, pitch)
+    assert xh == pytest.approx(north) and yh == pytest.approx(0.0)
+
+
+def test_the_deviation_curve_for_one_heading_and_many():
+    from magcal.angles import deviation_deg
+
+    coef = [1.0, 2.0, -3.0, 0.5, 0.25]
+    h = 30.0
+    r = math.radians(h)
+    expected = 1.0 + 2.0 * math.sin(r) - 3.0 * math.cos(r) + 0.5 * math.sin(2 * r) + 0.25 * math.cos(2 * r)
+    assert float(deviation_deg(h, coef)) == pytest.approx(expected)
+    many = deviation_deg(np.array([0.0, 30.0, 90.0]), coef)
+    assert many.shape == (3,) and many[1] == pytest.approx(expected) and many[2] == pytest.approx(1.0 + 2.0 - 0.25)
