@@ -10,6 +10,8 @@
 - coverage:   the ring of 36 ten-degree sectors a turn fills in
 - follower:   the live attitude (the incremental EKF, turn rate, tilt), for the turn and the verify step
 - turn_watch: one circle's ring and its too-fast and too-tilted counts
+- capture:    the attempt's samples, in increasing time and in chunks, and as a Recording
+- fit_step:   the attempt fitted once by every method (magcal.fit.session_fit), and the table of methods
 - machine:    CalibrationMachine, steps hold still -> turn -> hold still -> fit, with quality gates and retries
 - runner:     GuidedSession: identify, the machine, confirm, write-back, verify, and the files it keeps
 - hand:       the virtual-hand hook that acts the prompts out on a sim:// board

@@ -31,14 +31,13 @@ import numpy as np
 
 from devices.axes import format_axes
 from magcal.angles import wrap_180
-from magcal.ekf import AttitudeTrack, track_attitude
 from magcal.errors import CalibrationRefused, UsageError
-from magcal.fit import check_method, prepare
-from magcal.fit.common import MIN_SPREAD_RATIO, calibration_heading, spread_ratio
-from magcal.fit.session_fit import SessionFit, fit_session
-from magcal.fit.vertical import vertical_from_tilted_circle
+from magcal.fit import check_method
+from magcal.fit.common import MIN_SPREAD_RATIO, spread_ratio
 from magcal.recording import Recording
+from magcal.session.capture import Capture
 from magcal.session.events import Failed, FitDone, Progress, Prompt, Remount, Retry, StepDone, Warning
+from magcal.session.fit_step import FittedPart, fit_attempt
 from magcal.session.follower import AttitudeFollower
 from magcal.session.mounting import mag_turns_with_gyro, mount_from_gravity
 from magcal.session.stillness import StillDetector, StillFigures, StillLimits
@@ -46,7 +45,6 @@ from magcal.session.turn_watch import TurnWatch
 from magcal.session.verdict import verdict
 
 TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
-CHUNK_S = 0.1  # big batches (a fast replay) are handled in slices of this much board time
 MIN_SWEEP_DEG = 30.0  # less than this of a circle is not yet a turn (a stop before it is no "stopped halfway")
 
 
@@ -88,49 +86,6 @@ class SessionSettings:
     limits: StillLimits = StillLimits()
 
 
-class Capture:
-    """The current attempt's samples, in strictly increasing time (the fits need it), handed over in chunks."""
-
-    def __init__(self):
-        self.samples: list = []
-        self.skipped = 0             # samples whose time did not increase, over the whole session
-        self.last_t = -math.inf
-        self.level_end: int | None = None   # where the tilted circle's samples begin, once it is asked for
-
-    def new_attempt(self) -> None:
-        self.samples = []
-        self.level_end = None
-
-    def chunks(self, samples):
-        """The new samples in slices of CHUNK_S board time; those whose time does not increase are skipped."""
-        chunk = []
-        for s in samples:
-            if s.t <= self.last_t:
-                self.skipped += 1
-                continue
-            self.last_t = s.t
-            chunk.append(s)
-            if chunk[-1].t - chunk[0].t >= CHUNK_S:
-                yield chunk
-                chunk = []
-        if chunk:
-            yield chunk
-
-    def recording(self, attempt: int) -> Recording:
-        """The attempt's samples as a magcal Recording (mag NaN on rows without a reading)."""
-        n = len(self.samples)
-        mag = np.full((n, 3), np.nan)
-        for i, s in enumerate(self.samples):
-            if s.mag is not None:
-                mag[i] = s.mag
-        return Recording(
-            t=np.array([s.t for s in self.samples], dtype=float),
-            accel=np.array([s.accel for s in self.samples], dtype=float).reshape(n, 3),
-            gyro=np.array([s.gyro for s in self.samples], dtype=float).reshape(n, 3),
-            mag=mag, metadata={"attempt": str(attempt)}, source=f"session attempt {attempt}",
-        )
-
-
 class StepClock:
     """When the current step began, when it last showed progress, and whether it has warned that the board moves."""
 
@@ -152,15 +107,6 @@ class StepClock:
             self.last_progress = t
             return True
         return False
-
-
-@dataclass
-class FittedPart:
-    """What the fit step fitted: the attempt's level recording, its attitude track and every method's fit."""
-
-    recording: Recording
-    track: AttitudeTrack
-    session: SessionFit
 
 
 class CalibrationMachine:
@@ -452,51 +398,22 @@ class CalibrationMachine:
         return events
 
     # --- fit ----------------------------------------------------------------------------------------------
+
     def _fit(self) -> list:
         self.state = "fit"
-        rec = self.recording()
-        tilted = None
-        level_end = self.capture.level_end
-        if self.tilted_done and level_end:  # fit the level part; the tilted circle gives its vertical afterwards
-            rows = np.arange(len(rec))
-            tilted = rec.select(rows >= level_end)
-            rec = rec.select(rows < level_end)
-        track = track_attitude(rec.t, rec.accel, rec.gyro)
-        data = prepare(rec, track)
-        session = fit_session(data, self.method, candidates=self.candidates, every_method=True,
-                              current=self.current, earth_field=self.earth_field, deviation=self.deviation)
-        self.fitted = FittedPart(rec, track, session)
-        try:
-            result = session.result()
-        except CalibrationRefused as exc:
-            return self._retry("fit", f"The {self.method} fit was refused: {exc}",
+        self.fitted = fit_attempt(self.recording(), self.capture.level_end if self.tilted_done else None,
+                                  self.method, candidates=self.candidates, current=self.current,
+                                  earth_field=self.earth_field, deviation=self.deviation)
+        result = self.fitted.result
+        if result is None:
+            return self._retry("fit", f"The {self.method} fit was refused: {self.fitted.refusal}",
                                "Turn again: slowly, level, one full circle, away from steel and magnets.")
-        if tilted is not None and not result.quality.get("kept_current"):
-            self._vertical_from_tilted(result, data, tilted)
-        table = [{"method": row["method"], "est_heading_rms_deg": row["evidence_deg"],
-                  "fit_residual": row.get("fit_residual"), "fit_residual_unit": row.get("fit_residual_unit"),
-                  "refused": row["refused"], "chosen": row["method"] == result.method,
-                  "board_can_hold": self.candidates is None or row["method"] in self.candidates}
-                 for row in session.rows()]
         self.state = "fitted"
         quality = dict(result.quality)
-        self.result = FitDone(result.calibration, result.method, result.reason, quality, table,
-                              self.attempt, fit_result=result,
+        self.result = FitDone(result.calibration, result.method, result.reason, quality,
+                              self.fitted.table(result.method, self.candidates), self.attempt, fit_result=result,
                               verdict=verdict(quality.get("est_heading_rms_deg"), quality.get("fit_rms_uT")))
         return [StepDone("fit", {"method": result.method, "reason": result.reason}), self.result]
-
-    def _vertical_from_tilted(self, result, level, tilted) -> None:
-        """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
-        part's FitData, `tilted` the tilted circle's Recording."""
-        better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])
-        if better is None:
-            result.quality["vertical_undetermined"] = 1.0
-            return
-        result.quality.pop("vertical_undetermined", None)
-        result.quality["vertical_from_tilted_circle"] = 1.0
-        better.quality = dict(result.quality)
-        result.calibration = better
-        result.heading = calibration_heading(better, level)
 
     # --- retry and failure --------------------------------------------------------------------------------
 

@@ -13,7 +13,7 @@ from magcal.fit import registry
 from magcal.fit.common import prepare
 from magcal.fit.session_fit import fit_session
 from magcal.methods import FITTED_NAMES
-from magcal.session import GuidedSession, SessionOptions, machine, virtual_hand_for
+from magcal.session import GuidedSession, SessionOptions, fit_step, virtual_hand_for
 from magcal.simulation import simulated_recording
 
 
@@ -40,7 +40,7 @@ def spies(monkeypatch):
         return original(*args, **kwargs)
 
     monkeypatch.setattr(ekf, "track_attitude", tracked)
-    monkeypatch.setattr(machine, "track_attitude", tracked)
+    monkeypatch.setattr(fit_step, "track_attitude", tracked)
     return calls
 
 
