@@ -13,8 +13,10 @@
 
 Methods (one module each): conventional (ellipse to circle, 2-D), linear (paper eq. 5-6), sinusoidal (paper
 eq. 7), ellipsoid (3-D hard + soft iron), joint (magnetometer and gyro track together, docs/joint_fit.md) and
-auto (picks one by cross-validation against the gyro). Quality gates live in magcal.fit.quality; a refusal
-raises CalibrationRefused unless force=True.
+auto (picks one by cross-validation against the gyro). Their names, and what each assumes, are magcal.methods;
+each name's fit function is magcal.fit.registry. magcal.fit.session_fit fits every method once on a recording,
+scores them (magcal.fit.judge) and chooses: `fit`, `calibrate`, `compare` and `evaluate` all go through it.
+Quality gates live in magcal.fit.quality; a refusal raises CalibrationRefused unless force=True.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ and of its dip (the angle to the accelerometer's gravity at readings where the b
 are constant for a right calibration in a clean room.
 
 A candidate is clearly better than the current calibration when its squared pair errors are lower with
-significance (`magcal.fit.auto.clearly_better`): the paired differences are averaged over N_BLOCKS blocks of
+significance (`magcal.fit.judge.clearly_better`): the paired differences are averaged over N_BLOCKS blocks of
 consecutive pairs (pairs close in time are correlated) and their mean must exceed SIGNIFICANCE standard errors of
 those block means.
 """
