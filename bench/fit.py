@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from devices.simulated import simulate  # noqa: E402
 from magcal.fit import DATA_FITS, auto  # noqa: E402
-from magcal.fit.common import prepare  # noqa: E402
+from magcal.fit.preparation import prepare  # noqa: E402
 from magcal.methods import AUTO, PAPER_ORDER  # noqa: E402
 from magcal.recording import Recording  # noqa: E402
 

@@ -20,8 +20,9 @@ import numpy as np
 
 from magcal.calibration import Calibration
 from magcal.ekf import track_attitude
-from magcal.fit.common import heading_2d, heading_tilt, prepare
+from magcal.fit.common import heading_2d, heading_tilt
 from magcal.fit.comparison import moving_rows, rms_error
+from magcal.fit.preparation import prepare
 from magcal.fit.session_fit import SessionFit, fit_session
 from magcal.methods import AUTO, PAPER_ORDER
 from magcal.recording import Recording, read_recording

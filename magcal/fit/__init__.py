@@ -23,7 +23,8 @@ from __future__ import annotations
 
 from magcal.errors import UsageError
 from magcal.fit import auto
-from magcal.fit.common import FitData, FitInputError, FitResult, prepare
+from magcal.fit.common import FitData, FitInputError, FitResult
+from magcal.fit.preparation import prepare
 from magcal.fit.registry import DATA_FITS, RECORDING_FITS
 from magcal.fit.session_fit import SessionFit, fit_session
 from magcal.methods import AUTO, METHOD_NAMES

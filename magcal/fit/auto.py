@@ -10,7 +10,8 @@ choice are `magcal.fit.session_fit`'s; this module is the method's own entry poi
 from __future__ import annotations
 
 from magcal.calibration import Calibration
-from magcal.fit.common import FitData, FitResult, prepare
+from magcal.fit.common import FitData, FitResult
+from magcal.fit.preparation import prepare
 from magcal.fit.session_fit import fit_session
 from magcal.methods import AUTO
 

@@ -49,7 +49,7 @@ class FitData:
     pitch: np.ndarray  # (M,) rad
     yaw: np.ndarray  # (M,) rad, continuous, relative to the start of the recording
     weight: np.ndarray  # (M,) direction-balancing weights, mean 1
-    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate when `prepare` estimated it, else None
+    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate when `preparation.prepare` estimated it, else None
     accel: np.ndarray | None = None  # (M, 3) m/s^2 at the magnetometer rows, when known (for the dip evidence)
     orientation: np.ndarray | None = None  # (M, 3, 3) the gyro's own integrated orientation (`gyro_orientation`)
 
@@ -68,35 +68,6 @@ class FitData:
     @classmethod
     def build(cls, t, mag, roll, pitch, yaw) -> "FitData":
         return cls(t, mag, roll, pitch, yaw, direction_weights(yaw, mag))
-
-
-def prepare(rec, attitude=None, gyro_bias=None) -> FitData:
-    """The magnetometer rows of `rec` with the attitude filter's angles; runs the filter when `attitude` is None,
-    with `gyro_bias` (rad/s) or, when that is None too, the bias estimated from the recording
-    (`magcal.fit.gyro_bias`: a still period if there is one, else the gyro's agreement with the magnetometer)."""
-    rows = np.flatnonzero(rec.has_mag)
-    if rows.size == 0:
-        raise FitInputError(f"{rec.source} has no magnetometer readings; record with the magnetometer switched on.")
-    if attitude is not None:
-        from magcal.fit.gyro_bias import BiasEstimate
-
-        bias_note = BiasEstimate(np.asarray(attitude.gyro_bias, dtype=float), "attitude", "from the attitude track")
-    else:
-        from magcal.ekf import track_attitude
-        from magcal.fit.gyro_bias import estimate_gyro_bias
-
-        bias_note = estimate_gyro_bias(rec, gyro_bias)
-        attitude = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias_note.bias)
-    if len(attitude.yaw) != len(rec):
-        raise FitInputError(
-            f"the attitude track has {len(attitude.yaw)} samples but the recording has {len(rec)} rows; "
-            "track the attitude of this same recording."
-        )
-    data = FitData.build(rec.t[rows], rec.mag[rows], attitude.roll[rows], attitude.pitch[rows], attitude.yaw[rows])
-    data.gyro_bias = bias_note
-    data.accel = rec.accel[rows]
-    data.orientation = gyro_orientation(rec.t, rec.gyro - attitude.gyro_bias)[rows]
-    return data
 
 
 def gyro_orientation(t: np.ndarray, gyro: np.ndarray) -> np.ndarray:

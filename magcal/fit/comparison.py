@@ -8,7 +8,7 @@ import numpy as np
 from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.ekf import track_attitude
-from magcal.fit.common import prepare
+from magcal.fit.preparation import prepare
 from magcal.fit.gyro_bias import estimate_gyro_bias
 from magcal.fit.judge import keep_current
 from magcal.fit.session_fit import fit_session

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from magcal.fit.common import (FitData, FitResult, calibration_heading, field_spread, heading_rms_vs_gyro,
-                               make_calibration, prepare)
+                               make_calibration)
 from magcal.fit.quality import Gates
 
 MAX_AXIS_RATIO = 3.0
@@ -92,8 +92,3 @@ def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     quality["est_heading_rms_deg"] = heading_rms_vs_gyro(heading, data.yaw, data.weight)
     cal.quality = dict(quality)
     return FitResult(cal, data.t, heading, "conventional", quality=quality, warnings=gates.warnings)
-
-
-def fit_conventional(rec, attitude=None, force: bool = False) -> FitResult:
-    """Ellipse-to-circle correction of (mx, my); heading 2-D."""
-    return fit_from_data(prepare(rec, attitude), force)

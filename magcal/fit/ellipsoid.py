@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
-                               heading_rms_vs_gyro, horizontal, make_calibration, prepare, spread_ratio)
+                               heading_rms_vs_gyro, horizontal, make_calibration, spread_ratio)
 from magcal.fit.conventional import circle_matrix, fit_ellipse
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 
@@ -174,8 +174,3 @@ def _mean_dip_deg(corrected: np.ndarray, data: FitData) -> float:
     sr, cr, sp, cp = np.sin(data.roll), np.cos(data.roll), np.sin(data.pitch), np.cos(data.pitch)
     down = -sp * corrected[:, 0] + cp * sr * corrected[:, 1] + cp * cr * corrected[:, 2]
     return float(np.degrees(np.arctan2(np.median(down), np.median(np.hypot(xh, yh)))))
-
-
-def fit_ellipsoid(rec, attitude=None, force: bool = False) -> FitResult:
-    """3-D hard iron and symmetric soft iron from an ellipsoid fit; heading tilt-compensated."""
-    return fit_from_data(prepare(rec, attitude), force)

@@ -27,6 +27,8 @@ import numpy as np
 
 from magcal.ekf import NoStillPeriodError, estimate_still_bias
 from magcal.errors import UsageError
+from magcal.fit.common import gyro_orientation
+from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 
 PAIR_LAGS_S = (1.0, 3.0, 8.0)
 MAX_PAIRS_PER_LAG = 3000
@@ -86,8 +88,6 @@ def estimate_gyro_bias(rec, given=None) -> BiasEstimate:
 
 def _magnetometer_only_field(mag):
     """The corrected field of an ellipsoid fit, or of the horizontal ellipse on a flat turn (None if neither)."""
-    from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
-
     try:
         hard, soft = magnetometer_only_fit(mag, np.ones(len(mag)), refined=False)
     except (QuadricFitError, ValueError, np.linalg.LinAlgError):
@@ -119,8 +119,6 @@ def _skew(v: np.ndarray) -> np.ndarray:
 def bias_from_fields(t, gyro, mag_rows, mag_field, accel) -> np.ndarray:
     """beta (rad/s) by the Gauss-Newton steps of the module docstring, from the corrected field at `mag_rows` and
     the accelerometer's gravity at the quiet rows."""
-    from magcal.fit.common import gyro_orientation
-
     f = np.linalg.norm(accel, axis=1)
     quiet = np.flatnonzero(np.abs(f - np.median(f)) < QUIET_ACCEL)
     sets = [(mag_rows, mag_field / np.linalg.norm(mag_field, axis=1, keepdims=True))]

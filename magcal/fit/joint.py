@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from magcal.fit.common import (FitData, FitResult, apply_deviation, attitude_matrices, evenly_spaced, field_spread,
-                               fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration, prepare)
+                               fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration)
 from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
@@ -268,8 +268,3 @@ def turn_drift(data: FitData, p: np.ndarray) -> float | None:
     """The gyro's yaw drift over the turn (rad/s, magcal/fit/closure.py), with the calibration in `p`."""
     corrected = (data.mag - p[:3]) @ np.linalg.inv(_sym(p[3:9])).T
     return drift_rate(data.t, data.yaw, heading_tilt(corrected, data.roll, data.pitch))
-
-
-def fit_joint(rec, attitude=None, force: bool = False, estimate_gyro_scale: bool = False) -> FitResult:
-    """Joint robust fit of hard/soft iron, start heading and Earth field to the EKF track, plus deviation."""
-    return fit_from_data(prepare(rec, attitude), force, estimate_gyro_scale)

@@ -12,7 +12,7 @@ import numpy as np
 
 from magcal.angles import wrap_180, wrap_360
 from magcal.fit.common import (FitData, FitResult, calibration_heading, fit_deviation, gyro_offset_deg,
-                               heading_2d, heading_rms_vs_gyro, make_calibration, prepare)
+                               heading_2d, heading_rms_vs_gyro, make_calibration)
 from magcal.fit.quality import Gates
 
 
@@ -46,8 +46,3 @@ def fit_from_data(data: FitData, force: bool = False, fit_slope: bool = False) -
     quality["est_heading_rms_deg"] = heading_rms_vs_gyro(calibration_heading(cal, data), data.yaw, data.weight)
     cal.quality = dict(quality)
     return FitResult(cal, data.t, session, "linear", quality=quality, warnings=gates.warnings, gyro_heading=session)
-
-
-def fit_linear(rec, attitude=None, force: bool = False, fit_slope: bool = False) -> FitResult:
-    """Linear fit of azimuth against rotation angle; session heading phi + b."""
-    return fit_from_data(prepare(rec, attitude), force, fit_slope)

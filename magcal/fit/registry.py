@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from magcal.fit import conventional, ellipsoid, joint, linear, sinusoidal
+from magcal.fit.common import FitResult
+from magcal.fit.preparation import prepare
 from magcal.methods import FITTED_NAMES
 
 _BY_MODULE = {module.__name__.rsplit(".", 1)[1]: module for module in (conventional, linear, sinusoidal, ellipsoid,
@@ -12,5 +14,17 @@ if set(_BY_MODULE) != set(FITTED_NAMES):  # a method added to one list and not t
 
 # name -> fit_from_data(data, force=False) -> FitResult, most general first (the order of magcal.methods.FITTED)
 DATA_FITS = {name: _BY_MODULE[name].fit_from_data for name in FITTED_NAMES}
-# name -> fit_<name>(rec, attitude=None, force=False) -> FitResult, for a whole recording
-RECORDING_FITS = {name: getattr(_BY_MODULE[name], f"fit_{name}") for name in FITTED_NAMES}
+
+
+def on_recording(fit_from_data):
+    """`fit_from_data` for a whole recording: fit(rec, attitude=None, force=False, **options), the attitude
+    tracked from the recording when None (`preparation.prepare`)."""
+
+    def fit_recording(rec, attitude=None, force: bool = False, **options) -> FitResult:
+        return fit_from_data(prepare(rec, attitude), force, **options)
+
+    return fit_recording
+
+
+# name -> fit(rec, attitude=None, force=False, **the method's options) -> FitResult, for a whole recording
+RECORDING_FITS = {name: on_recording(DATA_FITS[name]) for name in FITTED_NAMES}

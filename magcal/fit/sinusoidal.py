@@ -17,7 +17,7 @@ from scipy.optimize import least_squares
 
 from magcal.angles import wrap_180, wrap_360
 from magcal.fit.common import (FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
-                               heading_rms_vs_gyro, make_calibration, prepare)
+                               heading_rms_vs_gyro, make_calibration)
 from magcal.fit.quality import Gates
 
 MAX_AMPLITUDE_RATIO = 3.0
@@ -88,8 +88,3 @@ def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gyro_heading = wrap_360(np.degrees(phi + offset))
     return FitResult(cal, data.t, heading, "sinusoidal", quality=quality, warnings=gates.warnings,
                      gyro_heading=gyro_heading)
-
-
-def fit_sinusoidal(rec, attitude=None, force: bool = False) -> FitResult:
-    """Sinusoidal least-squares fit of mx, my against the rotation angle; heading 2-D."""
-    return fit_from_data(prepare(rec, attitude), force)

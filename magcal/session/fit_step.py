@@ -9,7 +9,8 @@ import numpy as np
 
 from magcal.ekf import AttitudeTrack, track_attitude
 from magcal.errors import CalibrationRefused
-from magcal.fit.common import FitResult, calibration_heading, prepare
+from magcal.fit.common import FitResult, calibration_heading
+from magcal.fit.preparation import prepare
 from magcal.fit.session_fit import SessionFit, fit_session
 from magcal.fit.vertical import vertical_from_tilted_circle
 from magcal.recording import Recording

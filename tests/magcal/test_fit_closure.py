@@ -5,7 +5,7 @@ import pytest
 
 from magcal.angles import wrap_180, wrap_360
 from magcal.evaluate import simulated, turn_mask
-from magcal.fit import joint
+from magcal.fit.registry import RECORDING_FITS
 from magcal.fit.closure import drift_rate, end_stills, still_mask
 
 RNG = np.random.default_rng(5)
@@ -56,7 +56,7 @@ def test_joint_takes_the_drift_out_of_a_hand_swayed_turn():
     # seed 7 at place A: the hand swayed in yaw during the stills, the filter's bias took it in and its yaw
     # drifts 11.4 degrees over the turn; the closure measures -11.6 and the fit's gyro line stays within 3 degrees
     rec = simulated("A", 7)
-    result = joint.fit_joint(rec)
+    result = RECORDING_FITS["joint"](rec)
     truth = rec.extra["heading_true"][rec.has_mag]
     error = wrap_180(result.gyro_heading - truth)[turn_mask(rec)]
     assert result.quality["gyro_drift_deg_per_min"] == pytest.approx(-11.4 * 60 / 24, abs=2.0)

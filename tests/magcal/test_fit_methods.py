@@ -9,6 +9,7 @@ from magcal.fit import FitResult, fit
 from magcal.fit.common import FitData, fit_deviation, apply_deviation
 from magcal.fit.conventional import circle_matrix, fit_ellipse
 from magcal.fit.ellipsoid import fit_quadric, refine
+from magcal.fit.registry import RECORDING_FITS
 from magcal.fit import joint, linear, sinusoidal
 from magcal.recording import Recording
 
@@ -140,7 +141,7 @@ def test_joint_estimates_the_gyro_scale_in_a_clean_room_when_asked():
     rec, sim = _sim(CLEAN_ROOM, seed=3, sensors=spec)
     scale_z = float(sim.metadata["gyro_scale"].split()[2])
     assert abs(scale_z) > 0.005
-    result = joint.fit_joint(rec, estimate_gyro_scale=True)
+    result = RECORDING_FITS["joint"](rec, estimate_gyro_scale=True)
     # the EKF's yaw runs (1 + scale_z) too fast, so the model heading needs 1 / (1 + scale_z) of it. One turn
     # determines this only roughly (mostly through the still periods before and after it): right sign and size.
     expected = 1.0 / (1.0 + scale_z) - 1.0
@@ -161,7 +162,7 @@ def test_joint_model_jacobian_matches_finite_differences():
     from scipy.optimize._numdiff import approx_derivative
 
     rec, _ = _sim("C", seed=0)
-    from magcal.fit.common import prepare
+    from magcal.fit.preparation import prepare
 
     data = prepare(rec).subset(np.arange(0, 3000, 15))
     saved = joint.N_HARMONICS

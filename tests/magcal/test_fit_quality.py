@@ -6,7 +6,8 @@ import pytest
 from devices.simulated import simulate
 from magcal.errors import CalibrationRefused
 from magcal.fit import fit
-from magcal.fit.common import FitData, prepare
+from magcal.fit.common import FitData
+from magcal.fit.preparation import prepare
 from magcal.fit.quality import Gates, matrix_bound_problems, tilt_p95_deg, turn_coverage
 from magcal.fit import conventional, ellipsoid, joint
 from magcal.recording import Recording

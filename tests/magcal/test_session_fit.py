@@ -9,8 +9,8 @@ from devices import open_board
 from magcal import ekf
 from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused
-from magcal.fit import registry
-from magcal.fit.common import prepare
+from magcal.fit import preparation, registry
+from magcal.fit.preparation import prepare
 from magcal.fit.session_fit import fit_session
 from magcal.methods import FITTED_NAMES
 from magcal.session import GuidedSession, SessionOptions, fit_step, virtual_hand_for
@@ -40,6 +40,7 @@ def spies(monkeypatch):
         return original(*args, **kwargs)
 
     monkeypatch.setattr(ekf, "track_attitude", tracked)
+    monkeypatch.setattr(preparation, "track_attitude", tracked)
     monkeypatch.setattr(fit_step, "track_attitude", tracked)
     return calls
 
