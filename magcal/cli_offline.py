@@ -13,16 +13,18 @@ from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import UsageError
-from magcal.evaluate import compare_methods, format_comparison, format_table
+from magcal.evaluate import format_table
 from magcal.evaluate import evaluate as run_evaluation
 from magcal.exports import export as make_export
 from magcal.fit import fit as run_fit
+from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
 from magcal.heading import track_heading
+from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
 from magcal.recording import read_recording
 
-FIT_METHODS = ("auto", "conventional", "linear", "sinusoidal", "ellipsoid", "joint")
+FIT_METHODS = METHOD_NAMES
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
 
 

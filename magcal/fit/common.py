@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from magcal.angles import wrap_180, wrap_360
+from magcal.angles import deviation_basis, deviation_deg, tilt_compensated, wrap_180, wrap_360
 from magcal.calibration import Calibration
 from magcal.errors import InputDataError
 
@@ -49,7 +49,7 @@ class FitData:
     pitch: np.ndarray  # (M,) rad
     yaw: np.ndarray  # (M,) rad, continuous, relative to the start of the recording
     weight: np.ndarray  # (M,) direction-balancing weights, mean 1
-    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate when `prepare` estimated it, else None
+    gyro_bias: object = None  # magcal.fit.gyro_bias.BiasEstimate when `preparation.prepare` estimated it, else None
     accel: np.ndarray | None = None  # (M, 3) m/s^2 at the magnetometer rows, when known (for the dip evidence)
     orientation: np.ndarray | None = None  # (M, 3, 3) the gyro's own integrated orientation (`gyro_orientation`)
 
@@ -68,35 +68,6 @@ class FitData:
     @classmethod
     def build(cls, t, mag, roll, pitch, yaw) -> "FitData":
         return cls(t, mag, roll, pitch, yaw, direction_weights(yaw, mag))
-
-
-def prepare(rec, attitude=None, gyro_bias=None) -> FitData:
-    """The magnetometer rows of `rec` with the attitude filter's angles; runs the filter when `attitude` is None,
-    with `gyro_bias` (rad/s) or, when that is None too, the bias estimated from the recording
-    (`magcal.fit.gyro_bias`: a still period if there is one, else the gyro's agreement with the magnetometer)."""
-    rows = np.flatnonzero(rec.has_mag)
-    if rows.size == 0:
-        raise FitInputError(f"{rec.source} has no magnetometer readings; record with the magnetometer switched on.")
-    if attitude is not None:
-        from magcal.fit.gyro_bias import BiasEstimate
-
-        bias_note = BiasEstimate(np.asarray(attitude.gyro_bias, dtype=float), "attitude", "from the attitude track")
-    else:
-        from magcal.ekf import track_attitude
-        from magcal.fit.gyro_bias import estimate_gyro_bias
-
-        bias_note = estimate_gyro_bias(rec, gyro_bias)
-        attitude = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias_note.bias)
-    if len(attitude.yaw) != len(rec):
-        raise FitInputError(
-            f"the attitude track has {len(attitude.yaw)} samples but the recording has {len(rec)} rows; "
-            "track the attitude of this same recording."
-        )
-    data = FitData.build(rec.t[rows], rec.mag[rows], attitude.roll[rows], attitude.pitch[rows], attitude.yaw[rows])
-    data.gyro_bias = bias_note
-    data.accel = rec.accel[rows]
-    data.orientation = gyro_orientation(rec.t, rec.gyro - attitude.gyro_bias)[rows]
-    return data
 
 
 def gyro_orientation(t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
@@ -200,10 +171,7 @@ def heading_2d(mag: np.ndarray) -> np.ndarray:
 
 def horizontal(mag: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The field's horizontal components (Xh, Yh) after undoing roll and pitch (ZYX)."""
-    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
-    xh = mag[:, 0] * cp + mag[:, 1] * sr * sp + mag[:, 2] * cr * sp
-    yh = mag[:, 1] * cr - mag[:, 2] * sr
-    return xh, yh
+    return tilt_compensated(mag[:, 0], mag[:, 1], mag[:, 2], roll, pitch)
 
 
 def heading_tilt(mag: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -220,12 +188,7 @@ def calibration_heading(cal: Calibration, data: FitData) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# The deviation curve: heading = h - (A + B sin h + C cos h + D sin 2h + E cos 2h)
-
-
-def deviation_basis(h_deg: np.ndarray) -> np.ndarray:
-    h = np.radians(h_deg)
-    return np.column_stack([np.ones_like(h), np.sin(h), np.cos(h), np.sin(2 * h), np.cos(2 * h)])
+# The deviation curve (magcal.angles.deviation_deg): heading = h - (A + B sin h + C cos h + D sin 2h + E cos 2h)
 
 
 def fit_deviation(h_deg: np.ndarray, reference_deg: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
@@ -248,7 +211,7 @@ def fit_deviation(h_deg: np.ndarray, reference_deg: np.ndarray, weight: np.ndarr
 
 
 def apply_deviation(h_deg: np.ndarray, coef: np.ndarray) -> np.ndarray:
-    return wrap_360(h_deg - deviation_basis(h_deg) @ np.asarray(coef, dtype=float))
+    return wrap_360(h_deg - deviation_deg(h_deg, coef))
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
-                               heading_rms_vs_gyro, horizontal, make_calibration, prepare, spread_ratio)
+                               heading_rms_vs_gyro, horizontal, make_calibration, spread_ratio)
+from magcal.fit.conventional import circle_matrix, fit_ellipse
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 from magcal.threads import single_threaded_blas
 
@@ -108,8 +109,6 @@ def refine(mag: np.ndarray, weight: np.ndarray, hard: np.ndarray, soft: np.ndarr
 def flat_turn_fit(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """What a flat turn does determine: the horizontal ellipse. Vertical hard iron 0, vertical gain the mean of
     the horizontal ones, no cross terms; the result is scaled so that |S (m - h)| is 1 on average."""
-    from magcal.fit.conventional import circle_matrix, fit_ellipse
-
     centre, q = fit_ellipse(mag[:, 0], mag[:, 1], weight)
     w2, _ = circle_matrix(q)
     soft = np.eye(3) * float(np.mean(np.linalg.eigvalsh(w2)))
@@ -177,8 +176,3 @@ def _mean_dip_deg(corrected: np.ndarray, data: FitData) -> float:
     sr, cr, sp, cp = np.sin(data.roll), np.cos(data.roll), np.sin(data.pitch), np.cos(data.pitch)
     down = -sp * corrected[:, 0] + cp * sr * corrected[:, 1] + cp * cr * corrected[:, 2]
     return float(np.degrees(np.arctan2(np.median(down), np.median(np.hypot(xh, yh)))))
-
-
-def fit_ellipsoid(rec, attitude=None, force: bool = False) -> FitResult:
-    """3-D hard iron and symmetric soft iron from an ellipsoid fit; heading tilt-compensated."""
-    return fit_from_data(prepare(rec, attitude), force)
