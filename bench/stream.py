@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from devices.fakes.emulator import EmulatorProcess, emulator_path  # noqa: E402
+from tests.doubles.emulator import EmulatorProcess, emulator_path  # noqa: E402
 from devices.registry import open_board  # noqa: E402
 from devices.simulated import simulate  # noqa: E402
 

@@ -46,7 +46,7 @@ def short_turn_files(tmp_path_factory):
 @pytest.fixture(scope="session")
 def emulator(tmp_path_factory):
     """The C board emulator's binary, built once for the whole run; skips when no C compiler is here."""
-    from devices.fakes.emulator import emulator_path
+    from tests.doubles.emulator import emulator_path
 
     binary = emulator_path(tmp_path_factory.mktemp("emulator-build"))
     if binary is None:

@@ -24,9 +24,9 @@ sys.path.insert(0, str(REPO))
 from firmware_protocol.record import CalibrationRecord  # noqa: E402
 
 from devices.drivers.protocol import ProtocolBoard  # noqa: E402
-from devices.fakes.emulator import EmulatorProcess, emulator_path  # noqa: E402
-from devices.fakes.hid_device import FakeHidDevice  # noqa: E402
-from devices.fakes.motioncal_board import FakeMotionCalBoard  # noqa: E402
+from tests.doubles.emulator import EmulatorProcess, emulator_path  # noqa: E402
+from tests.doubles.hid_device import FakeHidDevice  # noqa: E402
+from tests.doubles.motioncal_board import FakeMotionCalBoard  # noqa: E402
 from devices.registry import _attach_capture, open_board  # noqa: E402
 from devices.replay import CaptureWriter  # noqa: E402
 from devices.simulated.board import ProtocolFirmware, RecordingSource, SimulatedBoard, VirtualClock  # noqa: E402
@@ -144,14 +144,14 @@ def motioncal_serial(out: Path, broad: Path):
         fake.stop()
     _retitle(out / "serial" / "motioncal_broad04.jsonl", {
         "made_by": "tools/make_fixtures.py motioncal_serial",
-        "source": "BROAD trial 04 excerpt printed as Raw: lines by devices.fakes.motioncal_board (adafruit profile)"})
+        "source": "BROAD trial 04 excerpt printed as Raw: lines by tests.doubles.motioncal_board (adafruit profile)"})
 
 
 def i2c_capture(out: Path, broad: Path):
     """An MPU-9250 (+AK8963) read over I2C, its chips fed from BROAD-01: register-level fakes of devices.i2c."""
     try:
         from devices.i2c import open_i2c_board
-        from devices.i2c.fakes import fake_board, recording_scene
+        from tests.doubles.i2c_chips import fake_board, recording_scene
     except ImportError as exc:
         print(f"skipping the I2C fixture: {exc}")
         return
@@ -163,7 +163,7 @@ def i2c_capture(out: Path, broad: Path):
                            {"transport": "i2c", "board": "i2c", "options": {"chip": "mpu9250", "eeprom": False},
                             "clock": "virtual", "clock_start": rig.clock.monotonic(),
                             "made_by": "tools/make_fixtures.py i2c_capture",
-                            "source": "BROAD trial 01 excerpt, first 1.5 s, devices.i2c.fakes MPU-9250 + AK8963"},
+                            "source": "BROAD trial 01 excerpt, first 1.5 s, tests.doubles.i2c_chips MPU-9250 + AK8963"},
                            clock=rig.clock.monotonic)
     board = open_i2c_board(CapturingI2CBus(rig.bus, writer), chip="mpu9250", eeprom=False, clock=rig.clock)
     board.start_stream()

@@ -30,7 +30,7 @@ _IDENTITY_SOFT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 class SystemClock:
-    """The host's monotonic clock; tests inject devices.i2c.fakes.FakeClock instead."""
+    """The host's monotonic clock; tests inject tests.doubles.i2c_chips.FakeClock instead."""
 
     monotonic = staticmethod(time.monotonic)
     sleep = staticmethod(time.sleep)

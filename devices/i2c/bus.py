@@ -2,7 +2,7 @@
 
 Every register access goes through `i2c_rdwr` so that a multi-byte read is one combined transaction
 (write the register pointer, repeated start, read n bytes), which is what auto-increment needs.
-Tests pass a fake with the same `i2c_rdwr` method (devices.i2c.fakes.FakeI2CBus).
+Tests pass a fake with the same `i2c_rdwr` method (tests.doubles.i2c_chips.FakeI2CBus).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ import pytest
 
 from devices.axes import format_axes, parse_axes
 from devices.errors import AddressError
-from devices.i2c.fakes import FakeAK8963, FakeClock, FakeI2CBus, FakeMPU9250, G, constant_scene
+from tests.doubles.i2c_chips import FakeAK8963, FakeClock, FakeI2CBus, FakeMPU9250, G, constant_scene
 from devices.registry import open_i2c, parse_address
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from devices.errors import DeviceError
 from devices.i2c import open_i2c_board
-from devices.i2c.fakes import FakeClock, FakeI2CBus, FakeLIS2MDL, FakeLIS3MDL, FakeLSM6DSOX, constant_scene
+from tests.doubles.i2c_chips import FakeClock, FakeI2CBus, FakeLIS2MDL, FakeLIS3MDL, FakeLSM6DSOX, constant_scene
 
 G = 9.80665
 BODY_MAG = (20.0, 5.0, 45.0)       # FRD, µT

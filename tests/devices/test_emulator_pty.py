@@ -6,8 +6,8 @@ import pytest
 from firmware_protocol.record import CalibrationRecord
 
 from devices.errors import DeviceDisconnected
-from devices.fakes.emulator import EmulatorProcess
-from devices.fakes.motioncal_board import FakeMotionCalBoard
+from tests.doubles.emulator import EmulatorProcess
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
 

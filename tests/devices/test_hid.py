@@ -6,7 +6,7 @@ from firmware_protocol.hid import REPORT_SIZE
 from firmware_protocol.record import CalibrationRecord
 
 from devices.discovery import discover
-from devices.fakes.hid_device import FakeHidDevice, FakeHidModule
+from tests.doubles.hid_device import FakeHidDevice, FakeHidModule
 from devices.registry import open_board
 from devices.simulated.board import ProtocolFirmware, RecordingSource, VirtualClock
 
@@ -95,7 +95,7 @@ def test_a_teensy_in_raw_hid_mode_is_opened_on_its_rawhid_interface():
     """PJRC teensy4/usb_desc.h (USB_RAWHID): RawHID on usage page 0xFFAB and serial emulation on 0xFFC9 under one
     VID:PID. hidapi's open(vid, pid) takes the first matching interface (here the serial emulation, which never
     answers the protocol); the transport enumerates, chooses the RawHID usage page and opens that path."""
-    from devices.fakes.hid_device import teensy_rawhid
+    from tests.doubles.hid_device import teensy_rawhid
 
     firmware, _ = firmware_with_ramp()
     seremu, rawhid = teensy_rawhid(firmware)
@@ -110,7 +110,7 @@ def test_a_teensy_in_raw_hid_mode_is_opened_on_its_rawhid_interface():
 
 
 def test_magcal_devices_lists_each_interface():
-    from devices.fakes.hid_device import teensy_rawhid
+    from tests.doubles.hid_device import teensy_rawhid
 
     found = discover(list_ports=lambda: [], hid_module=FakeHidModule(*teensy_rawhid(None)), i2c_paths=[])
     hid = {f.address: f for f in found["hid"]}

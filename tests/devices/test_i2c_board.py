@@ -8,7 +8,7 @@ import pytest
 from devices.errors import BoardRejected, DeviceDisconnected, DeviceError
 from devices.i2c import ChipMismatch, open_i2c_board, scan
 from devices.i2c.board import SystemClock
-from devices.i2c.fakes import (
+from tests.doubles.i2c_chips import (
     FakeAK8963, FakeAK09916, FakeClock, FakeI2CBus, FakeICM20948, FakeMPU9250, constant_scene, fake_board,
     recording_scene,
 )  # fmt: skip

@@ -8,7 +8,7 @@ import pytest
 from devices.i2c.akm import AK8963, AK09916
 from devices.i2c.bno055 import BNO055
 from devices.i2c.bus import I2CBus
-from devices.i2c.fakes import (
+from tests.doubles.i2c_chips import (
     FakeAK8963, FakeAK09916, FakeBNO055, FakeClock, FakeI2CBus, FakeICM20948, FakeLIS2MDL, FakeLIS3MDL,
     FakeLSM6DS33, FakeLSM6DSOX, FakeMPU9250, constant_scene,
 )  # fmt: skip

@@ -5,7 +5,7 @@ import pytest
 from devices.errors import BoardRejected, DeviceError
 from devices.i2c.bus import I2CBus
 from devices.i2c.eeprom import Eeprom24C
-from devices.i2c.fakes import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
+from tests.doubles.i2c_chips import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
 from firmware_protocol import storage
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord

@@ -5,7 +5,7 @@ import pytest
 
 from devices.errors import DeviceError
 from devices.i2c import ChipMismatch, open_i2c_board, scan
-from devices.i2c.fakes import (
+from tests.doubles.i2c_chips import (
     FakeAK8963, FakeAK09916, FakeClock, FakeDS3231, FakeEeprom24C, FakeI2CBus, FakeICM20948, FakeLIS3MDL,
     FakeLSM6DS3TRC, FakeMPU9255, constant_scene,
 )  # fmt: skip
@@ -88,7 +88,7 @@ PI_BUS = "bcm2835 (i2c@7e804000)"
 
 
 def _bno_on(adapter, failures):
-    from devices.i2c.fakes import FakeBNO055
+    from tests.doubles.i2c_chips import FakeBNO055
 
     bus = FakeI2CBus(FakeClock(), adapter_name=adapter, stretch_failures=failures)
     bus.attach(FakeBNO055(SCENE))

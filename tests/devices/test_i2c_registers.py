@@ -4,7 +4,7 @@ import pytest
 
 from devices.i2c.axes import AxisMapError, apply, format_axis_map, parse_axis_map
 from devices.i2c.bus import I2CBus, I2CError
-from devices.i2c.fakes import FakeI2CBus, RegisterChip
+from tests.doubles.i2c_chips import FakeI2CBus, RegisterChip
 from devices.i2c.registers import RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits, RWVector
 
 

@@ -1,4 +1,4 @@
-"""mavlink:// boards against the fake ArduPilot vehicle (devices/fakes/ardupilot_vehicle.py), over a real
+"""mavlink:// boards against the fake ArduPilot vehicle (tests/doubles/ardupilot_vehicle.py), over a real
 pseudo-terminal, over UDP and over TCP on 127.0.0.1. ArduPilot facts are named where they are used in the driver
 (devices/mavlink/board.py) and in devices/mavlink/compass.py."""
 
@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("pymavlink")
 
 from devices.errors import BoardRejected, DeviceError  # noqa: E402
-from devices.fakes.ardupilot_vehicle import FakeArduPilotVehicle, default_params  # noqa: E402
+from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle, default_params  # noqa: E402
 from devices.registry import open_board  # noqa: E402
 from firmware_protocol.record import CalibrationRecord  # noqa: E402
 

@@ -11,7 +11,7 @@ from devices.drivers.motioncal import (LineSplitter, MotionCalBoard, crc16_modbu
                                        parse_line)
 from devices.drivers.profiles import motioncal_profile
 from devices.errors import AddressError, DeviceError
-from devices.fakes.motioncal_board import FakeMotionCalBoard
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
 from devices.transports.serial import SerialTransport
 

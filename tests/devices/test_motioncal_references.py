@@ -11,7 +11,7 @@ from firmware_protocol.record import CalibrationRecord
 from devices.drivers.motioncal import MotionCalBoard
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import AddressError
-from devices.fakes.motioncal_board import FakeMotionCalBoard
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
 from devices.transports.serial import SerialTransport
 

@@ -11,8 +11,8 @@ import time
 import pytest
 
 from devices.errors import DeviceError, DeviceTimeout
-from devices.fakes.motioncal_board import FakeMotionCalBoard
-from devices.fakes.reset_on_open import ResetOnOpen
+from tests.doubles.motioncal_board import FakeMotionCalBoard
+from tests.doubles.reset_on_open import ResetOnOpen
 from devices.registry import open_board
 from devices.transports import serial as serial_transport
 from devices.transports.serial import SerialTransport
@@ -52,7 +52,7 @@ def test_a_motioncal_board_reset_by_the_open_is_found_after_its_boot_and_banner(
 
 def test_a_protocol_board_reset_by_the_open_answers_a_later_identify(emulator, tmp_path):
     """The IDENTIFY requests sent during the boot window are swallowed; the banner must not spoil the reply."""
-    from devices.fakes.emulator import EmulatorProcess
+    from tests.doubles.emulator import EmulatorProcess
 
     with EmulatorProcess(emulator, recording=ramp_recording(tmp_path), fast=True) as emu, \
             ResetOnOpen(emu.port, boot_s=1.8, banner=b"ESP-ROM:esp32s3\r\nboot: magcal board\r\n") as port:

@@ -135,7 +135,7 @@ def test_writeback_refuses_even_without_the_cli():
 
 def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path):
     """The issue's case: (900, -900, 900) µT was committed to the C emulator; now refused, the board unchanged."""
-    from devices.fakes.emulator import EmulatorProcess, emulator_path
+    from tests.doubles.emulator import EmulatorProcess, emulator_path
 
     binary = emulator_path(tmp_path / "build")
     if binary is None:

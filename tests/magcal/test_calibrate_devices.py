@@ -6,9 +6,9 @@ import json
 import numpy as np
 from click.testing import CliRunner
 
-from devices.fakes.emulator import EmulatorProcess
-from devices.fakes.motioncal_board import FakeMotionCalBoard
-from devices.fakes.reset_on_open import ResetOnOpen
+from tests.doubles.emulator import EmulatorProcess
+from tests.doubles.motioncal_board import FakeMotionCalBoard
+from tests.doubles.reset_on_open import ResetOnOpen
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
 from devices.simulated.hand import Hand
@@ -156,7 +156,7 @@ def test_calibrate_over_hid_reports(tmp_path):
     """The same session over 64-byte HID reports (fake hidapi device, Python protocol firmware behind it): a Teensy
     in Raw HID mode, whose serial-emulation interface hidapi lists first, read as cython-hidapi reads (a zero
     timeout blocks unless the device is non-blocking)."""
-    from devices.fakes.hid_device import FakeHidModule, teensy_rawhid
+    from tests.doubles.hid_device import FakeHidModule, teensy_rawhid
     from devices.simulated.board import ProtocolFirmware, VirtualClock
 
     sim, columns = turn_recording()
@@ -175,7 +175,7 @@ def test_calibrate_over_hid_reports(tmp_path):
 
 def test_calibrate_an_i2c_board_read_by_the_host(tmp_path):
     """An MPU-9250 + AK8963 on a register-level fake bus, fed the recorded turn, with a 24C02 keeping the record."""
-    from devices.i2c.fakes import fake_board, recording_scene
+    from tests.doubles.i2c_chips import fake_board, recording_scene
 
     sim, columns = turn_recording()
     rig = fake_board("mpu9250", recording_scene(columns))

@@ -1,5 +1,5 @@
 """The guided calibration of an ArduPilot vehicle over mavlink:// (issue 14's "Done when"), against the fake
-vehicle of devices/fakes/ardupilot_vehicle.py on a real pseudo-terminal: it starts with non-zero COMPASS_OFS and
+vehicle of tests/doubles/ardupilot_vehicle.py on a real pseudo-terminal: it starts with non-zero COMPASS_OFS and
 COMPASS_DIA, streams a simulated turn (place B) when asked, and applies its parameters to the field it reports."""
 
 import json
@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
-from devices.fakes.ardupilot_vehicle import FakeArduPilotVehicle  # noqa: E402
+from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle  # noqa: E402
 from magcal.evaluate import oracle_heading, rms_error, turn_mask  # noqa: E402
 from magcal.fit.common import heading_tilt  # noqa: E402
 from magcal.simulation import simulated_recording  # noqa: E402

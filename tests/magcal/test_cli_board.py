@@ -35,7 +35,7 @@ def run(monkeypatch):
 @pytest.fixture
 def board(emulator, tmp_path):
     """A context manager starting the emulator on the test's flash file; it exits when the command closes it."""
-    from devices.fakes.emulator import EmulatorProcess
+    from tests.doubles.emulator import EmulatorProcess
 
     @contextlib.contextmanager
     def power_on():

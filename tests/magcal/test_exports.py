@@ -161,14 +161,14 @@ def test_unknown_format_and_bad_c_name_are_refused():
 
 def test_ardupilot_export_loads_into_a_vehicle_with_mavproxys_param_load(tmp_path):
     """pymavlink's MAVParmDict.load (what MAVProxy's `param load` runs) sets every value of the export on a
-    vehicle (the fake ArduPilot of devices/fakes), for compass 2 under ArduPilot's COMPASS_*2 names."""
+    vehicle (the fake ArduPilot of tests/doubles), for compass 2 under ArduPilot's COMPASS_*2 names."""
     pytest.importorskip("pymavlink")
     import contextlib
     import io
 
     from pymavlink import mavparm, mavutil
 
-    from devices.fakes.ardupilot_vehicle import FakeArduPilotVehicle
+    from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle
 
     path = tmp_path / "compass2.param"
     path.write_text(exports.export(make(deviation=[0, 0, 0, 0, 0]), "ardupilot", compass=2), encoding="utf-8")

@@ -1,9 +1,9 @@
 """Logs as recordings: ArduPilot DataFlash (.bin, pymavlink's DFReader) and ROS 2 bags (rosbags), through every
 command that reads a recording, and `magcal convert`.
 
-The logs are written from one simulated turn by devices/fakes/ardupilot_log.py (ArduPilot's documented DataFlash
+The logs are written from one simulated turn by tests/doubles/ardupilot_log.py (ArduPilot's documented DataFlash
 layout, with the vehicle's COMPASS_* calibration applied to the field as AP_Compass_Backend::correct_field does)
-and devices/fakes/ros2_bag.py (rosbags' writer, FLU frame and tesla as REP-103 / sensor_msgs define them).
+and tests/doubles/ros2_bag.py (rosbags' writer, FLU frame and tesla as REP-103 / sensor_msgs define them).
 """
 
 import json
@@ -14,8 +14,8 @@ import pytest
 pytest.importorskip("pymavlink")
 pytest.importorskip("rosbags")
 
-from devices.fakes.ardupilot_log import compass_params, write_dataflash  # noqa: E402
-from devices.fakes.ros2_bag import write_ros2_bag  # noqa: E402
+from tests.doubles.ardupilot_log import compass_params, write_dataflash  # noqa: E402
+from tests.doubles.ros2_bag import write_ros2_bag  # noqa: E402
 from magcal.errors import RecordingError, UsageError  # noqa: E402
 from magcal.recording import read_recording, write_recording  # noqa: E402
 

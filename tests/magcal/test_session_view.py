@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from devices import open_board
-from devices.fakes.motioncal_board import FakeMotionCalBoard
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
 from devices.simulated.simulate import simulate
 from magcal.calibration import Calibration

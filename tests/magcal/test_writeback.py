@@ -301,7 +301,7 @@ def test_a_protocol_board_without_storage_is_told_host_only(tmp_path):
 
 
 def test_an_i2c_board_without_eeprom_is_told_host_only(tmp_path):
-    from devices.i2c.fakes import fake_board
+    from tests.doubles.i2c_chips import fake_board
 
     with fake_board("mpu9250", eeprom=False).open() as board:
         with pytest.raises(DeviceError, match="saved on the host only"):
@@ -309,7 +309,7 @@ def test_an_i2c_board_without_eeprom_is_told_host_only(tmp_path):
 
 
 def test_an_i2c_board_with_an_eeprom_stores_and_verifies(tmp_path):
-    from devices.i2c.fakes import fake_board
+    from tests.doubles.i2c_chips import fake_board
 
     rig = fake_board("mpu9250")
     with rig.open() as board:
@@ -339,7 +339,7 @@ def crc16_modbus_table(data):
 
 @pytest.fixture
 def motioncal_board():
-    from devices.fakes.motioncal_board import FakeMotionCalBoard
+    from tests.doubles.motioncal_board import FakeMotionCalBoard
 
     class ListeningFake(FakeMotionCalBoard):
         def _take(self, byte):
@@ -406,7 +406,7 @@ COMMIT_STEPS = 1 + 100 // 4  # the emulator's commit: one sector erase, then 25 
 
 @pytest.mark.parametrize("step", [1, 2, 13, COMMIT_STEPS, COMMIT_STEPS + 1])
 def test_power_cut_during_commit_leaves_old_or_new(emulator, tmp_path, step):
-    from devices.fakes.emulator import EmulatorProcess
+    from tests.doubles.emulator import EmulatorProcess
 
     flash_file = tmp_path / "flash.bin"
     with EmulatorProcess(emulator, flash=flash_file, fast=True) as emu:

@@ -29,8 +29,9 @@ import os
 from smbus2 import i2c_msg
 from smbus2.smbus2 import I2C_M_RD
 
-from .axes import IDENTITY, apply, transpose
-from .profiles import BoardProfile, parse_chip
+from devices.i2c.axes import IDENTITY, apply, transpose
+from devices.i2c.board import open_i2c_board
+from devices.i2c.profiles import BoardProfile, parse_chip
 
 G = 9.80665
 DEG = math.pi / 180.0
@@ -1051,8 +1052,6 @@ class FakeRig:
 
     def open(self, **options):
         """open_i2c_board on this bus with the rig's clock (inline polling)."""
-        from .board import open_i2c_board
-
         if self.eeprom is not None and "eeprom" not in options:
             options["eeprom"] = self.eeprom_type   # what a user of this board names
         return open_i2c_board(self.bus, clock=self.clock, **options)

@@ -8,7 +8,7 @@ AP_Compass_Backend::correct_field):
   value (kept across `reboot()`) and echoes PARAM_VALUE; while armed it leaves the value alone (and echoes it);
 - streams only when asked: MAV_CMD_SET_MESSAGE_INTERVAL for RAW_IMU / SCALED_IMU2 / SCALED_IMU3 (acknowledged by
   COMMAND_ACK; interval -1 stops it), or REQUEST_DATA_STREAM for MAV_DATA_STREAM_RAW_SENSORS;
-- the field it reports has its COMPASS_* calibration applied (devices.fakes.ardupilot_log.vehicle_field), in
+- the field it reports has its COMPASS_* calibration applied (tests.doubles.ardupilot_log.vehicle_field), in
   milligauss; acceleration in milli-g and rates in mrad/s, body frame FRD.
 
     with FakeArduPilotVehicle(link="pty") as vehicle:
@@ -28,8 +28,10 @@ import tty
 
 import numpy as np
 
-from devices.fakes.ardupilot_log import vehicle_field
 from devices.mavlink import compass as ardupilot
+from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
+from devices.simulated.simulate import BoardSimulator
+from tests.doubles.ardupilot_log import vehicle_field
 
 GRAVITY = 9.80665
 MAV_TYPE_QUADROTOR = 2
@@ -62,10 +64,7 @@ class FakeArduPilotVehicle:
                  seed: int = 0, rate_hz: float = 50.0, speed: float = 1.0, script: str = "still:5,turn:360:15",
                  message_interval: bool = True, lose_param_sets=(), corrupt_param: str | None = None,
                  system: int = 1, autopilot: int = 3):
-        from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-        from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
-        from devices.simulated.simulate import BoardSimulator
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink  # optional extra: only these tests need it
 
         self.mavlink = mavlink
         # What survives a reboot; ArduPilot's parameters are binary32.
