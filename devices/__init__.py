@@ -1,14 +1,11 @@
 """Transports, board drivers and the simulated board. Knows bytes and boards, not calibration maths.
 
-This layer may import `firmware_protocol`, never `magcal`.
+This layer may import `firmware_protocol`, never `magcal`. Importing it loads no transport library: each address
+scheme's backend is imported when an address uses it (devices.registry).
 """
 
+from devices.board import Board, BoardInfo, Capability, Sample
+from devices.errors import AddressError, DeviceError
+from devices.registry import open_board
 
-def open_board(address, **options):
-    """Open the board named by a device address (DESIGN.md "Device addresses"); see devices.registry.
-
-    The registry is imported here, on first use, so importing `devices` loads no transport library.
-    """
-    from devices.registry import open_board as _open
-
-    return _open(address, **options)
+__all__ = ["AddressError", "Board", "BoardInfo", "Capability", "DeviceError", "Sample", "open_board"]

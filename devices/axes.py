@@ -9,6 +9,8 @@ a rotation); this module only reads and writes the text.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from devices.errors import AddressError
@@ -16,29 +18,29 @@ from devices.errors import AddressError
 FORM = "x,-y,-z (body x, y, z as signed chip axes)"
 
 
-def parse_axes(spec) -> np.ndarray:
+def parse_axes(spec: object) -> np.ndarray:
     """'x,-y,-z' (or 'x=x,y=-y,z=-z') -> the 3x3 signed permutation P with body = P @ chip; AddressError if not."""
     text = str(spec).replace(" ", "").lower()
     parts = text.split(",")
     if all("=" in p for p in parts) and len(parts) == 3:
         named = dict(p.partition("=")[::2] for p in parts)
         parts = [named.get(axis, "?") for axis in "xyz"] if set(named) == {"x", "y", "z"} else ["?"]
-    rows = []
+    rows: list[np.ndarray] = []
     for part in parts:
         axis = part.lstrip("+-")
         if axis not in ("x", "y", "z") or len(part) - len(axis) > 1:
-            rows = None
+            rows = []
             break
         row = np.zeros(3)
         row["xyz".index(axis)] = -1.0 if part.startswith("-") else 1.0
         rows.append(row)
-    if rows is None or len(rows) != 3 or sorted(np.abs(np.array(rows)).argmax(axis=1)) != [0, 1, 2]:
+    if len(rows) != 3 or sorted(np.abs(np.array(rows)).argmax(axis=1)) != [0, 1, 2]:
         raise AddressError(f"An axis map names each chip axis once with an optional sign, like {FORM}; "
                            f"{spec!r} is not one.")
     return np.array(rows)
 
 
-def format_axes(matrix) -> str:
+def format_axes(matrix: Any) -> str:
     """The `axes=` text of a signed permutation (inverse of parse_axes)."""
     m = np.asarray(matrix, dtype=float)
     out = []

@@ -20,6 +20,6 @@ class DeviceDisconnected(DeviceError):
 class BoardRejected(DeviceError):
     """The board refused a request (a NAK with an error code)."""
 
-    def __init__(self, message, code=None):
+    def __init__(self, message: str, code: str | int | None = None):
         super().__init__(message)
         self.code = code

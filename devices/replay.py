@@ -23,88 +23,21 @@ import ctypes
 import json
 import time
 from pathlib import Path
+from typing import Any
 
+from devices.board import Backend, Board
+from devices.capture import CAPTURE_FORMAT, is_read
+from devices.clock import VirtualClock
+from devices.drivers.protocol import ProtocolBoard
+from devices.drivers.serial_board import serial_board_on
 from devices.errors import AddressError, DeviceDisconnected, DeviceError
-
-CAPTURE_FORMAT = 1
+from devices.transports.hid import HidTransport
+from devices.transports.serial import SerialTransport
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 class EndOfCapture(DeviceDisconnected):
     """The replayed capture has no more data: the normal end of a replay."""
-
-
-# --- writing captures -----------------------------------------------------------------------------------------
-
-
-class CaptureWriter:
-    """Writes a capture while a real (or simulated) session runs: use `tap` as a transport's tap.
-
-    `clock` gives the event times (default: seconds since the writer was made); pass a simulated board's virtual
-    clock to record device time instead of host compute time.
-    """
-
-    def __init__(self, path, header: dict, clock=None):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        start = time.monotonic()
-        self._clock = clock or (lambda: time.monotonic() - start)
-        self._file = open(self.path, "w", encoding="utf-8")
-        self._file.write(json.dumps({"magcal_capture": CAPTURE_FORMAT, **header}) + "\n")
-        self.events = 0
-
-    def _write(self, event: dict) -> None:
-        self._file.write(json.dumps({"t": round(float(self._clock()), 6), **event}, separators=(",", ":")) + "\n")
-        self.events += 1
-
-    def tap(self, direction: str, raw: bytes) -> None:
-        if raw:
-            self._write({direction: bytes(raw).hex()})
-
-    def i2c(self, messages: list[dict], errno: int | None = None) -> None:
-        self._write({"i2c": messages, **({"errno": errno} if errno else {})})
-
-    def close(self) -> None:
-        if not self._file.closed:
-            self._file.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-
-class CapturingI2CBus:
-    """Wraps an smbus2-style bus (i2c_rdwr) and records every transaction into a CaptureWriter."""
-
-    def __init__(self, bus, writer: CaptureWriter):
-        self.bus = bus
-        self.writer = writer
-
-    def i2c_rdwr(self, *msgs):
-        try:
-            self.bus.i2c_rdwr(*msgs)
-        except OSError as exc:
-            self.writer.i2c([_describe(msg, with_data=False) for msg in msgs], errno=exc.errno or 5)
-            raise
-        self.writer.i2c([_describe(msg) for msg in msgs])
-
-    def close(self):
-        close = getattr(self.bus, "close", None)
-        if close:
-            close()
-
-
-def _is_read(msg) -> bool:
-    return bool(msg.flags & 0x0001)  # I2C_M_RD
-
-
-def _describe(msg, with_data=True) -> dict:
-    data = bytes(ctypes.string_at(msg.buf, msg.len)) if msg.len else b""
-    if _is_read(msg):
-        return {"addr": msg.addr, "r": data.hex() if with_data else msg.len}
-    return {"addr": msg.addr, "w": data.hex()}
 
 
 # --- reading captures -----------------------------------------------------------------------------------------
@@ -154,6 +87,7 @@ class Capture:
             try:
                 event = json.loads(line)
                 t = float(event["t"])
+                payload: Any
                 if "in" in event or "out" in event:
                     kind = "in" if "in" in event else "out"
                     payload = bytes.fromhex(event[kind])
@@ -251,13 +185,13 @@ class Player:
         self._out_offset = 0
         self._anchor_wall, self._anchor_t = time.monotonic(), t
 
-    def i2c_transaction(self, messages: list[dict]):
+    def i2c_transaction(self, messages: list[tuple[int, str, Any]]) -> tuple[list[dict[str, Any]], int | None]:
         """Check one I2C transaction; returns (recorded messages, errno or None)."""
         if self._next_out >= len(self._out):
             raise DeviceError(f"Replay of {self.capture.source}: the host made an I2C transaction after the "
                               "capture's last one.")
         _index, (line, t, kind, payload) = self._out[self._next_out]
-        recorded, err = payload if kind == "i2c" else (None, None)
+        recorded, err = payload if kind == "i2c" else ([], None)
         shape = [(m["addr"], "w", m["w"]) if "w" in m else (m["addr"], "r", m["r"] if isinstance(m["r"], int)
                                                              else len(m["r"]) // 2) for m in (recorded or [])]
         if shape != messages:
@@ -362,13 +296,13 @@ class ReplayI2CBus:
         self.player = player
 
     def i2c_rdwr(self, *msgs):
-        shape = [(m.addr, "r", m.len) if _is_read(m) else (m.addr, "w", bytes(ctypes.string_at(m.buf, m.len)).hex())
+        shape = [(m.addr, "r", m.len) if is_read(m) else (m.addr, "w", bytes(ctypes.string_at(m.buf, m.len)).hex())
                  for m in msgs]
         recorded, err = self.player.i2c_transaction(shape)
         if err:
             raise OSError(err, "I2C transfer failed (replayed)")
         for msg, rec in zip(msgs, recorded):
-            if _is_read(msg):
+            if is_read(msg):
                 data = bytes.fromhex(rec["r"])
                 ctypes.memmove(msg.buf, data, min(len(data), msg.len))
 
@@ -388,25 +322,19 @@ def resolve_capture_path(path: str) -> Path:
     return in_repo if in_repo.exists() else candidate
 
 
-def open_replay_board(path: str, timing: str = "fast", **options):
+def open_replay_board(path: str, timing: str = "fast", **options: Any) -> Board:
     """The board a capture recorded, played back through the driver that made it."""
     capture = Capture.load(resolve_capture_path(path))
     player = Player(capture, timing)
     header = capture.header
     name = f"replay://{path}"
     if capture.transport == "serial":
-        from devices.registry import serial_board_on
-        from devices.transports.serial import SerialTransport
-
         transport = SerialTransport(ReplayPort(player), name=name)
         return serial_board_on(transport, protocol=header.get("protocol"), profile=header.get("profile"),
                                axes=header.get("axes"), wait_for_boot=False, discard_backlog=False, **options)
     if capture.transport == "hid":
-        from devices.drivers.protocol import ProtocolBoard
-        from devices.transports.hid import HidTransport
-
         return ProtocolBoard(HidTransport(ReplayHidDevice(player), name=name), **options)
-    from devices.registry import open_i2c
+    from devices.i2c.board import open_i2c  # noqa: PLC0415 - smbus2 and the chip drivers only for an I2C capture
 
     i2c_options = {**header.get("options", {}), **options}
     if header.get("clock") == "virtual":  # the session ran on a fake clock: replay on the same one, no sleeping
@@ -414,14 +342,13 @@ def open_replay_board(path: str, timing: str = "fast", **options):
     return open_i2c(ReplayI2CBus(player), **i2c_options)
 
 
-class VirtualClock:
-    """monotonic() / sleep(dt) that only count: an I2C session captured on a fake clock replays on this one."""
+class ReplayBackend(Backend):
+    """replay://path: a recorded capture played back through the driver that made it."""
 
-    def __init__(self, t: float = 0.0):
-        self.t = t
+    scheme = "replay"
+    form = "replay://path/to/capture.jsonl[?timing=fast|real]"
+    options = {"timing": str}
 
-    def monotonic(self) -> float:
-        return self.t
-
-    def sleep(self, dt: float) -> None:
-        self.t += max(0.0, float(dt))
+    @classmethod
+    def open(cls, target: str, **options: Any) -> Board:
+        return open_replay_board(target, **options)

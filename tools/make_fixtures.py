@@ -11,6 +11,7 @@ is a short session through the real drivers: open, stream, read the calibration,
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -23,14 +24,17 @@ sys.path.insert(0, str(REPO))
 
 from firmware_protocol.record import CalibrationRecord  # noqa: E402
 
+from devices.capture import CaptureWriter, CapturingI2CBus, capture_board  # noqa: E402
+from devices.clock import VirtualClock  # noqa: E402
 from devices.drivers.protocol import ProtocolBoard  # noqa: E402
+from devices.i2c import open_i2c_board  # noqa: E402
+from devices.registry import open_board  # noqa: E402
+from devices.simulated.board import ProtocolFirmware, RecordingSource, SimulatedBoard  # noqa: E402
+from devices.transports.hid import HidTransport  # noqa: E402
 from tests.doubles.emulator import EmulatorProcess, emulator_path  # noqa: E402
 from tests.doubles.hid_device import FakeHidDevice  # noqa: E402
+from tests.doubles.i2c_chips import fake_board, recording_scene  # noqa: E402
 from tests.doubles.motioncal_board import FakeMotionCalBoard  # noqa: E402
-from devices.registry import _attach_capture, open_board  # noqa: E402
-from devices.replay import CaptureWriter  # noqa: E402
-from devices.simulated.board import ProtocolFirmware, RecordingSource, SimulatedBoard, VirtualClock  # noqa: E402
-from devices.transports.hid import HidTransport  # noqa: E402
 
 # A calibration every session writes: plausible values, symmetric soft iron, no deviation terms (MotionCal-safe).
 FIXTURE_RECORD = CalibrationRecord(
@@ -85,9 +89,9 @@ def protocol_session(board, seconds: float, write=True):
 
 def sim_serial(out: Path):
     board = SimulatedBoard(place="A", seed=1, rate=100, script="still:1,turn:90:45", identify=False)
-    _attach_capture(board, out / "serial" / "sim_A_protocol.jsonl", "serial",
-                    {"made_by": "tools/make_fixtures.py sim_serial", "board": "magcal-protocol",
-                     "source": "sim://?place=A&seed=1&script=still:1,turn:90:45 (virtual time)"})
+    capture_board(board, out / "serial" / "sim_A_protocol.jsonl",
+                  {"made_by": "tools/make_fixtures.py sim_serial", "board": "magcal-protocol",
+                   "source": "sim://?place=A&seed=1&script=still:1,turn:90:45 (virtual time)"})
     board.identify()
     protocol_session(board, 3.0)
     board.close()
@@ -104,7 +108,7 @@ def sim_hid(out: Path, broad: Path):
                            {"transport": "hid", "board": "magcal-protocol", "protocol": "magcal",
                             "made_by": "tools/make_fixtures.py sim_hid",
                             "source": "BROAD trial 36 excerpt, first 1.5 s, protocol firmware in HID reports"},
-                           clock=clock.now)
+                           clock=clock.monotonic)
     board.transport.tap = writer.tap
     board.identify()
     protocol_session(board, 1.2)
@@ -149,14 +153,6 @@ def motioncal_serial(out: Path, broad: Path):
 
 def i2c_capture(out: Path, broad: Path):
     """An MPU-9250 (+AK8963) read over I2C, its chips fed from BROAD-01: register-level fakes of devices.i2c."""
-    try:
-        from devices.i2c import open_i2c_board
-        from tests.doubles.i2c_chips import fake_board, recording_scene
-    except ImportError as exc:
-        print(f"skipping the I2C fixture: {exc}")
-        return
-    from devices.replay import CapturingI2CBus
-
     columns = read_csv_head(broad / "broad_01_slow_rotation.csv", 1.5)
     rig = fake_board("mpu9250", recording_scene(columns), eeprom=False)
     writer = CaptureWriter(out / "i2c" / "mpu9250_broad01.jsonl",
@@ -177,8 +173,6 @@ def i2c_capture(out: Path, broad: Path):
 
 def _retitle(path: Path, extra: dict) -> None:
     """Add provenance to a capture's header line."""
-    import json
-
     lines = path.read_text().splitlines()
     header = json.loads(lines[0])
     header.update(extra)

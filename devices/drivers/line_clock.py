@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 ENVELOPE_WINDOW_S = 0.25   # one lower-envelope point per this much arrival time
 ENVELOPE_SPAN_S = 30.0     # the period is fitted over this much of the recent envelope
@@ -41,12 +42,13 @@ class LineClock:
         self.confirm_s = confirm_s
         self.gaps: list[Gap] = []
         self.lost_lines = 0
-        self._t0 = None          # stamp of line 0
+        self._t0 = 0.0           # stamp of line 0 (set by the first feed)
         self._next = 0           # index of the next line (gaps included)
-        self._last_t = None
-        self._held = []          # [(first index, items, arrival)]
-        self._envelope = deque()  # (index of the last line of a read, its arrival): the freshest read per window
-        self._window = None      # [window start, index, arrival] of the freshest read in the current window
+        self._last_t: float | None = None
+        self._started = False
+        self._held: list[tuple[int, list[Any], float]] = []   # [(first index, items, arrival)]
+        self._envelope: deque[tuple[int, float]] = deque()  # (index of the last line of a read, its arrival): the freshest read per window
+        self._window: tuple[float, int, float] | None = None  # [window start, index, arrival] of the freshest read in the current window
         self._fitted = False     # the period has been measured
 
     def stamp(self, index: int) -> float:
@@ -62,7 +64,8 @@ class LineClock:
         first = self._next
         self._next += len(items)
         last = self._next - 1
-        if self._t0 is None:
+        if not self._started:
+            self._started = True
             self._t0 = arrival - last * self.period
         lag = self._lag(last, arrival)
         if lag < 0:  # printed later than the clock says it arrived: the clock runs late; pull it back
@@ -143,9 +146,9 @@ class LineClock:
                 while self._envelope and arrival - self._envelope[0][1] > ENVELOPE_SPAN_S:
                     self._envelope.popleft()
                 self._fit_period(last)
-            self._window = [arrival, last, arrival]
+            self._window = (arrival, last, arrival)
         elif arrival - last * self.nominal_period < w[2] - w[1] * self.nominal_period:
-            w[1], w[2] = last, arrival
+            self._window = (w[0], last, arrival)
 
     def _fit_period(self, current: int) -> None:
         env = self._envelope

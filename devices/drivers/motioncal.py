@@ -30,12 +30,13 @@ from __future__ import annotations
 import math
 import struct
 import time
+from typing import Any
 
 import numpy as np
 
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
-from devices.board import Board, BoardInfo, Sample
+from devices.board import Board, BoardInfo, Capability, Sample
 from devices.drivers.line_clock import LineClock
 from devices.drivers.pending import PendingReader
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
@@ -52,8 +53,9 @@ PACE_LOOPS_PER_BYTE = 2
 ECHO_LOOPS = 150  # Cal1 and Cal2 come every 100 loops: wait this many loops' time at the least for an echo
 SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
-CAPABILITIES = ("stream", "store", "stores_on_receipt", "no_staging", "no_factory_reset",
-                "symmetric_soft_iron_only", "no_deviation_terms", "host_timestamps", "no_dip")
+CAPABILITIES = (Capability.STREAM, Capability.STORE, Capability.STORES_ON_RECEIPT, Capability.NO_STAGING,
+                Capability.NO_FACTORY_RESET, Capability.SYMMETRIC_SOFT_IRON_ONLY, Capability.NO_DEVIATION_TERMS,
+                Capability.HOST_TIMESTAMPS, Capability.NO_DIP)
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
@@ -149,19 +151,19 @@ class MotionCalBoard(PendingReader, Board):
         self.retries = retries
         self.bad_lines = 0
         self.raw_lines = 0       # Raw: lines seen: one per loop() of the sketch, which paces the packet
-        self.text_lines = []
+        self.text_lines: list[str] = []
         self._lines = LineSplitter()
-        self._pending = []
-        self._cal1 = None
-        self._cal2 = None
+        self._pending: list[Sample] = []
+        self._cal1: tuple[float, ...] | None = None
+        self._cal2: tuple[float, ...] | None = None
         self._clock = LineClock(NOMINAL_RATE_HZ)
         self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
-        self._previous = None    # (cal1, cal2) echoed before the last set_calibration, for revert()
-        self._exact = {"accel": None, "gyro": None}   # offsets (chip axes) known exactly, not from the echo
-        self.offsets_sent_from = {}                    # "accel"/"gyro" -> "measured", "last packet" or "echo"
-        self._measured = set()                         # keys of _exact given by set_imu_offsets, not yet sent
+        self._previous: tuple[Any, Any, dict[str, Any]] | None = None  # (cal1, cal2) echoed before the last set_calibration, for revert()
+        self._exact: dict[str, tuple[float, ...] | None] = {"accel": None, "gyro": None}  # offsets (chip axes) known exactly, not from the echo
+        self.offsets_sent_from: dict[str, str] = {}    # "accel"/"gyro" -> "measured", "last packet" or "echo"
+        self._measured: set[str] = set()               # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
         self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
         self._mount = np.eye(3)  # a quarter-turn the session found from gravity (set_mount), after the profile's map
@@ -260,7 +262,7 @@ class MotionCalBoard(PendingReader, Board):
         self._wait(lambda: bool(self._pending), self.open_timeout, "Raw: lines")
         return self.info
 
-    def start_stream(self, rate_hz: float | None = None) -> None:
+    def _start_stream(self, rate_hz: float | None) -> None:
         """Drop what came while nobody streamed (and what the port buffered meanwhile); a new clock from here."""
         self._pending.clear()
         self._streaming = False
@@ -269,7 +271,7 @@ class MotionCalBoard(PendingReader, Board):
         self._clock = LineClock(NOMINAL_RATE_HZ)
         self._streaming = True
 
-    def stop_stream(self) -> None:
+    def _stop_stream(self) -> None:
         self._add_samples(self._clock.flush())
         self._streaming = False
 
@@ -295,7 +297,7 @@ class MotionCalBoard(PendingReader, Board):
         """The gaps the clock bridged in the current stream (devices.drivers.line_clock.Gap)."""
         return list(self._clock.gaps)
 
-    def read_samples(self, timeout: float = 0.5) -> list[Sample]:
+    def _read_samples(self, timeout: float) -> list[Sample]:
         return self._take_pending(timeout)
 
     def _echo(self, timeout: float | None = None):
@@ -338,11 +340,9 @@ class MotionCalBoard(PendingReader, Board):
         self._wait(lambda: self.raw_lines - seen >= loops, max(1.0, 20 * loops * self._loop_period()),
                    "Raw: lines while taking the calibration packet")
 
-    def get_calibration(self, which: str = "active"):
+    def _get_calibration(self, which: str) -> CalibrationRecord | None:
         if which == "staged":
             return None  # nothing is ever staged: the sketch stores what it receives
-        if which not in ("active", "stored"):
-            raise DeviceError(f"Calibration 'which' must be active, staged or stored, not {which!r}.")
         cal1, cal2 = self._echo()
         if not any(cal2):
             return None  # NXPMotionSense begin() with no stored calibration: nothing in force
@@ -390,12 +390,13 @@ class MotionCalBoard(PendingReader, Board):
     def _offsets_to_send(self, cal1):
         out = []
         for key, echoed in (("accel", cal1[0:3]), ("gyro", cal1[3:6])):
-            if self._exact[key] is None:
+            exact = self._exact[key]
+            if exact is None:
                 self.offsets_sent_from[key] = "echo"  # never known better: the 3-decimal echo is all there is
                 out.append(tuple(echoed))
             else:
                 self.offsets_sent_from[key] = "measured" if key in self._measured else "last packet"
-                out.append(self._exact[key])
+                out.append(exact)
         self._measured.clear()  # once sent, they are what the board holds
         return out
 
@@ -441,5 +442,5 @@ class MotionCalBoard(PendingReader, Board):
         self._send_and_confirm(accel, gyro, cal1[6:9], cal1[9], cal2)
         self._previous = None
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self.transport.close()

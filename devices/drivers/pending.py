@@ -14,6 +14,10 @@ class PendingReader:
     _pending: list
     _deferred_error: DeviceDisconnected | None = None
 
+    def _pump(self, timeout: float) -> object:
+        """Read once, waiting up to `timeout`; append what came to self._pending."""
+        raise NotImplementedError
+
     def _take_pending(self, timeout: float) -> list:
         """Everything pumped so far, waiting up to `timeout` s for the first item; [] when none came."""
         if self._deferred_error is not None and not self._pending:

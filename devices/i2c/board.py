@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import glob
 import threading
-import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
-from devices.board import Board, BoardInfo, Sample
-from devices.errors import BoardRejected, DeviceDisconnected, DeviceError
+from devices.axes import parse_axes
+from devices.board import Backend, Board, BoardInfo, Capability, Detected, Found, Sample
+from devices.clock import Clock, SystemClock
+from devices.errors import AddressError, BoardRejected, DeviceDisconnected, DeviceError
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
@@ -27,13 +31,6 @@ from .registers import ChipMismatch
 
 QUEUE_LIMIT = 100_000  # samples kept for a reader that falls behind (about 15 minutes at 100 Hz)
 _IDENTITY_SOFT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-
-
-class SystemClock:
-    """The host's monotonic clock; tests inject tests.doubles.i2c_chips.FakeClock instead."""
-
-    monotonic = staticmethod(time.monotonic)
-    sleep = staticmethod(time.sleep)
 
 
 class I2CBoard(Board):
@@ -51,8 +48,8 @@ class I2CBoard(Board):
         self._offsets = mag if getattr(mag, "HAS_OFFSETS", False) else None
         self._lock = threading.RLock()
         self._ready = threading.Condition()
-        self._queue = collections.deque()
-        self._thread = None
+        self._queue: collections.deque[Sample] = collections.deque()
+        self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error = None
         self._streaming = False
@@ -75,13 +72,16 @@ class I2CBoard(Board):
 
     def _make_info(self):
         names = self.imu.part_name if self.mag is self.imu else f"{self.imu.part_name} + {self.mag.NAME}"
-        capabilities = ["stream"]
+        capabilities = [Capability.STREAM]
+        storage = []
         if self._offsets is not None:
-            capabilities.append("offset_registers")
+            capabilities.append(Capability.OFFSET_REGISTERS)
+            storage.append(f"{self.mag.NAME} offset registers (hard iron, volatile)")
         if self.store is not None:
-            capabilities.append(f"eeprom:{self.store.eeprom.type.name}@0x{self.store.eeprom.address:02X}")
+            capabilities.append(Capability.EEPROM)
+            storage.append(f"EEPROM {self.store.eeprom.type.name} at 0x{self.store.eeprom.address:02X}")
         if self._offsets is not None or self.store is not None:
-            capabilities.append("factory_reset")
+            capabilities.append(Capability.FACTORY_RESET)
         return BoardInfo(
             name=f"{names} on {self.bus.name} at 0x{self.imu.address:02X}",
             kind="i2c",
@@ -91,6 +91,7 @@ class I2CBoard(Board):
                       "mag": getattr(self.mag, "MAG_RATE_HZ", getattr(self.mag, "RATE_HZ", 0.0))},
             can_store=self.store is not None,
             capabilities=tuple(capabilities),
+            storage="; ".join(storage),
         )
 
     def identify(self):
@@ -104,7 +105,7 @@ class I2CBoard(Board):
 
     default_rate_hz = None  # used by start_stream(None); open_i2c_board(rate=...) sets it
 
-    def start_stream(self, rate_hz=None):
+    def _start_stream(self, rate_hz: float | None) -> None:
         if rate_hz is None:
             rate_hz = self.default_rate_hz
         if rate_hz is not None and not rate_hz > 0:
@@ -172,7 +173,7 @@ class I2CBoard(Board):
                 due = self.clock.monotonic()
             self._stop.wait(max(0.0, delay))
 
-    def read_samples(self, timeout=0.5):
+    def _read_samples(self, timeout: float) -> list[Sample]:
         if not self._streaming:
             raise DeviceError(f"{self.info.name} is not streaming: call start_stream() first.")
         if self.background:
@@ -202,12 +203,11 @@ class I2CBoard(Board):
             if sample is not None:
                 return [sample]
 
-    def stop_stream(self):
+    def _stop_stream(self) -> None:
         if self._thread is not None:
             self._stop.set()
             self._thread.join(timeout=2.0)
             self._thread = None
-        self._streaming = False
 
     @property
     def dropped_samples(self):
@@ -223,6 +223,12 @@ class I2CBoard(Board):
                 f"there is no EEPROM{self._storage_note}; keep the calibration on the host instead."
             )
 
+    def _offset_chip(self) -> Any:
+        """The magnetometer whose offset registers hold the hard iron (callers have checked there is one)."""
+        if self._offsets is None:
+            raise DeviceError(f"{self.info.name} has no magnetometer offset registers.")
+        return self._offsets
+
     def _chip_offsets(self, record):
         return apply(transpose(self.profile.mag), record.hard_iron_uT)
 
@@ -232,17 +238,15 @@ class I2CBoard(Board):
     def _sync_offset_registers(self, record):
         offsets, field = self._chip_offsets(record), self._field_for_chip(record)
         with self._lock:
-            current, current_field = self._offsets.read_offsets()
-            step = self._offsets.OFFSET_UT_PER_LSB
+            current, current_field = self._offset_chip().read_offsets()
+            step = self._offset_chip().OFFSET_UT_PER_LSB
             same = all(abs(a - b) <= step / 2 for a, b in zip(current, offsets))
             if field is not None and abs(field - current_field) > step / 2:
                 same = False
             if not same:
-                self._offsets.write_offsets(offsets, field)
+                self._offset_chip().write_offsets(offsets, field)
 
-    def get_calibration(self, which="active"):
-        if which not in ("active", "staged", "stored"):
-            raise DeviceError(f"Calibration selector must be 'active', 'staged' or 'stored', got {which!r}.")
+    def _get_calibration(self, which: str) -> CalibrationRecord | None:
         self._require_storage()
         if which == "staged":
             return self._staged
@@ -260,7 +264,7 @@ class I2CBoard(Board):
 
     def _record_from_registers(self):
         with self._lock:
-            offsets, field = self._offsets.read_offsets()
+            offsets, field = self._offset_chip().read_offsets()
         hard = apply(self.profile.mag, offsets)
         if self._committed_here:
             # What this session committed, with the hard iron (and field) as the chip really holds them.
@@ -287,7 +291,7 @@ class I2CBoard(Board):
                 )
         if self._offsets is not None:
             try:
-                self._offsets.check_offsets(self._chip_offsets(record), self._field_for_chip(record))
+                self._offset_chip().check_offsets(self._chip_offsets(record), self._field_for_chip(record))
             except DeviceError as exc:
                 raise BoardRejected(str(exc), code=ErrorCode.OUT_OF_RANGE) from None
         self._staged = record
@@ -310,7 +314,7 @@ class I2CBoard(Board):
                     ) from None
             if self._offsets is not None:
                 try:
-                    self._offsets.write_offsets(self._chip_offsets(record), self._field_for_chip(record))
+                    self._offset_chip().write_offsets(self._chip_offsets(record), self._field_for_chip(record))
                     self._check_offsets_read_back(record)
                 except BoardRejected:
                     if slot is not None:  # SPEC.md §11 step 5: a refused commit must not come back at the next boot
@@ -322,8 +326,8 @@ class I2CBoard(Board):
         self._staged = None
 
     def _check_offsets_read_back(self, record):
-        offsets, _ = self._offsets.read_offsets()
-        step = self._offsets.OFFSET_UT_PER_LSB
+        offsets, _ = self._offset_chip().read_offsets()
+        step = self._offset_chip().OFFSET_UT_PER_LSB
         wanted = self._chip_offsets(record)
         if any(abs(a - b) > step / 2 + 1e-9 for a, b in zip(offsets, wanted)):
             raise BoardRejected(
@@ -343,14 +347,10 @@ class I2CBoard(Board):
             if self.store is not None:
                 self.store.erase()
             if self._offsets is not None:
-                self._offsets.write_offsets((0.0, 0.0, 0.0), 0.0 if self.mag.KEY == "bno055" else None)
+                self._offset_chip().write_offsets((0.0, 0.0, 0.0), 0.0 if self.mag.KEY == "bno055" else None)
         self._active, self._staged, self._committed_here = identity, None, False
 
-    def close(self):
-        if self._closed:
-            return
-        self.stop_stream()
-        self._closed = True
+    def _close(self) -> None:
         if self._owns_bus:
             self.bus.close()
 
@@ -444,8 +444,8 @@ def parse_eeprom(eeprom):
     if eeprom is None or eeprom is False or (isinstance(eeprom, str) and eeprom.lower() in ("no", "off", "none")):
         return None
     if isinstance(eeprom, int):
-        address = 0x50 if isinstance(eeprom, bool) else eeprom
-        raise DeviceError(f"Name the EEPROM's type as well as its address (like eeprom=24c32@0x{address:02X}; known: "
+        given = 0x50 if isinstance(eeprom, bool) else eeprom
+        raise DeviceError(f"Name the EEPROM's type as well as its address (like eeprom=24c32@0x{given:02X}; known: "
                           f"{', '.join(EEPROM_TYPES)}): a wrong address width overwrites data.")
     kind, _, address = str(eeprom).lower().partition("@")
     if kind not in EEPROM_TYPES:
@@ -578,3 +578,73 @@ def _probe_behind_bypass(bus, host):
             host.i2c_mst_en = master
     except DeviceError:
         return None
+
+
+# --- i2c:// ---
+
+
+def open_i2c(bus: Any, **options: Any) -> I2CBoard:
+    """i2c://BUS: a bus number (or path, or an smbus2-style object) and open_i2c_board's options."""
+    if isinstance(bus, str):
+        if not bus.strip("/").isdigit():
+            raise AddressError(f"An I2C address names a bus number, like i2c://1, not i2c://{bus}.")
+        bus = int(bus.strip("/"))
+    axes = options.get("axes")
+    if isinstance(axes, str) and ":" not in axes:  # one map, in the one axes= syntax (per-sensor maps: the driver)
+        options["axes"] = tuple(tuple(row) for row in parse_axes(axes).tolist())
+    return open_i2c_board(bus, **options)
+
+
+def _describe_chip(answer: Any) -> str:
+    """A scan entry (an address, (address, name) or an object with address/name) as "0x68 mpu9250"."""
+    if isinstance(answer, int):
+        return f"0x{answer:02x}"
+    if isinstance(answer, (tuple, list)) and answer:
+        address, *rest = answer
+        return f"0x{int(address):02x}" + (f" {rest[0]}" if rest and rest[0] else "")
+    address = getattr(answer, "address", None)
+    name = getattr(answer, "chip", None) or getattr(answer, "name", None)
+    if address is not None:
+        return f"0x{int(address):02x}" + (f" {name}" if name else "")
+    return str(answer)
+
+
+def i2c_buses(paths: Iterable[str] | None = None, scanner: Callable[[Any], Iterable[Any]] | None = None) -> Detected:
+    """Each /dev/i2c-N with the chips that answer (scan, reads only); a bus that cannot be opened says why."""
+    paths = sorted(glob.glob("/dev/i2c-*")) if paths is None else list(paths)
+    if not paths:
+        return Detected([], "No I2C buses (/dev/i2c-*) on this machine.")
+    scanner = scanner or scan
+    found = []
+    for path in paths:
+        number = path.rsplit("-", 1)[-1]
+        entry = Found(kind="i2c", address=f"i2c://{number}", description=path)
+        try:
+            answers = scanner(int(number) if number.isdigit() else path)
+        except Exception as exc:  # noqa: BLE001 - a bus we may not open is reported, not fatal
+            entry.description = f"{path}: cannot scan ({exc})"
+            if isinstance(exc, PermissionError) or "ermission" in str(exc):
+                entry.description += "; add yourself to the i2c group"
+        else:
+            entry.details = [_describe_chip(a) for a in answers]
+            entry.known_board = ", ".join(d for d in entry.details if not d.startswith("0x") or " " in d)
+        found.append(entry)
+    return Detected(found, "")
+
+
+class I2CBackend(Backend):
+    """i2c://BUS: sensor chips read directly by the host."""
+
+    scheme = "i2c"
+    form = "i2c://BUS[?chip=mpu9250&profile=...&eeprom=24c02|24c32@0x51], like i2c://1"
+    options = {"chip": str, "profile": str, "axes": str, "rate": float, "address": lambda v: int(v, 0),
+               "eeprom": str}
+
+    @classmethod
+    def open(cls, target: str, **options: Any) -> Board:
+        return open_i2c(target, **options)
+
+    @classmethod
+    def detect_available(cls, paths: Iterable[str] | None = None,
+                         scanner: Callable[[Any], Iterable[Any]] | None = None) -> Detected:
+        return i2c_buses(paths, scanner)

@@ -97,8 +97,9 @@ class EepromCalibrationStore:
     def __init__(self, eeprom: Eeprom24C):
         self.eeprom = eeprom
 
-    def read_slots(self):
-        return tuple(self.eeprom.read(a, storage.SLOT_SIZE) for a in storage.EEPROM_SLOT_ADDRESSES)
+    def read_slots(self) -> tuple[bytes, bytes]:
+        first, second = (self.eeprom.read(a, storage.SLOT_SIZE) for a in storage.EEPROM_SLOT_ADDRESSES)
+        return first, second
 
     def stored(self):
         """(record, slot index, generation) of the record in force, or (None, None, 0)."""

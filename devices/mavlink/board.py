@@ -17,10 +17,11 @@ common message set):
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
-from devices.board import Board, BoardInfo, Sample
+from devices.board import Backend, Board, BoardInfo, Capability, Sample
 from devices.errors import AddressError, BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.mavlink import compass as ardupilot
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
@@ -69,7 +70,7 @@ class MavlinkBoard(Board):
         self._previous: dict | None = None
         self._closed = False
         self._seen_index: set[int] = set()
-        self.stream_method = None
+        self.stream_method: str | None = None
         self.where = name
         self._connect(name, heartbeat_timeout)
 
@@ -92,7 +93,8 @@ class MavlinkBoard(Board):
             name=f"ArduPilot {vehicle} (system {self.system}) compass {self.compass}", kind="ardupilot",
             firmware="ArduPilot", uid=f"sys{self.system}-compass{self.compass}-dev{dev_id:x}",
             rates_hz={"accel": self._rate_hz, "gyro": self._rate_hz, "mag": self._rate_hz}, can_store=True,
-            capabilities=("no_staging", "no_deviation_terms", "symmetric_soft_iron_only", "keeps_iron_only"),
+            capabilities=(Capability.NO_STAGING, Capability.NO_DEVIATION_TERMS, Capability.SYMMETRIC_SOFT_IRON_ONLY,
+                          Capability.KEEPS_IRON_ONLY),
         )
         self.vehicle = vehicle
 
@@ -155,7 +157,7 @@ class MavlinkBoard(Board):
     def identify(self) -> BoardInfo:
         return self.info
 
-    def start_stream(self, rate_hz: float | None = None) -> None:
+    def _start_stream(self, rate_hz: float | None) -> None:
         self._rate_hz = float(rate_hz or DEFAULT_RATE_HZ)
         self._refresh_correction()
         name, msg_id = STREAMS[self.compass]
@@ -167,10 +169,9 @@ class MavlinkBoard(Board):
             self.stream_method = "REQUEST_DATA_STREAM"
         self._streaming = True
 
-    def stop_stream(self) -> None:
+    def _stop_stream(self) -> None:
         if not self._streaming:
             return
-        self._streaming = False
         name, msg_id = STREAMS[self.compass]
         if self.stream_method == "SET_MESSAGE_INTERVAL":
             self._command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)  # -1: stop sending it
@@ -189,9 +190,9 @@ class MavlinkBoard(Board):
                     return msg.result == MAV_RESULT_ACCEPTED
         return False
 
-    def read_samples(self, timeout: float = 0.5) -> list[Sample]:
+    def _read_samples(self, timeout: float) -> list[Sample]:
         name, _ = STREAMS[self.compass]
-        samples = []
+        samples: list[Sample] = []
         deadline = time.monotonic() + timeout
         while True:
             wait = deadline - time.monotonic() if not samples else 0.0
@@ -207,18 +208,19 @@ class MavlinkBoard(Board):
         stamp = msg.time_usec * 1e-6 if hasattr(msg, "time_usec") else msg.time_boot_ms * 1e-3
         if self._t0 is None:
             self._t0 = stamp
-        accel = tuple(float(v) * GRAVITY / 1000.0 for v in (msg.xacc, msg.yacc, msg.zacc))
-        gyro = tuple(float(v) / 1000.0 for v in (msg.xgyro, msg.ygyro, msg.zgyro))
+        accel = (float(msg.xacc) * GRAVITY / 1000.0, float(msg.yacc) * GRAVITY / 1000.0,
+                 float(msg.zacc) * GRAVITY / 1000.0)
+        gyro = (float(msg.xgyro) / 1000.0, float(msg.ygyro) / 1000.0, float(msg.zgyro) / 1000.0)
         field = (msg.xmag, msg.ymag, msg.zmag)
         raw = ardupilot.undo([field], *self._correction)[0] / ardupilot.MILLIGAUSS_PER_UT
-        return Sample(stamp - self._t0, accel, gyro, tuple(float(v) for v in raw))
+        return Sample(stamp - self._t0, accel, gyro, (float(raw[0]), float(raw[1]), float(raw[2])))
 
     def _refresh_correction(self):
         self._correction = ardupilot.correction_of(self.params, self.compass)
 
     # --- Board: calibration -------------------------------------------------------------------------------
 
-    def get_calibration(self, which: str = "active") -> CalibrationRecord | None:
+    def _get_calibration(self, which: str) -> CalibrationRecord | None:
         """What the vehicle holds now (re-read from it): ArduPilot keeps one calibration, so every slot is it."""
         for name in ardupilot.calibration_params(self.compass):
             self._read_param(name)
@@ -338,19 +340,11 @@ class MavlinkBoard(Board):
 
     # --- close ---------------------------------------------------------------------------------------------
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
+    def _close(self) -> None:
         try:
-            self.stop_stream()
-        except DeviceError:
+            self.conn.close()
+        except OSError:
             pass
-        finally:
-            try:
-                self.conn.close()
-            except OSError:
-                pass
 
 
 def connection_string(target: str) -> str:
@@ -379,8 +373,22 @@ def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: flo
     except Exception as exc:  # pymavlink raises serial, socket and its own errors alike
         raise DeviceError(f"Cannot open the MAVLink link {device} ({exc}); check the port or address.") from None
     try:
-        return MavlinkBoard(conn, f"mavlink://{device}", compass, **({"heartbeat_timeout": timeout} if timeout
-                                                                      else {}))
+        if timeout:
+            return MavlinkBoard(conn, f"mavlink://{device}", compass, heartbeat_timeout=timeout)
+        return MavlinkBoard(conn, f"mavlink://{device}", compass)
     except BaseException:
         conn.close()
         raise
+
+
+class MavlinkBackend(Backend):
+    """mavlink://LINK: an ArduPilot flight controller's compass and IMU."""
+
+    scheme = "mavlink"
+    form = ("mavlink:///dev/ttyACM0?baud=115200, mavlink://udp:0.0.0.0:14550 or mavlink://tcp:HOST:5760 "
+            "[?compass=1|2|3]")
+    options = {"baud": int, "compass": int, "timeout": float}
+
+    @classmethod
+    def open(cls, target: str, **options: Any) -> Board:
+        return open_mavlink(target, **options)

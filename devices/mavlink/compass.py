@@ -36,7 +36,9 @@ def calibration_params(compass: int = 1) -> list[str]:
 
 def correction_of(params: dict, compass: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
     """(OFS in mG, M, scale) that ArduPilot applies to compass `compass` with these values (defaults where unset)."""
-    get = lambda base, axis, default: float(params.get(param_name(base, compass, axis), default))  # noqa: E731
+    def get(base: str, axis: str, default: float) -> float:
+        return float(params.get(param_name(base, compass, axis), default))
+
     ofs = np.array([get("OFS", a, 0.0) for a in "XYZ"])
     dia = [get("DIA", a, 1.0) for a in "XYZ"]
     odi = [get("ODI", a, 0.0) for a in "XYZ"]

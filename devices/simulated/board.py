@@ -12,8 +12,8 @@ or real (samples appear at the wall-clock rate). The virtual hand holds still un
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,9 +23,11 @@ from firmware_protocol.framing import VERSION, FrameDecoder, encode_frame
 from firmware_protocol.record import CalibrationRecord, RecordError
 from firmware_protocol.storage import ERASED_SLOT, factory_reset_order, plan_commit, read_slots
 
+from devices.board import Backend, Board
+from devices.clock import Clock, SystemClock, VirtualClock
 from devices.drivers.protocol import ProtocolBoard
 from devices.errors import DeviceError
-from devices.simulated.hand import HandScript, Still, Tilt, Turn
+from devices.simulated.hand import HandScript, Segment, Still, Tilt, Turn
 from devices.simulated.simulate import BoardSimulator
 from devices.transports.memory import MemoryTransport
 
@@ -58,7 +60,7 @@ class VirtualHand:
         self._now = now                 # callable: board time in seconds
         self._queue = list(planned)     # segments waiting to be appended
         self.busy_until = 0.0           # end of the last prompted or scripted (non-idle) motion
-        self.prompts = []               # (board time, action) of every prompt, for tests and logs
+        self.prompts: list[tuple[float, str]] = []  # (board time, action) of every prompt, for tests and logs
 
     @property
     def busy(self) -> bool:
@@ -89,9 +91,9 @@ class VirtualHand:
                 self.script.append(Still(HAND_LEAD_S))
 
 
-def parse_script(text: str) -> list:
+def parse_script(text: str) -> list[Segment]:
     """'still:3,turn:360:20,still:3,tilt:10:-5:2' -> hand segments (turn:DEG[:RATE], tilt:ROLL:PITCH[:S])."""
-    segments = []
+    segments: list[Segment] = []
     for item in filter(None, (part.strip() for part in text.split(","))):
         name, *args = item.split(":")
         try:
@@ -156,38 +158,13 @@ class RecordingSource:
         return self._t[rows], self._accel[rows], self._gyro[rows], self._mag[rows]
 
 
-# --- the board's clock ----------------------------------------------------------------------------------------
-
-
-class VirtualClock:
-    """Board time that moves only when the host reads: as fast as the host can take the samples."""
-
-    virtual = True
-
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-
-class RealClock:
-    virtual = False
-
-    def __init__(self):
-        self._start = time.monotonic()
-
-    def now(self) -> float:
-        return time.monotonic() - self._start
-
-
 # --- the firmware -----------------------------------------------------------------------------------------------
 
 
 @dataclass
 class FirmwareIdentity:
     name: str = "magcal sim"
-    fw_version: tuple = (1, 0, 0)
+    fw_version: tuple[int, int, int] = (1, 0, 0)
     capabilities: int = m.Capability.CAN_STREAM | m.Capability.CAN_STORE | m.Capability.FACTORY_RESET
     unique_id: bytes = b"SIMBOARD"
     accel_scale: float = ACCEL_SCALE
@@ -214,16 +191,17 @@ class ProtocolFirmware:
         self.source = source
         self.power_cut_at = power_cut_at
         self.flash_steps = 0
-        self.clock = clock or VirtualClock()
+        self.clock: Clock = clock or VirtualClock()
+        self._epoch = self.clock.monotonic()   # the board's time starts at its power-up
         self.identity = identity or FirmwareIdentity()
         self.flash = flash if flash is not None else [bytearray(ERASED_SLOT), bytearray(ERASED_SLOT)]
         self.drop_every = int(drop_every)
         self.t0_us = int(t0_us)
         self.decoder = FrameDecoder()
         self.streaming = False
-        self.staged = None
+        self.staged: CalibrationRecord | None = None
         self.active = self._boot_record()
-        self.requests = []          # (type, seq) of every request handled, for tests
+        self.requests: list[tuple[int, int]] = []  # (type, seq) of every request handled, for tests
         self._out = bytearray()
         self._tx_seq = 0
         self._sample_counter = 0
@@ -261,6 +239,10 @@ class ProtocolFirmware:
         return data
 
     # time and samples
+    def elapsed(self) -> float:
+        """Board time: seconds since power-up."""
+        return self.clock.monotonic() - self._epoch
+
     def _advance(self, timeout: float) -> None:
         clock = self.clock
         if clock.virtual:
@@ -269,18 +251,18 @@ class ProtocolFirmware:
                 return
             if self.streaming:
                 step = max(step, 1.0 / self.source.rate_hz)
-            clock.t += step
-            self._produce(clock.t)
+            clock.sleep(step)
+            self._produce(self.elapsed())
             return
-        self._produce(clock.now())
+        self._produce(self.elapsed())
         if self._out or timeout <= 0:
             return
-        wait = min(self.source.next_time() - clock.now(), timeout)
+        wait = min(self.source.next_time() - self.elapsed(), timeout)
         if wait > 0 and math.isfinite(wait):
-            time.sleep(wait)
+            clock.sleep(wait)
         elif not math.isfinite(wait):
-            time.sleep(timeout)
-        self._produce(clock.now())
+            clock.sleep(timeout)
+        self._produce(self.elapsed())
 
     def _produce(self, now: float) -> None:
         t, accel, gyro, mag = self.source.read_until(now)
@@ -293,7 +275,7 @@ class ProtocolFirmware:
         out = self._out
         for i, row in enumerate(counts):
             if no_mag[i]:
-                mag_counts, flags = self._last_mag_counts, m.SampleFlag.NO_NEW_MAG
+                mag_counts, flags = self._last_mag_counts, int(m.SampleFlag.NO_NEW_MAG)
             else:
                 mag_counts, flags = (row[6], row[7], row[8]), 0
                 self._last_mag_counts = mag_counts
@@ -353,7 +335,7 @@ class ProtocolFirmware:
 
     def _on_getcal(self, frame, msg) -> bytes:
         if msg.which == m.CalWhich.ACTIVE:
-            record = self.active
+            record: CalibrationRecord | None = self.active
         elif msg.which == m.CalWhich.STAGED:
             record = self.staged
         else:
@@ -410,6 +392,8 @@ class SimulatedBoard(ProtocolBoard):
     distortion (scale of the place's distortions), heading (start, degrees), drop_every, t0_us, flash (two slots).
     """
 
+    firmware: ProtocolFirmware
+
     def __init__(self, place: str = "A", seed: int = 0, rate: float = 100.0, mag_rate: float | None = None,
                  time: str = "virtual", script: str | list = "", distortion: float = 1.0,
                  heading: float | None = None, drop_every: int = 0, t0_us: int = 0, flash=None, **driver_options):
@@ -420,9 +404,9 @@ class SimulatedBoard(ProtocolBoard):
                                             distortion_scale=float(distortion), start_heading_deg=heading)
         except ValueError as exc:  # SimulationError is a ValueError
             raise DeviceError(f"sim:// cannot simulate that board: {exc}") from None
-        clock = VirtualClock() if time == "virtual" else RealClock()
+        clock = VirtualClock() if time == "virtual" else SystemClock()
         planned = parse_script(script) if isinstance(script, str) else list(script)
-        self.hand = VirtualHand(self.simulator.script, clock.now, planned)
+        self.hand = VirtualHand(self.simulator.script, lambda: self.firmware.elapsed(), planned)
         source = SimulatedSource(self.simulator, self.hand)
         identity = FirmwareIdentity(unique_id=f"SIM{int(seed) & 0xFFFFF:05d}".encode()[:8])
         self.firmware = ProtocolFirmware(source, clock, identity, flash=flash, drop_every=drop_every, t0_us=t0_us)
@@ -446,5 +430,19 @@ class SimulatedBoard(ProtocolBoard):
         return self.simulator.metadata()
 
 
-def open_sim_board(**options) -> SimulatedBoard:
+def open_sim_board(**options: Any) -> SimulatedBoard:
     return SimulatedBoard(**options)
+
+
+class SimBackend(Backend):
+    """sim://?options: the simulated board."""
+
+    scheme = "sim"
+    form = "sim://[?place=A|B|C&seed=N&rate=HZ&mag_rate=HZ&time=virtual|real&script=still:3,turn:360]"
+    options = {"place": str, "seed": int, "rate": float, "mag_rate": float, "time": str, "script": str,
+               "distortion": float, "heading": float, "drop_every": int, "t0_us": int}
+    takes_target = False
+
+    @classmethod
+    def open(cls, target: str, **options: Any) -> Board:
+        return open_sim_board(**options)

@@ -108,11 +108,14 @@ class _Pose:
     pitch: float
 
 
+Segment = Still | Turn | Tilt
+
+
 @dataclass
 class _Placed:
     """A segment placed in time, with the nominal pose it starts from and (for a turn) its rate variation."""
 
-    segment: object
+    segment: Segment
     t0: float
     t1: float
     start: _Pose
@@ -204,7 +207,7 @@ class HandScript:
         """Add a segment at the end of the script; returns its (name, t_start, t_end)."""
         if not isinstance(segment, (Still, Turn, Tilt)):
             raise SimulationError(f"a hand script takes Still, Turn or Tilt segments, not {type(segment).__name__}.")
-        dur = segment.duration_s
+        dur = float(segment.duration_s or 0.0)  # a Turn's is set in __post_init__
         if not np.isfinite(dur) or dur <= 0:
             raise SimulationError(f"a {segment.name} segment needs a positive finite duration, got {dur!r} s.")
         t0 = self.duration_s
@@ -232,7 +235,8 @@ class HandScript:
             return ()
         rng = np.random.default_rng([self.seed, 2, index])
         n_terms = 6
-        omega = 2 * np.pi * rng.uniform(*self.hand.rate_band_hz, n_terms) * dur  # rad per unit tau
+        low, high = self.hand.rate_band_hz
+        omega = 2 * np.pi * rng.uniform(low, high, n_terms) * dur  # rad per unit tau
         phase = rng.uniform(0, 2 * np.pi, n_terms)
         weights = rng.uniform(0.5, 1.0, n_terms)
         weights /= np.sqrt((weights**2).sum() / 2)

@@ -8,6 +8,7 @@ exchange to a `tap` (a callable `tap(direction, raw_bytes)` with direction "in" 
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 
 
 class Transport(abc.ABC):
@@ -15,7 +16,7 @@ class Transport(abc.ABC):
 
     name: str = "transport"  # what the user knows the device by, for error messages
     kind: str = "stream"     # "serial", "hid", "memory"; a capture records it
-    tap = None               # optional callable(direction, raw bytes)
+    tap: Callable[[str, bytes], None] | None = None  # optional callable(direction, raw bytes)
 
     def __init__(self):
         self._pushed_back = b""

@@ -23,7 +23,7 @@ import serial
 try:  # a pty whose other end died makes tcdrain (pyserial's flush) raise termios.error, not OSError
     from termios import error as _TermiosError
 except ImportError:  # not on this platform
-    _TermiosError = OSError
+    _TermiosError = OSError  # type: ignore[misc, assignment]
 
 from devices.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.transports import Transport

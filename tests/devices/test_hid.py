@@ -8,7 +8,8 @@ from firmware_protocol.record import CalibrationRecord
 from devices.discovery import discover
 from tests.doubles.hid_device import FakeHidDevice, FakeHidModule
 from devices.registry import open_board
-from devices.simulated.board import ProtocolFirmware, RecordingSource, VirtualClock
+from devices.clock import VirtualClock
+from devices.simulated.board import ProtocolFirmware, RecordingSource
 
 import pytest
 

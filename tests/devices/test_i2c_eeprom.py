@@ -5,6 +5,7 @@ import pytest
 from devices.errors import BoardRejected, DeviceError
 from devices.i2c.bus import I2CBus
 from devices.i2c.eeprom import Eeprom24C
+from devices.registry import backend, convert_options, parse_address
 from tests.doubles.i2c_chips import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
 from firmware_protocol import storage
 from firmware_protocol.errors import ErrorCode
@@ -165,10 +166,8 @@ def test_a_write_protected_eeprom_is_named_as_such():
 
 
 def test_the_i2c_address_takes_the_eeprom_type():
-    from devices.registry import parse_address, _convert
-
     scheme, target, options = parse_address("i2c://1?chip=mpu9250&eeprom=24c32@0x51")
-    assert _convert(scheme, options) == {"chip": "mpu9250", "eeprom": "24c32@0x51"}
+    assert convert_options(backend(scheme), options) == {"chip": "mpu9250", "eeprom": "24c32@0x51"}
 
 
 def test_offset_board_with_eeprom_restores_the_registers_at_open():

@@ -5,6 +5,7 @@ import sys
 
 import pytest
 
+from devices.drivers import serial_board
 from devices.errors import AddressError, DeviceError
 from devices.registry import open_board, parse_address
 
@@ -55,9 +56,7 @@ def test_permission_denied_says_how_to_fix_it():
 
 
 def test_silent_serial_port_is_neither_protocol(monkeypatch):
-    import devices.registry
-
-    monkeypatch.setattr(devices.registry, "DETECT_TIMEOUT_S", 1.0)   # the real boot window is 4.5 s
+    monkeypatch.setattr(serial_board, "DETECT_TIMEOUT_S", 1.0)   # the real boot window is 4.5 s
     with pytest.raises(DeviceError, match="answers neither the magcal protocol"):
         open_board("serial://loop://")  # loop:// echoes our IDENTIFY back: no IDENTITY, no Raw: lines
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from devices.errors import DeviceError
-from devices.registry import _attach_capture, open_board
+from devices.capture import capture_board
+from devices.registry import open_board
 from devices.replay import EndOfCapture
 from devices.simulated.board import SimulatedBoard
 
@@ -112,7 +113,7 @@ def test_broken_captures_name_the_line(tmp_path):
 def test_capture_and_real_time_replay_round_trip(tmp_path):
     path = tmp_path / "short.jsonl"
     board = SimulatedBoard(seed=9, rate=50, identify=False)
-    _attach_capture(board, path, "serial")
+    capture_board(board, path)
     board.identify()
     board.start_stream()
     want = []

@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from devices.drivers.serial_board import TextLines
 from devices.errors import DeviceError, DeviceTimeout
 from tests.doubles.motioncal_board import FakeMotionCalBoard
 from tests.doubles.reset_on_open import ResetOnOpen
@@ -155,8 +156,6 @@ def test_a_board_that_stops_reading_cannot_hang_a_write(monkeypatch):
 def test_text_lines_before_a_frame_do_not_spoil_it():
     from firmware_protocol import messages as m
     from firmware_protocol.framing import FrameDecoder
-
-    from devices.registry import TextLines
 
     frame = m.encode_message(m.Identify(1, 1), 7)
     text = TextLines()

@@ -29,6 +29,7 @@ import os
 from smbus2 import i2c_msg
 from smbus2.smbus2 import I2C_M_RD
 
+from devices.clock import VirtualClock
 from devices.i2c.axes import IDENTITY, apply, transpose
 from devices.i2c.board import open_i2c_board
 from devices.i2c.profiles import BoardProfile, parse_chip
@@ -37,19 +38,7 @@ G = 9.80665
 DEG = math.pi / 180.0
 
 
-class FakeClock:
-    """A monotonic clock that only moves when told to (sleep advances it at once)."""
-
-    def __init__(self, t=0.0):
-        self.t = float(t)
-
-    def monotonic(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += max(0.0, float(dt))
-
-    advance = sleep
+FakeClock = VirtualClock  # shared by the bus, the chips and the driver, so tests never sleep
 
 
 def _nak():

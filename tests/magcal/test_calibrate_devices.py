@@ -157,7 +157,8 @@ def test_calibrate_over_hid_reports(tmp_path):
     in Raw HID mode, whose serial-emulation interface hidapi lists first, read as cython-hidapi reads (a zero
     timeout blocks unless the device is non-blocking)."""
     from tests.doubles.hid_device import FakeHidModule, teensy_rawhid
-    from devices.simulated.board import ProtocolFirmware, VirtualClock
+    from devices.clock import VirtualClock
+    from devices.simulated.board import ProtocolFirmware
 
     sim, columns = turn_recording()
     firmware = ProtocolFirmware(RecordingSource(columns), VirtualClock())

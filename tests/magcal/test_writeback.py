@@ -204,16 +204,16 @@ class FaultyBoard(Board):
     def identify(self):
         return self.inner.identify()
 
-    def start_stream(self, rate_hz=None):
+    def _start_stream(self, rate_hz):
         self.inner.start_stream(rate_hz)
 
-    def read_samples(self, timeout=0.5):
+    def _read_samples(self, timeout):
         return self.inner.read_samples(timeout)
 
-    def stop_stream(self):
+    def _stop_stream(self):
         self.inner.stop_stream()
 
-    def get_calibration(self, which="active"):
+    def _get_calibration(self, which):
         self.calls.append(f"get_{which}")
         record = self.inner.get_calibration(which)
         if which == "staged" and self.interrupt == "read_back":
@@ -243,7 +243,7 @@ class FaultyBoard(Board):
         self.calls.append("revert")
         self.inner.revert()
 
-    def close(self):
+    def _close(self):
         self.inner.close()
 
 
