@@ -12,15 +12,17 @@ from __future__ import annotations
 import collections
 import logging
 import time
+from typing import Any
 
 import numpy as np
 
 from firmware_protocol import messages as m
 from firmware_protocol.errors import ErrorCode, ProtocolError
 from firmware_protocol.framing import VERSION, FrameDecoder
+from firmware_protocol.record import CalibrationRecord
 from firmware_protocol.samples import concatenate, split_samples
 
-from devices.board import Board, BoardInfo, Sample
+from devices.board import Board, BoardInfo, Capability, Sample
 from devices.drivers.pending import PendingReader
 from devices.errors import BoardRejected, DeviceError, DeviceTimeout
 
@@ -30,7 +32,7 @@ HOST_MIN_VERSION = VERSION
 HOST_MAX_VERSION = VERSION
 WHICH = {"active": m.CalWhich.ACTIVE, "staged": m.CalWhich.STAGED, "stored": m.CalWhich.STORED}
 
-_HINTS = {
+_HINTS: dict[int, str] = {
     ErrorCode.BAD_CRC: "the request was garbled on the way; try again",
     ErrorCode.BAD_LENGTH: "the request had the wrong length for this firmware",
     ErrorCode.UNKNOWN_TYPE: "this firmware does not know that request",
@@ -42,11 +44,11 @@ _HINTS = {
 }
 
 _CAPABILITY_NAMES = {
-    m.Capability.CAN_STREAM: "stream",
-    m.Capability.CAN_STORE: "store",
-    m.Capability.FACTORY_RESET: "factory_reset",
-    m.Capability.RATE_CONTROL: "rate_control",
-    m.Capability.APPLIES_CAL: "applies_calibration",
+    m.Capability.CAN_STREAM: Capability.STREAM,
+    m.Capability.CAN_STORE: Capability.STORE,
+    m.Capability.FACTORY_RESET: Capability.FACTORY_RESET,
+    m.Capability.RATE_CONTROL: Capability.RATE_CONTROL,
+    m.Capability.APPLIES_CAL: Capability.APPLIES_CALIBRATION,
 }
 
 
@@ -124,15 +126,15 @@ class ProtocolBoard(PendingReader, Board):
         self.retries = retries
         self.commit_timeout = commit_timeout
         self.decoder = FrameDecoder()
-        self.logs = collections.deque(maxlen=200)  # (level, text) of LOG frames
+        self.logs: collections.deque[tuple[int, str]] = collections.deque(maxlen=200)  # (level, text) of LOGs
         self._tx_seq = 0
-        self._replies = collections.deque()
+        self._replies: collections.deque[Any] = collections.deque()
         self._pending = []
         self._clock = StreamClock()
         self._rejected = 0
         self._deferred_error = None
         self._streaming = False
-        self.identity = None
+        self.identity: m.Identity | None = None
         self.info = BoardInfo(name=transport.name, kind="magcal-protocol")
         self._scales = np.ones(9)
         if identify:
@@ -236,7 +238,7 @@ class ProtocolBoard(PendingReader, Board):
         self.info = board_info_from_identity(reply)
         return self.info
 
-    def start_stream(self, rate_hz: float | None = None) -> None:
+    def _start_stream(self, rate_hz: float | None) -> None:
         rate = 0 if rate_hz is None else int(round(rate_hz))
         if not 0 <= rate <= 0xFFFF:
             raise DeviceError(f"A stream rate must be 0..65535 Hz, not {rate_hz}.")
@@ -245,11 +247,11 @@ class ProtocolBoard(PendingReader, Board):
         self._request(m.StreamStart(rate))
         self._streaming = True
 
-    def stop_stream(self) -> None:
+    def _stop_stream(self) -> None:
         self._request(m.StreamStop())
         self._streaming = False
 
-    def read_samples(self, timeout: float = 0.5) -> list[Sample]:
+    def _read_samples(self, timeout: float) -> list[Sample]:
         blocks = self._take_pending(timeout)
         return self._to_samples(blocks) if blocks else []
 
@@ -276,9 +278,7 @@ class ProtocolBoard(PendingReader, Board):
         """Decoder counters plus dropped samples, for status output."""
         return {**self.decoder.counters(), "dropped_samples": self.dropped_samples}
 
-    def get_calibration(self, which: str = "active"):
-        if which not in WHICH:
-            raise DeviceError(f"Calibration 'which' must be one of {', '.join(WHICH)}, not {which!r}.")
+    def _get_calibration(self, which: str) -> CalibrationRecord | None:
         try:
             reply = self._request(m.GetCal(WHICH[which]))
         except BoardRejected as exc:
@@ -305,13 +305,5 @@ class ProtocolBoard(PendingReader, Board):
         if not isinstance(reply, m.Ack):
             raise DeviceError(f"{self.name} answered {name} with {type(reply).__name__} instead of ACK.")
 
-    def close(self) -> None:
-        if getattr(self, "_closed", False):
-            return
-        self._closed = True
-        if self._streaming:
-            try:
-                self.stop_stream()
-            except DeviceError:
-                pass
+    def _close(self) -> None:
         self.transport.close()
