@@ -57,7 +57,8 @@ class AK8963(RegisterDevice):
         # Sensitivity adjustment: Hadj = H * ((ASA - 128) * 0.5 / 128 + 1), ASA readable in fuse ROM mode only.
         self._set_mode(self.MODE_FUSE_ROM)
         asa = self.read_registers(self.ASA_REGISTER, 3)
-        self.adjust = tuple((a - 128) / 256.0 + 1.0 for a in asa)
+        ax, ay, az = ((a - 128) / 256.0 + 1.0 for a in asa)
+        self.adjust = (ax, ay, az)
         self._set_mode(self.MODE_POWER_DOWN)
 
     def configure(self, rate_hz=None):

@@ -18,7 +18,7 @@ import math
 
 from devices.errors import DeviceError
 
-from .registers import RegisterDevice, ROVector, RWVector, UnaryStruct
+from .registers import BankSelect, RegisterDevice, ROVector, RWVector, UnaryStruct
 
 CONFIG, AMG, NDOF = 0x00, 0x07, 0x0C
 UNIT_SEL_SI = 0x02                       # m/s², rad/s, degrees, Celsius, Windows orientation
@@ -45,6 +45,7 @@ class BNO055(RegisterDevice):
     # cannot follow: transfers then fail now and then (i2c-bus doc/raspberry-pi-software-i2c.md). Try them again.
     STRETCHES_CLOCK = True
     TRANSFER_TRIES = 4
+    BANK_SELECT = BankSelect(PAGE_ID, count=2)
 
     data = ROVector(0x08, "<9h")         # accel x, y, z, mag x, y, z, gyro x, y, z
     unit_sel = UnaryStruct(0x3B, "B")
@@ -56,28 +57,12 @@ class BNO055(RegisterDevice):
 
     def __init__(self, bus, address, sleep=None):
         super().__init__(bus, address, sleep)
-        self._page = None
         self._last_mag = None
         self._new_mag = None
         self._polls_since_mag = 0
         self.overruns = 0
         self.overflows = 0
         self.gyro_lsb_per_rads = self._amg_gyro_scale(0)
-
-    def select_bank(self, bank):
-        if bank != self._page:
-            self._transfer(lambda: self.bus.write(self.address, PAGE_ID, bytes([bank])))
-            self._page = bank
-
-    def read_identity(self):
-        return self._transfer(lambda: self.bus.read(self.address, self.WHO_AM_I[0], 1))[0]  # only reads
-
-    def recover_identity(self):
-        # Left on page 1 by a previous program: PAGE_ID reads 1 on both pages; switch back only then.
-        if self._transfer(lambda: self.bus.read(self.address, PAGE_ID, 1))[0] != 1:
-            return self.read_identity()
-        self._page = None
-        return self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
 
     def set_mode(self, mode):
         current = self.opr_mode & 0x0F

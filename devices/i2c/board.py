@@ -569,13 +569,8 @@ def _identify_akm(bus):
 
 def _probe_behind_bypass(bus, host):
     try:
-        master, bypass = host.i2c_mst_en, host.bypass_en
-        host.enable_bypass()
-        try:
+        with host.bypass_for_a_moment():
             return _identify_akm(bus)
-        finally:
-            host.bypass_en = bypass
-            host.i2c_mst_en = master
     except DeviceError:
         return None
 

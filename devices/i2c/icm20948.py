@@ -10,12 +10,12 @@ Bank 2: GYRO_SMPLRT_DIV 0x00 (rate 1.1 kHz / (1 + div)), GYRO_CONFIG_1 0x01, ACC
 from __future__ import annotations
 
 from .mpu9250 import DEG, G
-from .registers import RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits, UnaryStruct
+from .registers import AuxiliaryBusHost, BankSelect, ROUnaryStruct, ROVector, RWBit, RWBits, UnaryStruct
 
 REG_BANK_SEL = 0x7F
 
 
-class ICM20948(RegisterDevice):
+class ICM20948(AuxiliaryBusHost):
     NAME = "ICM-20948"
     KEY = "icm20948"
     ADDRESSES = (0x68, 0x69)
@@ -25,6 +25,7 @@ class ICM20948(RegisterDevice):
     ACCEL_RANGE, GYRO_RANGE = 1, 1
     GYRO_BASE_HZ, ACCEL_BASE_HZ = 1100.0, 1125.0
     NATIVE_RATE_HZ = 100.0
+    BANK_SELECT = BankSelect(REG_BANK_SEL, shift=4, count=4)
 
     i2c_mst_en = RWBit(0x03, 5)
     pwr_mgmt_1 = UnaryStruct(0x06, "B")
@@ -41,32 +42,9 @@ class ICM20948(RegisterDevice):
     accel_fs_sel = RWBits(2, 0x14, 1, bank=2)
     accel_fchoice = RWBit(0x14, 0, bank=2)
 
-    def __init__(self, bus, address, sleep=None):
-        super().__init__(bus, address, sleep)
-        self._bank = None  # unknown until written once
-
-    def read_identity(self):
-        # Bank 0's WHO_AM_I by a read alone: selecting a bank is a write, and detection must not write to whatever
-        # answers at 0x68 / 0x69 (often a DS1307 / DS3231 real-time clock).
-        return self.bus.read(self.address, self.WHO_AM_I[0], 1)[0]
-
-    def recover_identity(self):
-        # A previous program may have left another bank selected. REG_BANK_SEL reads back in every bank; select
-        # bank 0 only when it looks like one naming another bank (bits 5..4 set, nothing else).
-        bank_sel = self.bus.read(self.address, REG_BANK_SEL, 1)[0]
-        if bank_sel & ~0x30 or not bank_sel & 0x30:
-            return self.read_identity()
-        self._bank = None
-        return self.read_registers(self.WHO_AM_I[0], 1, bank=0)[0]
-
-    def select_bank(self, bank):
-        if bank != self._bank:
-            self.bus.write(self.address, REG_BANK_SEL, bytes([bank << 4]))
-            self._bank = bank
-
     def setup(self):
         self.pwr_mgmt_1 = 0x80            # DEVICE_RESET (the bank register resets to 0 too)
-        self._bank = None
+        self.forget_bank()
         self.sleep(0.1)
         self.pwr_mgmt_1 = 0x01            # clear SLEEP (set at power-up), auto clock
         self.sleep(0.01)
@@ -78,10 +56,6 @@ class ICM20948(RegisterDevice):
         self.accel_fchoice = True
         self.raw_rdy_en = True
         self.enable_bypass()
-
-    def enable_bypass(self):
-        self.i2c_mst_en = False
-        self.bypass_en = True
 
     def configure(self, rate_hz=None):
         rate = self.NATIVE_RATE_HZ if rate_hz is None else float(rate_hz)

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 
-from .registers import RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits, UnaryStruct
+from .registers import AuxiliaryBusHost, ROUnaryStruct, ROVector, RWBit, RWBits, UnaryStruct
 
 G = 9.80665
 DEG = math.pi / 180.0
 
 
-class MPU9250(RegisterDevice):
+class MPU9250(AuxiliaryBusHost):
     NAME = "MPU-9250"
     KEY = "mpu9250"
     ADDRESSES = (0x68, 0x69)
@@ -56,11 +56,6 @@ class MPU9250(RegisterDevice):
         self.accel_fs_sel = self.ACCEL_RANGE
         self.raw_rdy_en = True
         self.enable_bypass()
-
-    def enable_bypass(self):
-        """Connect the auxiliary bus (AK8963) to the host bus."""
-        self.i2c_mst_en = False
-        self.bypass_en = True
 
     def configure(self, rate_hz=None):
         rate = self.NATIVE_RATE_HZ if rate_hz is None else float(rate_hz)

@@ -4,8 +4,10 @@ import pytest
 
 from devices.i2c.axes import AxisMapError, apply, format_axis_map, parse_axis_map
 from devices.i2c.bus import I2CBus, I2CError
-from tests.doubles.i2c_chips import FakeI2CBus, RegisterChip
-from devices.i2c.registers import RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits, RWVector
+from devices.i2c.icm20948 import ICM20948
+from devices.i2c.registers import (BankSelect, ChipMismatch, RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits,
+                                   RWVector)
+from tests.doubles.i2c_chips import FakeAK09916, FakeI2CBus, FakeICM20948, RegisterChip
 
 
 class _Chip(RegisterChip):
@@ -65,10 +67,48 @@ def test_identity_check_names_chip_address_expected_and_read(driver):
     dev, chip = driver
     dev.check_identity()
     chip.set_reg(0x0F, 0x55)
-    with pytest.raises(Exception) as err:
+    with pytest.raises(ChipMismatch) as err:
         dev.check_identity()
     message = str(err.value)
     assert "test chip" in message and "0x40" in message and "0x55" in message and "0x33" in message
+
+
+def test_a_banked_chip_writes_its_bank_register_only_when_the_bank_changes():
+    fake = FakeI2CBus()
+    icm = fake.attach(FakeICM20948())
+    bus = I2CBus(fake, "test bus")
+    writes = []
+    real_write = bus.write
+    bus.write = lambda address, register, data: (writes.append((register, bytes(data))), real_write(address,
+                                                                                                 register, data))
+    chip = ICM20948(bus, 0x68, lambda s: None)
+    chip.check_identity()
+    assert writes == []                               # the identity is read without selecting a bank
+    chip.gyro_smplrt_div = 9                          # bank 2
+    chip.accel_smplrt_div = 9                         # bank 2 again: no second selection
+    chip.raw_rdy_en = True                            # bank 0
+    assert [w for w in writes if w[0] == 0x7F] == [(0x7F, bytes([0x20])), (0x7F, bytes([0x00]))]
+    assert icm.reg(0x00, bank=2) == 9
+    chip.forget_bank()
+    chip.raw_rdy_en = True                            # after a reset the bank is selected again
+    assert writes[-2] == (0x7F, bytes([0x00]))
+
+
+def test_bank_select_reads_only_values_that_name_a_bank():
+    select = BankSelect(0x7F, shift=4, count=4)
+    assert select.encode(3) == bytes([0x30]) and select.decode(0x20) == 2 and select.decode(0x00) == 0
+    assert select.decode(0x21) is None and select.decode(0x40) is None   # other bits: not a bank register
+
+
+def test_the_bypass_probe_puts_both_bits_back():
+    fake = FakeI2CBus()
+    icm = fake.attach(FakeICM20948())
+    fake.attach(FakeAK09916(icm))
+    chip = ICM20948(I2CBus(fake, "test bus"), 0x68, lambda s: None)
+    chip.i2c_mst_en = True
+    with chip.bypass_for_a_moment():
+        assert chip.bypass_en and not chip.i2c_mst_en
+    assert chip.i2c_mst_en and not chip.bypass_en
 
 
 def test_absent_address_raises_i2c_error_with_address():
