@@ -14,6 +14,8 @@ from pathlib import Path
 
 import click
 
+from devices.capabilities import Capability
+
 from magcal.confirmation import confirm_write
 from magcal.errors import MagcalError, UsageError
 
@@ -31,7 +33,7 @@ def _close(board):
 
 def _slots(board) -> tuple[str, ...]:
     """The calibrations a board can tell apart: a sketch that stores on receipt has only the one in force."""
-    return ("active",) if "no_staging" in board.info.capabilities else ("active", "staged", "stored")
+    return ("active",) if Capability.NO_STAGING in board.info.capabilities else ("active", "staged", "stored")
 
 
 def _number(value, fmt="{:.3f}") -> str:
@@ -111,7 +113,7 @@ def read(device, output, as_json):
         held = {which: read_calibration(board, which) for which in _slots(board)}
         params = board.compass_parameters() if hasattr(board, "compass_parameters") else None  # a vehicle's set
         offsets = _imu_offsets(board)
-        dip_known = "no_dip" not in board.info.capabilities
+        dip_known = Capability.NO_DIP not in board.info.capabilities
     finally:
         _close(board)
     if output is not None:

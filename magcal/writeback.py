@@ -21,6 +21,7 @@ from dataclasses import dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
+from devices.capabilities import Capability
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
@@ -192,7 +193,7 @@ def record_differences(wrote: CalibrationRecord, read: CalibrationRecord | None,
 def _echo_decimals(board):
     """The echo rounding of boards that report their calibration as text (MotionCal sketches), IRON_ONLY for
     boards that keep nothing but hard and soft iron, else None."""
-    if "keeps_iron_only" in board.info.capabilities:
+    if Capability.KEEPS_IRON_ONLY in board.info.capabilities:
         return IRON_ONLY
     if board.info.kind != "motioncal":
         return None
@@ -229,7 +230,7 @@ def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = Tru
         raise WriteBackError(f"{name} cannot store a calibration (it has no persistent storage), so nothing was "
                              "written to it and the calibration was saved on the host only; apply it in your "
                              "own code from the calibration file.")
-    no_staging = "no_staging" in board.info.capabilities
+    no_staging = Capability.NO_STAGING in board.info.capabilities
     if no_staging and not commit:
         raise UsageError(f"{name} stores a calibration the moment it receives it, so it cannot be written without "
                          "committing; write it without --no-commit (commit=True).")

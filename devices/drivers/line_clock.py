@@ -47,8 +47,10 @@ class LineClock:
         self._last_t: float | None = None
         self._started = False
         self._held: list[tuple[int, list[Any], float]] = []   # [(first index, items, arrival)]
-        self._envelope: deque[tuple[int, float]] = deque()  # (index of the last line of a read, its arrival): the freshest read per window
-        self._window: tuple[float, int, float] | None = None  # [window start, index, arrival] of the freshest read in the current window
+        # (index of the last line of a read, its arrival): the freshest read per window
+        self._envelope: deque[tuple[int, float]] = deque()
+        # (window start, index, arrival) of the freshest read in the current window
+        self._window: tuple[float, int, float] | None = None
         self._fitted = False     # the period has been measured
 
     def stamp(self, index: int) -> float:

@@ -37,7 +37,7 @@ import numpy as np
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 from devices.board import Board, BoardInfo, Capability, Sample
-from devices.drivers.line_clock import LineClock
+from devices.drivers.line_clock import Gap, LineClock
 from devices.drivers.pending import PendingReader
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
@@ -160,8 +160,10 @@ class MotionCalBoard(PendingReader, Board):
         self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
-        self._previous: tuple[Any, Any, dict[str, Any]] | None = None  # (cal1, cal2) echoed before the last set_calibration, for revert()
-        self._exact: dict[str, tuple[float, ...] | None] = {"accel": None, "gyro": None}  # offsets (chip axes) known exactly, not from the echo
+        # (cal1, cal2, exact offsets) echoed before the last set_calibration, for revert()
+        self._previous: tuple[Any, Any, dict[str, Any]] | None = None
+        # offsets (chip axes) known exactly, not from the echo
+        self._exact: dict[str, tuple[float, ...] | None] = {"accel": None, "gyro": None}
         self.offsets_sent_from: dict[str, str] = {}    # "accel"/"gyro" -> "measured", "last packet" or "echo"
         self._measured: set[str] = set()               # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
@@ -293,7 +295,7 @@ class MotionCalBoard(PendingReader, Board):
         self._pending.clear()
 
     @property
-    def gaps(self):
+    def gaps(self) -> list[Gap]:
         """The gaps the clock bridged in the current stream (devices.drivers.line_clock.Gap)."""
         return list(self._clock.gaps)
 

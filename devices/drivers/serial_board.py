@@ -191,5 +191,6 @@ class SerialBackend(Backend):
     @classmethod
     def detect_available(cls, list_ports: Callable[[], Iterable[Any]] | None = None) -> Detected:
         ports = serial_ports(list_ports)
-        note = "" if ports or os.name != "posix" else "No serial ports found; a board on USB shows up as /dev/ttyACM* or /dev/ttyUSB*."
+        note = "" if ports or os.name != "posix" else \
+            "No serial ports found; a board on USB shows up as /dev/ttyACM* or /dev/ttyUSB*."
         return Detected(ports, note)

@@ -6,7 +6,7 @@ calibration record.
     scan(1)                                   # [(0x0C, "ak8963"), (0x68, "mpu9250")]
     board = open_i2c_board(1, chip="mpu9250", profile="x=-y,y=x,z=z")
 
-Tests drive the same drivers through register-level fakes: tests.doubles.i2c_chips.
+The tests drive the same drivers through register-level fakes of the chips (in the repository's tests/).
 """
 
 from .axes import AxisMapError, parse_axis_map

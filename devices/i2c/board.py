@@ -34,8 +34,9 @@ _IDENTITY_SOFT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 class I2CBoard(Board):
-    def __init__(self, bus, imu, mag, profile, store=None, clock=None, background=None, owns_bus=False,
-                 storage_note=""):  # fmt: skip
+    def __init__(self, bus: I2CBus, imu: Any, mag: Any, profile: BoardProfile,
+                 store: EepromCalibrationStore | None = None, clock: Clock | None = None,
+                 background: bool | None = None, owns_bus: bool = False, storage_note: str = ""):
         self.bus = bus
         self.imu = imu
         self.mag = mag
@@ -51,14 +52,14 @@ class I2CBoard(Board):
         self._queue: collections.deque[Sample] = collections.deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._error = None
+        self._error: DeviceError | None = None
         self._streaming = False
         self._closed = False
         self._pending_mag = None
-        self._last_t = None
+        self._last_t: float | None = None
         self._dropped = 0
         self._rate = imu.NATIVE_RATE_HZ
-        self._staged = None
+        self._staged: CalibrationRecord | None = None
         self._committed_here = False
         self._active = CalibrationRecord.identity()
         if store is not None:
@@ -94,7 +95,7 @@ class I2CBoard(Board):
             storage="; ".join(storage),
         )
 
-    def identify(self):
+    def identify(self) -> BoardInfo:
         with self._lock:
             self.imu.check_identity()
             if self.mag is not self.imu:
@@ -103,7 +104,7 @@ class I2CBoard(Board):
 
     # --- streaming ---
 
-    default_rate_hz = None  # used by start_stream(None); open_i2c_board(rate=...) sets it
+    default_rate_hz: float | None = None  # used by start_stream(None); open_i2c_board(rate=...) sets it
 
     def _start_stream(self, rate_hz: float | None) -> None:
         if rate_hz is None:
@@ -210,7 +211,7 @@ class I2CBoard(Board):
             self._thread = None
 
     @property
-    def dropped_samples(self):
+    def dropped_samples(self) -> int:
         """IMU samples missed between polls (from timestamp gaps) plus magnetometer overruns the chip flagged."""
         return self._dropped + getattr(self.mag, "overruns", 0)
 
@@ -274,7 +275,7 @@ class I2CBoard(Board):
             return CalibrationRecord.identity()
         return CalibrationRecord(method=255, hard_iron_uT=hard, field_uT=field or 0.0)
 
-    def set_calibration(self, record):
+    def set_calibration(self, record: CalibrationRecord) -> None:
         self._require_storage()
         try:
             record.validate()
@@ -296,7 +297,7 @@ class I2CBoard(Board):
                 raise BoardRejected(str(exc), code=ErrorCode.OUT_OF_RANGE) from None
         self._staged = record
 
-    def commit(self):
+    def commit(self) -> None:
         self._require_storage()
         if self._staged is None:
             raise BoardRejected("Nothing is staged to commit: call set_calibration() first.",
@@ -317,7 +318,8 @@ class I2CBoard(Board):
                     self._offset_chip().write_offsets(self._chip_offsets(record), self._field_for_chip(record))
                     self._check_offsets_read_back(record)
                 except BoardRejected:
-                    if slot is not None:  # SPEC.md §11 step 5: a refused commit must not come back at the next boot
+                    # SPEC.md §11 step 5: a refused commit must not come back at the next boot
+                    if slot is not None and self.store is not None:
                         self.store.invalidate(slot)
                     raise
         # In force is what the chip and the EEPROM hold: the record's floats as binary32.
@@ -336,11 +338,11 @@ class I2CBoard(Board):
                 code=ErrorCode.STORAGE_FAILURE,
             )
 
-    def revert(self):
+    def revert(self) -> None:
         self._require_storage()
         self._staged = None
 
-    def factory_reset(self):
+    def factory_reset(self) -> None:
         self._require_storage()
         identity = CalibrationRecord.identity()
         with self._lock:
@@ -483,8 +485,9 @@ def _open_store(bus, eeprom, clock):
     return EepromCalibrationStore(chip), ""
 
 
-def open_i2c_board(bus, chip=None, address=None, profile=None, eeprom=True, *, axes=None, rate=None,
-                   mag_address=None, clock=None, background=None):  # fmt: skip
+def open_i2c_board(bus: Any, chip: str | None = None, address: int | None = None, profile: Any = None,
+                   eeprom: Any = True, *, axes: Any = None, rate: float | None = None, mag_address: int | None = None,
+                   clock: Clock | None = None, background: bool | None = None) -> I2CBoard:
     """Open the sensor board on an I2C bus.
 
     bus: a bus number (1 for /dev/i2c-1), a device path, or an open smbus2-style object (tests pass a fake).

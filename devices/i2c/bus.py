@@ -2,11 +2,12 @@
 
 Every register access goes through `i2c_rdwr` so that a multi-byte read is one combined transaction
 (write the register pointer, repeated start, read n bytes), which is what auto-increment needs.
-Tests pass a fake with the same `i2c_rdwr` method (tests.doubles.i2c_chips.FakeI2CBus).
+Tests pass a fake with the same `i2c_rdwr` method.
 """
 
 from __future__ import annotations
 
+import smbus2
 from smbus2 import i2c_msg
 
 from devices.errors import DeviceError
@@ -24,8 +25,6 @@ class I2CError(DeviceError):
 def open_bus(bus):
     """(smbus-like object, owned) for a bus number, a /dev path or an already open bus object."""
     if isinstance(bus, (int, str)):
-        import smbus2
-
         number = bus
         if isinstance(bus, str) and bus.isdigit():
             number = int(bus)

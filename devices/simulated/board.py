@@ -23,7 +23,7 @@ from firmware_protocol.framing import VERSION, FrameDecoder, encode_frame
 from firmware_protocol.record import CalibrationRecord, RecordError
 from firmware_protocol.storage import ERASED_SLOT, factory_reset_order, plan_commit, read_slots
 
-from devices.board import Backend, Board
+from devices.board import Backend, Board, BoardInfo
 from devices.clock import Clock, SystemClock, VirtualClock
 from devices.drivers.protocol import ProtocolBoard
 from devices.errors import DeviceError
@@ -214,7 +214,7 @@ class ProtocolFirmware:
         record, _slot, _gen = read_slots(bytes(self.flash[0]), bytes(self.flash[1]))
         return record or CalibrationRecord.identity()
 
-    def stored_record(self):
+    def stored_record(self) -> CalibrationRecord | None:
         return read_slots(bytes(self.flash[0]), bytes(self.flash[1]))[0]
 
     def _flash_step(self, index: int, data: bytes) -> None:
@@ -415,7 +415,7 @@ class SimulatedBoard(ProtocolBoard):
         super().__init__(MemoryTransport(self.firmware, name=f"sim://?{query}"), **driver_options)
         self.info.kind = "simulated"
 
-    def identify(self):
+    def identify(self) -> BoardInfo:
         info = super().identify()
         info.kind = "simulated"
         return info

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from devices.capabilities import Capability
+
 import magcal
 from magcal.errors import DeviceError, MagcalError, UsageError
 from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
@@ -107,7 +109,7 @@ def methods_the_board_can_hold(info) -> tuple | None:
 
 
 def board_holds_deviation(info) -> bool:
-    return not ({"no_deviation_terms", "symmetric_soft_iron_only"} & set(info.capabilities))
+    return not ({Capability.NO_DEVIATION_TERMS, Capability.SYMMETRIC_SOFT_IRON_ONLY} & set(info.capabilities))
 
 
 class BoardSilent(DeviceError):

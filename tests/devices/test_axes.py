@@ -5,9 +5,9 @@ import pytest
 
 from devices.axes import format_axes, parse_axes
 from devices.errors import AddressError
-from tests.doubles.i2c_chips import FakeAK8963, FakeClock, FakeI2CBus, FakeMPU9250, G, constant_scene
 from devices.i2c.board import open_i2c
 from devices.registry import parse_address
+from tests.doubles.i2c_chips import FakeAK8963, FakeClock, FakeI2CBus, FakeMPU9250, G, constant_scene
 
 
 def test_both_forms_read_the_same_and_round_trip():

@@ -1,5 +1,6 @@
 """Address schemes come from the `magcal.devices` entry-point group; each backend lists what it can open."""
 
+import ast
 import importlib.metadata
 import sys
 from pathlib import Path
@@ -130,8 +131,6 @@ def test_pyproject_declares_the_built_in_backends():
 
 
 def test_registry_and_replay_do_not_import_each_other():
-    import ast
-
     def imports(path):
         tree = ast.parse(path.read_text())
         return {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module} | \

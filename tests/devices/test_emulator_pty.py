@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 
-from firmware_protocol.record import CalibrationRecord
-
 from devices.errors import DeviceDisconnected
-from tests.doubles.emulator import EmulatorProcess
-from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.registry import open_board
 from devices.simulated.board import RecordingSource
+from firmware_protocol.record import CalibrationRecord
+from tests.doubles.emulator import EmulatorProcess
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 
 
 def write_csv(path, rows=200, rate=100.0):

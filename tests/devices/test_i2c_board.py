@@ -8,13 +8,20 @@ import pytest
 from devices.errors import BoardRejected, DeviceDisconnected, DeviceError
 from devices.i2c import ChipMismatch, open_i2c_board, scan
 from devices.i2c.board import SystemClock
-from tests.doubles.i2c_chips import (
-    FakeAK8963, FakeAK09916, FakeClock, FakeI2CBus, FakeICM20948, FakeMPU9250, constant_scene, fake_board,
-    recording_scene,
-)  # fmt: skip
 from devices.simulated import simulate
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord
+from tests.doubles.i2c_chips import (
+    FakeAK09916,
+    FakeAK8963,
+    FakeClock,
+    FakeI2CBus,
+    FakeICM20948,
+    FakeMPU9250,
+    constant_scene,
+    fake_board,
+    recording_scene,
+)  # fmt: skip
 
 G = 9.80665
 LSB = {  # body-frame quantisation step per chip (the profiles are signed permutations)

@@ -5,19 +5,29 @@ import math
 
 import pytest
 
-from devices.i2c.akm import AK8963, AK09916
+from devices.i2c.akm import AK09916, AK8963
 from devices.i2c.bno055 import BNO055
 from devices.i2c.bus import I2CBus
-from tests.doubles.i2c_chips import (
-    FakeAK8963, FakeAK09916, FakeBNO055, FakeClock, FakeI2CBus, FakeICM20948, FakeLIS2MDL, FakeLIS3MDL,
-    FakeLSM6DS33, FakeLSM6DSOX, FakeMPU9250, constant_scene,
-)  # fmt: skip
 from devices.i2c.icm20948 import ICM20948
 from devices.i2c.lis2mdl import LIS2MDL
 from devices.i2c.lis3mdl import LIS3MDL
 from devices.i2c.lsm6 import LSM6DS33, LSM6DSOX
 from devices.i2c.mpu9250 import MPU9250
 from devices.i2c.registers import ChipMismatch
+from tests.doubles.i2c_chips import (
+    FakeAK09916,
+    FakeAK8963,
+    FakeBNO055,
+    FakeClock,
+    FakeI2CBus,
+    FakeICM20948,
+    FakeLIS2MDL,
+    FakeLIS3MDL,
+    FakeLSM6DS33,
+    FakeLSM6DSOX,
+    FakeMPU9250,
+    constant_scene,
+)  # fmt: skip
 
 G = 9.80665
 ACCEL = (1.234, -4.321, 9.5)           # m/s², chip axes

@@ -6,10 +6,10 @@ from devices.errors import BoardRejected, DeviceError
 from devices.i2c.bus import I2CBus
 from devices.i2c.eeprom import Eeprom24C
 from devices.registry import backend, convert_options, parse_address
-from tests.doubles.i2c_chips import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
 from firmware_protocol import storage
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord
+from tests.doubles.i2c_chips import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
 
 A = CalibrationRecord(method=4, hard_iron_uT=(12.5, -7.25, 30.0), soft_iron=(1.02, 0.01, 0, 0.01, 0.98, 0, 0, 0, 1.0),
                       deviation_deg=(0.5, -1.0, 0.25, 0, 0), field_uT=48.0, dip_deg=61.0, quality_deg=0.8,

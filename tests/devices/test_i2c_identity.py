@@ -5,9 +5,20 @@ import pytest
 
 from devices.errors import DeviceError
 from devices.i2c import ChipMismatch, open_i2c_board, scan
+from devices.i2c.bus import adapter_name
 from tests.doubles.i2c_chips import (
-    FakeAK8963, FakeAK09916, FakeClock, FakeDS3231, FakeEeprom24C, FakeI2CBus, FakeICM20948, FakeLIS3MDL,
-    FakeLSM6DS3TRC, FakeMPU9255, constant_scene,
+    FakeAK09916,
+    FakeAK8963,
+    FakeBNO055,
+    FakeClock,
+    FakeDS3231,
+    FakeEeprom24C,
+    FakeI2CBus,
+    FakeICM20948,
+    FakeLIS3MDL,
+    FakeLSM6DS3TRC,
+    FakeMPU9255,
+    constant_scene,
 )  # fmt: skip
 
 SCENE = constant_scene((0.0, 0.0, 9.80665), (0.0, 0.0, 0.0), (20.0, 0.0, 45.0))
@@ -88,8 +99,6 @@ PI_BUS = "bcm2835 (i2c@7e804000)"
 
 
 def _bno_on(adapter, failures):
-    from tests.doubles.i2c_chips import FakeBNO055
-
     bus = FakeI2CBus(FakeClock(), adapter_name=adapter, stretch_failures=failures)
     bus.attach(FakeBNO055(SCENE))
     return bus
@@ -120,8 +129,6 @@ def test_a_bno055_that_keeps_failing_on_the_pi_gets_the_documented_remedy():
 
 
 def test_the_adapter_name_comes_from_sysfs(tmp_path):
-    from devices.i2c.bus import adapter_name
-
     (tmp_path / "i2c-1").mkdir()
     (tmp_path / "i2c-1" / "name").write_text(PI_BUS + "\n")
     assert adapter_name(1, sysfs=str(tmp_path)) == PI_BUS and adapter_name(7, sysfs=str(tmp_path)) == ""

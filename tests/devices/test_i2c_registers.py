@@ -5,8 +5,16 @@ import pytest
 from devices.i2c.axes import AxisMapError, apply, format_axis_map, parse_axis_map
 from devices.i2c.bus import I2CBus, I2CError
 from devices.i2c.icm20948 import ICM20948
-from devices.i2c.registers import (BankSelect, ChipMismatch, RegisterDevice, ROUnaryStruct, ROVector, RWBit, RWBits,
-                                   RWVector)
+from devices.i2c.registers import (
+    BankSelect,
+    ChipMismatch,
+    RegisterDevice,
+    ROUnaryStruct,
+    ROVector,
+    RWBit,
+    RWBits,
+    RWVector,
+)
 from tests.doubles.i2c_chips import FakeAK09916, FakeI2CBus, FakeICM20948, RegisterChip
 
 

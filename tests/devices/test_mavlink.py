@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("pymavlink")
 
 from devices.errors import BoardRejected, DeviceError  # noqa: E402
-from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle, default_params  # noqa: E402
 from devices.registry import open_board  # noqa: E402
 from firmware_protocol.record import CalibrationRecord  # noqa: E402
+from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle, default_params  # noqa: E402
 
 SOFT = (1.02, 0.01, 0.0, 0.01, 0.98, -0.02, 0.0, -0.02, 1.0)
 

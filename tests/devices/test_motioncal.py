@@ -1,19 +1,27 @@
 """MotionCal-compatible boards: the packet, the line format, and a session with the pty fake."""
 
 import struct
+import time
 
 import numpy as np
 import pytest
 
-from firmware_protocol.record import CalibrationRecord
-
-from devices.drivers.motioncal import (LineSplitter, MotionCalBoard, crc16_modbus, decode_packet, encode_packet,
-                                       parse_line)
+from devices.drivers.motioncal import (
+    LineSplitter,
+    MotionCalBoard,
+    crc16_modbus,
+    decode_packet,
+    encode_packet,
+    parse_line,
+)
 from devices.drivers.profiles import motioncal_profile
 from devices.errors import AddressError, DeviceError
-from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
+from devices.simulated.simulate import simulate
 from devices.transports.serial import SerialTransport
+from firmware_protocol.record import CalibrationRecord
+from magcal.recording import read_recording
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 
 
 def test_crc16_modbus_check_value():
@@ -62,8 +70,6 @@ def test_profiles():
 @pytest.fixture
 def motioncal(broad_file):
     """A fake Adafruit-style sketch on a pty streaming the first seconds of a BROAD excerpt, and its driver."""
-    from magcal.recording import read_recording
-
     rec = read_recording(broad_file("broad_04_slow_rotation_breaks.csv")).select(slice(0, 900))
     columns = {"t": rec.t, **{f"a{c}": rec.accel[:, i] for i, c in enumerate("xyz")},
                **{f"g{c}": rec.gyro[:, i] for i, c in enumerate("xyz")},
@@ -123,8 +129,6 @@ def test_what_a_sketch_cannot_store_is_refused(motioncal):
 
 
 def sim_columns(still_s=2.0, turn_s=40.0):
-    from devices.simulated.simulate import simulate
-
     sim = simulate("A", seed=5, still_s=still_s, turn_s=turn_s)
     return {k: sim.columns[k] for k in ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")}
 
@@ -141,8 +145,6 @@ def loop_times(board, fake, samples):
 
 
 def read_for(board, seconds):
-    import time
-
     samples, end = [], time.monotonic() + seconds
     while time.monotonic() < end:
         samples += board.read_samples(timeout=0.2)
@@ -170,8 +172,6 @@ def test_thirty_seconds_buffered_before_the_port_opens_are_discarded_and_the_res
 
 
 def test_lines_lost_while_the_reader_was_away_are_one_gap_and_the_stamps_stay_on_the_loop():
-    import time
-
     with FakeMotionCalBoard(RecordingSource(sim_columns()), rate_hz=100.0) as fake:
         board = MotionCalBoard(SerialTransport.open(fake.port))
         samples = read_for(board, 1.5)

@@ -1,19 +1,20 @@
 """MotionCal-compatible sketches as their sources say they behave (Adafruit_AHRS examples/calibration
 calibration.ino and LSM9DS.h, PJRC NXPMotionSense), against the driver over a real pty."""
 
+import json
 import time
 
 import numpy as np
 import pytest
 
-from firmware_protocol.record import CalibrationRecord
-
 from devices.drivers.motioncal import MotionCalBoard
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
 from devices.errors import AddressError
-from tests.doubles.motioncal_board import FakeMotionCalBoard
 from devices.simulated.board import RecordingSource
 from devices.transports.serial import SerialTransport
+from firmware_protocol.record import CalibrationRecord
+from magcal.writeback import record_to_calibration, write_calibration
+from tests.doubles.motioncal_board import FakeMotionCalBoard
 
 G = 9.80665
 BODY = {"accel": (0.4, -0.2, -G), "gyro": (0.01, -0.02, 0.03), "mag": (21.0, -4.0, 43.0)}
@@ -84,10 +85,6 @@ def test_a_never_calibrated_prop_shield_reads_as_no_calibration_and_takes_the_fi
 
 def test_the_first_calibration_of_a_prop_shield_goes_through_the_backup(tmp_path):
     """The write path (magcal.writeback) backs up "nothing held" for the all-zero echo instead of refusing it."""
-    import json
-
-    from magcal.writeback import record_to_calibration, write_calibration
-
     with FakeMotionCalBoard(still_source(), motioncal_profile("nxp"), rate_hz=200.0, echo_on_receipt=True,
                             never_calibrated=True) as fake:
         board = MotionCalBoard(SerialTransport.open(fake.port), motioncal_profile("nxp"))
@@ -133,7 +130,6 @@ def test_the_packet_is_paced_for_an_avr_board_that_takes_one_byte_per_loop():
     """Adafruit_AHRS calibration.ino: receiveCalibration() stores one byte and returns, so loop() (10 ms delay)
     takes one byte per pass; ArduinoCore-avr HardwareSerial.h: the UART ring buffer holds 63 bytes. A 68-byte
     packet written at once loses bytes; paced, it arrives whole."""
-    import time
 
     # the sketch loops at about 100 Hz; 200 Hz here keeps the test short, the pacing counts loops either way
     with FakeMotionCalBoard(still_source(), rate_hz=200.0, bytes_per_loop_limit=1, rx_buffer_size=63) as fake:

@@ -8,6 +8,7 @@ import pytest
 from devices.drivers import serial_board
 from devices.errors import AddressError, DeviceError
 from devices.registry import open_board, parse_address
+from devices.transports.serial import open_error
 
 
 @pytest.mark.parametrize("address, expected", [
@@ -49,8 +50,6 @@ def test_missing_port_says_so_in_one_sentence():
 
 
 def test_permission_denied_says_how_to_fix_it():
-    from devices.transports.serial import open_error
-
     message = str(open_error("/dev/ttyACM0", PermissionError(13, "Permission denied")))
     assert "dialout" in message and "udev rule" in message
 

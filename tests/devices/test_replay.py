@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.errors import DeviceError
 from devices.capture import capture_board
+from devices.errors import DeviceError
 from devices.registry import open_board
 from devices.replay import EndOfCapture
 from devices.simulated.board import SimulatedBoard
+from magcal.recording import read_recording
 
 REPO = Path(__file__).resolve().parents[2]
 spec = importlib.util.spec_from_file_location("make_fixtures", REPO / "tools" / "make_fixtures.py")
@@ -56,8 +57,6 @@ def test_simulated_capture_replays_the_same_samples():
 
 
 def _broad_rows(broad_file, name, rows):
-    from magcal.recording import read_recording
-
     return read_recording(broad_file(name)).select(slice(0, rows))
 
 

@@ -8,22 +8,23 @@ set before open() take effect as the port opens, flush() waits until all data is
 
 import time
 
+import numpy as np
 import pytest
 
 from devices.drivers.serial_board import TextLines
 from devices.errors import DeviceError, DeviceTimeout
-from tests.doubles.motioncal_board import FakeMotionCalBoard
-from tests.doubles.reset_on_open import ResetOnOpen
 from devices.registry import open_board
+from devices.simulated.board import RecordingSource
 from devices.transports import serial as serial_transport
 from devices.transports.serial import SerialTransport
-
-from devices.simulated.board import RecordingSource
+from firmware_protocol import messages as m
+from firmware_protocol.framing import FrameDecoder
+from tests.doubles.emulator import EmulatorProcess
+from tests.doubles.motioncal_board import FakeMotionCalBoard
+from tests.doubles.reset_on_open import ResetOnOpen
 
 
 def still_source(seconds=60.0, rate=100.0):
-    import numpy as np
-
     n = int(seconds * rate)
     values = {"ax": 0.2, "ay": -0.1, "az": -9.81, "gx": 0.0, "gy": 0.0, "gz": 0.01, "mx": 20.0, "my": -3.0,
               "mz": 44.0}
@@ -53,8 +54,6 @@ def test_a_motioncal_board_reset_by_the_open_is_found_after_its_boot_and_banner(
 
 def test_a_protocol_board_reset_by_the_open_answers_a_later_identify(emulator, tmp_path):
     """The IDENTIFY requests sent during the boot window are swallowed; the banner must not spoil the reply."""
-    from tests.doubles.emulator import EmulatorProcess
-
     with EmulatorProcess(emulator, recording=ramp_recording(tmp_path), fast=True) as emu, \
             ResetOnOpen(emu.port, boot_s=1.8, banner=b"ESP-ROM:esp32s3\r\nboot: magcal board\r\n") as port:
         board = open_board(port.port)
@@ -154,9 +153,6 @@ def test_a_board_that_stops_reading_cannot_hang_a_write(monkeypatch):
 
 
 def test_text_lines_before_a_frame_do_not_spoil_it():
-    from firmware_protocol import messages as m
-    from firmware_protocol.framing import FrameDecoder
-
     frame = m.encode_message(m.Identify(1, 1), 7)
     text = TextLines()
     out = text.feed(b"ets Jun  8 2016 00:22:57\r\n") + text.feed(b"Booting v1\r\n" + frame)

@@ -4,11 +4,10 @@ import dataclasses
 
 import pytest
 
-from firmware_protocol import messages as m
-from firmware_protocol.record import CalibrationRecord
-
 from devices.errors import BoardRejected
 from devices.simulated.board import FirmwareIdentity, PowerCut, SimulatedBoard
+from firmware_protocol import messages as m
+from firmware_protocol.record import CalibrationRecord
 
 
 def record(n):
