@@ -24,7 +24,6 @@ import os
 import socket
 import threading
 import time
-import tty
 
 import numpy as np
 
@@ -32,6 +31,7 @@ from devices.mavlink import compass as ardupilot
 from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
 from devices.simulated.simulate import BoardSimulator
 from tests.doubles.ardupilot_log import vehicle_field
+from tests.doubles.pseudo_terminal import close_fds, open_raw_pty
 
 GRAVITY = 9.80665
 MAV_TYPE_QUADROTOR = 2
@@ -100,8 +100,7 @@ class FakeArduPilotVehicle:
     def _setup_link(self, link):
         self.link = link
         if link == "pty":
-            self._master, self._slave = os.openpty()
-            tty.setraw(self._slave)
+            self._master, self._slave = open_raw_pty()
             os.set_blocking(self._master, False)
             self.address = os.ttyname(self._slave)
         elif link == "udp":
@@ -296,11 +295,7 @@ class FakeArduPilotVehicle:
         self._stop.set()
         self._thread.join(timeout=2)
         if self.link == "pty":
-            for fd in (self._master, self._slave):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+            close_fds(self._master, self._slave)
         elif self.link == "tcp":
             for sock in (self._client, self._server):
                 if sock is not None:

@@ -379,11 +379,10 @@ class RegisterChip(FakeDevice):
 # --- InvenSense MPU-9250 and AKM AK8963 ---
 
 
-class FakeMPU9250(RegisterChip):
-    NAME = "MPU-9250"
-    ADDRESS = 0x68
-    POWER_ON = {0x6B: 0x01, 0x75: 0x71}
-    READ_ONLY = set(range(0x3A, 0x61)) | {0x75}
+class InvenSenseImu(RegisterChip):
+    """What the MPU-9250 and ICM-20948 fakes share: conversions on a sample clock that restarts with the rate
+    settings, and big-endian counts at the full-scale range the chip is set to."""
+
     ACCEL_LSB_PER_G = (16384.0, 8192.0, 4096.0, 2048.0)
     GYRO_LSB_PER_DPS = (131.0, 65.5, 32.8, 16.4)
 
@@ -391,9 +390,29 @@ class FakeMPU9250(RegisterChip):
         self.ticker = Ticker()
         super().__init__(scene, chip_from_body, address)
 
+    def sample_rate(self):
+        raise NotImplementedError
+
     def reset(self):
         super().reset()
+        self.restart_ticker()
+
+    def restart_ticker(self):
         self.ticker.restart(self.clock.monotonic(), self.sample_rate())
+
+    def convert(self, t, accel_range, gyro_range):
+        """(accel counts, gyro counts) of the scene at time t."""
+        a_lsb = G / self.ACCEL_LSB_PER_G[accel_range]
+        g_lsb = DEG / self.GYRO_LSB_PER_DPS[gyro_range]
+        return ([counts(v, a_lsb) for v in self.measure(t, "accel")],
+                [counts(v, g_lsb) for v in self.measure(t, "gyro")])
+
+
+class FakeMPU9250(InvenSenseImu):
+    NAME = "MPU-9250"
+    ADDRESS = 0x68
+    POWER_ON = {0x6B: 0x01, 0x75: 0x71}
+    READ_ONLY = set(range(0x3A, 0x61)) | {0x75}
 
     @property
     def bypass_active(self):
@@ -412,7 +431,7 @@ class FakeMPU9250(RegisterChip):
         if register == 0x6B and value & 0x80:
             self.reset()                       # H_RESET clears itself
         elif register in (0x19, 0x1A, 0x1B, 0x1C, 0x1D, 0x6B):
-            self.ticker.restart(self.clock.monotonic(), self.sample_rate())
+            self.restart_ticker()
 
     def on_read(self, register):
         if register == 0x3A:
@@ -424,11 +443,8 @@ class FakeMPU9250(RegisterChip):
         t, _ = self.ticker.due(now)
         if t is None:
             return
-        accel = self.measure(t, "accel")
-        gyro = self.measure(t, "gyro")
-        a_lsb = G / self.ACCEL_LSB_PER_G[(self.reg(0x1C) >> 3) & 3]
-        g_lsb = DEG / self.GYRO_LSB_PER_DPS[(self.reg(0x1B) >> 3) & 3]
-        words = [counts(v, a_lsb) for v in accel] + [0] + [counts(v, g_lsb) for v in gyro]  # 0 = 21 °C
+        accel, gyro = self.convert(t, (self.reg(0x1C) >> 3) & 3, (self.reg(0x1B) >> 3) & 3)
+        words = accel + [0] + gyro  # 0 = 21 °C
         self.put(0x3B, _pack16(words, big_endian=True))
         if self.reg(0x38) & 0x01:
             self.set_reg(0x3A, self.reg(0x3A) | 0x01)
@@ -530,22 +546,12 @@ class FakeAK8963(RegisterChip):
 # --- TDK InvenSense ICM-20948 and AKM AK09916 ---
 
 
-class FakeICM20948(RegisterChip):
+class FakeICM20948(InvenSenseImu):
     NAME = "ICM-20948"
     ADDRESS = 0x68
     BANKS = 4
     POWER_ON = {(0, 0x00): 0xEA, (0, 0x05): 0x40, (0, 0x06): 0x41, (2, 0x01): 0x01, (2, 0x14): 0x01}
     READ_ONLY = {(0, r) for r in [0x00, *range(0x19, 0x1D), *range(0x2D, 0x3B)]}
-    ACCEL_LSB_PER_G = (16384.0, 8192.0, 4096.0, 2048.0)
-    GYRO_LSB_PER_DPS = (131.0, 65.5, 32.8, 16.4)
-
-    def __init__(self, scene=None, chip_from_body=IDENTITY, address=None):
-        self.ticker = Ticker()
-        super().__init__(scene, chip_from_body, address)
-
-    def reset(self):
-        super().reset()
-        self.ticker.restart(self.clock.monotonic(), self.sample_rate())
 
     def reg(self, register, bank=None):
         if register == 0x7F:
@@ -575,7 +581,7 @@ class FakeICM20948(RegisterChip):
         if self.bank == 0 and register == 0x06 and value & 0x80:
             self.reset()                       # DEVICE_RESET clears itself; bank back to 0
         elif (self.bank, register) in ((2, 0x00), (2, 0x01), (0, 0x06)):
-            self.ticker.restart(self.clock.monotonic(), self.sample_rate())
+            self.restart_ticker()
 
     def on_read(self, register):
         if self.bank == 0 and register == 0x1A:
@@ -588,11 +594,8 @@ class FakeICM20948(RegisterChip):
         t, _ = self.ticker.due(now)
         if t is None:
             return
-        accel = self.measure(t, "accel")
-        gyro = self.measure(t, "gyro")
-        a_lsb = G / self.ACCEL_LSB_PER_G[(self.reg(0x14, 2) >> 1) & 3]
-        g_lsb = DEG / self.GYRO_LSB_PER_DPS[(self.reg(0x01, 2) >> 1) & 3]
-        words = [counts(v, a_lsb) for v in accel] + [counts(v, g_lsb) for v in gyro]
+        accel, gyro = self.convert(t, (self.reg(0x14, 2) >> 1) & 3, (self.reg(0x01, 2) >> 1) & 3)
+        words = accel + gyro
         self.put(0x2D, _pack16(words, big_endian=True), bank=0)
         if self.reg(0x11, 0) & 0x01:
             self.set_reg(0x1A, 0x01, 0)
@@ -712,17 +715,15 @@ class FakeLSM6DS3TRC(FakeLSM6DSOX):
     WHO_AM_I = 0x6A
 
 
-# --- ST LIS3MDL ---
+# --- ST LIS3MDL and LIS2MDL ---
 
 
-class FakeLIS3MDL(RegisterChip):
-    NAME = "LIS3MDL"
-    ADDRESS = 0x1C
-    POWER_ON = {0x0F: 0x3D, 0x20: 0x10, 0x22: 0x03}
-    READ_ONLY = {0x0F, *range(0x27, 0x30), 0x31}
-    DO_HZ = (0.625, 1.25, 2.5, 5.0, 10.0, 20.0, 40.0, 80.0)
-    FAST_ODR_HZ = (1000.0, 560.0, 300.0, 155.0)     # by OM: low-power, medium, high, ultra-high performance
-    LSB_PER_GAUSS = (6842.0, 3421.0, 2281.0, 1711.0)
+class STMagnetometer(RegisterChip):
+    """What the LIS3MDL and LIS2MDL fakes share: conversions on a clock set by the mode register, a single
+    conversion that powers the chip down afterwards (MD bits 11), and a status register whose data-ready bits
+    (with overrun bits when a reading was missed) clear when the output block is read."""
+
+    MODE_REGISTER = STATUS_REGISTER = OUT_REGISTER = 0x00
 
     def __init__(self, scene=None, chip_from_body=IDENTITY, address=None):
         self.ticker = Ticker()
@@ -731,6 +732,36 @@ class FakeLIS3MDL(RegisterChip):
     def reset(self):
         super().reset()
         self.ticker.stop()
+
+    def output(self, t):
+        """The output block's bytes for the scene at time t."""
+        raise NotImplementedError
+
+    def on_read(self, register):
+        if self.OUT_REGISTER <= register <= self.OUT_REGISTER + 5:
+            self.set_reg(self.STATUS_REGISTER, 0x00)
+
+    def update(self, now):
+        t, skipped = self.ticker.due(now)
+        if t is None:
+            return
+        if self.reg(self.MODE_REGISTER) & 0x03 == 1:   # single: back to power-down after one conversion
+            self.set_reg(self.MODE_REGISTER, self.reg(self.MODE_REGISTER) | 0x03)
+            self.ticker.stop()
+        self.put(self.OUT_REGISTER, self.output(t))
+        overrun = 0xF0 if (self.reg(self.STATUS_REGISTER) & 0x08 or skipped) else 0x00
+        self.set_reg(self.STATUS_REGISTER, 0x0F | overrun)
+
+
+class FakeLIS3MDL(STMagnetometer):
+    NAME = "LIS3MDL"
+    ADDRESS = 0x1C
+    POWER_ON = {0x0F: 0x3D, 0x20: 0x10, 0x22: 0x03}
+    READ_ONLY = {0x0F, *range(0x27, 0x30), 0x31}
+    MODE_REGISTER, STATUS_REGISTER, OUT_REGISTER = 0x22, 0x27, 0x28
+    DO_HZ = (0.625, 1.25, 2.5, 5.0, 10.0, 20.0, 40.0, 80.0)
+    FAST_ODR_HZ = (1000.0, 560.0, 300.0, 155.0)     # by OM: low-power, medium, high, ultra-high performance
+    LSB_PER_GAUSS = (6842.0, 3421.0, 2281.0, 1711.0)
 
     def split_pointer(self, byte):
         return byte & 0x7F, bool(byte & 0x80)      # auto-increment only with the sub-address MSB set
@@ -754,42 +785,20 @@ class FakeLIS3MDL(RegisterChip):
         elif register in (0x20, 0x22):
             self.ticker.restart(self.clock.monotonic(), self.rate())
 
-    def on_read(self, register):
-        if 0x28 <= register <= 0x2D:
-            self.set_reg(0x27, 0x00)
-
-    def update(self, now):
-        t, skipped = self.ticker.due(now)
-        if t is None:
-            return
-        if self.reg(0x22) & 0x03 == 1:             # single: back to power-down after one conversion
-            self.set_reg(0x22, 0x03)
-            self.ticker.stop()
+    def output(self, t):
         lsb = 100.0 / self.LSB_PER_GAUSS[(self.reg(0x21) >> 5) & 3]
         raw = [counts(v, lsb) for v in self.measure(t, "mag")]
-        self.put(0x28, _pack16(raw, big_endian=bool(self.reg(0x23) & 0x02)))
-        overrun = 0xF0 if (self.reg(0x27) & 0x08 or skipped) else 0x00
-        self.set_reg(0x27, 0x0F | overrun)
+        return _pack16(raw, big_endian=bool(self.reg(0x23) & 0x02))
 
 
-# --- ST LIS2MDL ---
-
-
-class FakeLIS2MDL(RegisterChip):
+class FakeLIS2MDL(STMagnetometer):
     NAME = "LIS2MDL"
     ADDRESS = 0x1E
     POWER_ON = {0x4F: 0x40, 0x60: 0x03}
     READ_ONLY = {0x4F, 0x64, *range(0x67, 0x70)}
+    MODE_REGISTER, STATUS_REGISTER, OUT_REGISTER = 0x60, 0x67, 0x68
     ODR_HZ = (10.0, 20.0, 50.0, 100.0)
     UT_PER_LSB = 0.15
-
-    def __init__(self, scene=None, chip_from_body=IDENTITY, address=None):
-        self.ticker = Ticker()
-        super().__init__(scene, chip_from_body, address)
-
-    def reset(self):
-        super().reset()
-        self.ticker.stop()
 
     def offsets(self):
         return tuple(int.from_bytes(bytes(self.regs[0][r:r + 2]), "little", signed=True) for r in (0x45, 0x47, 0x49))
@@ -807,22 +816,10 @@ class FakeLIS2MDL(RegisterChip):
         elif register == 0x60:
             self.ticker.restart(self.clock.monotonic(), self.rate())
 
-    def on_read(self, register):
-        if 0x68 <= register <= 0x6D:
-            self.set_reg(0x67, 0x00)
-
-    def update(self, now):
-        t, skipped = self.ticker.due(now)
-        if t is None:
-            return
-        if self.reg(0x60) & 0x03 == 1:
-            self.set_reg(0x60, (self.reg(0x60) & ~0x03) | 0x03)
-            self.ticker.stop()
+    def output(self, t):
         field = self.measure(t, "mag")
         raw = [max(-32768, min(32767, counts(v, self.UT_PER_LSB) - o)) for v, o in zip(field, self.offsets())]
-        self.put(0x68, _pack16(raw))
-        overrun = 0xF0 if (self.reg(0x67) & 0x08 or skipped) else 0x00
-        self.set_reg(0x67, 0x0F | overrun)
+        return _pack16(raw)
 
 
 # --- Bosch BNO055 ---

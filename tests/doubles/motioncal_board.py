@@ -28,12 +28,12 @@ import os
 import select
 import threading
 import time
-import tty
 
 import numpy as np
 
 from devices.drivers.motioncal import PACKET_SIZE, SIGNATURE, crc16_modbus, decode_packet
 from devices.drivers.profiles import MotionCalProfile, motioncal_profile
+from tests.doubles.pseudo_terminal import close_fds, open_raw_pty
 
 
 class FakeMotionCalBoard:
@@ -68,8 +68,7 @@ class FakeMotionCalBoard:
         self._last = None
         self._stop = threading.Event()
         self._thread = None
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no CR/LF translation, before the host opens it
+        self._master, self._slave = open_raw_pty()  # raw before the host opens it
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
 
@@ -88,11 +87,7 @@ class FakeMotionCalBoard:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_fds(self._master, self._slave)
         self._master = self._slave = -1
 
     def __enter__(self):

@@ -22,6 +22,8 @@ import threading
 import time
 import tty
 
+from tests.doubles.pseudo_terminal import close_fds, open_raw_pty
+
 
 class ResetOnOpen:
     def __init__(self, inner_port: str, boot_s: float = 1.0, banner: bytes = b"\r\nBoard booting, v1.2\r\n",
@@ -34,8 +36,7 @@ class ResetOnOpen:
         self.bytes_eaten = 0         # host bytes the bootloader swallowed
         self._inner = os.open(inner_port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         tty.setraw(self._inner)
-        self._master, slave = os.openpty()
-        tty.setraw(slave)
+        self._master, slave = open_raw_pty()
         self.port = os.ttyname(slave)
         os.close(slave)              # so the master sees a hang-up until the host opens the port
         os.set_blocking(self._master, False)
@@ -49,11 +50,7 @@ class ResetOnOpen:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
-        for fd in (self._master, self._inner):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_fds(self._master, self._inner)
 
     def __enter__(self):
         return self.start()
