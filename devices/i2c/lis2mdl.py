@@ -11,12 +11,11 @@ from __future__ import annotations
 
 from devices.errors import DeviceError
 
-from .registers import RegisterDevice, ROUnaryStruct, ROVector, RWBits, RWVector, UnaryStruct
+from .lis3mdl import STMagnetometer
+from .registers import ROUnaryStruct, ROVector, RWBits, RWVector, UnaryStruct
 
-ZYXDA, ZYXOR = 0x08, 0x80
 
-
-class LIS2MDL(RegisterDevice):
+class LIS2MDL(STMagnetometer):
     NAME = "LIS2MDL"
     KEY = "lis2mdl"
     ADDRESSES = (0x1E,)
@@ -36,8 +35,6 @@ class LIS2MDL(RegisterDevice):
 
     def __init__(self, bus, address=0x1E, sleep=None):
         super().__init__(bus, address, sleep)
-        self.overruns = 0
-        self.overflows = 0
         self.offset_lsb = (0, 0, 0)
 
     def setup(self):
@@ -54,12 +51,10 @@ class LIS2MDL(RegisterDevice):
 
     def read_mag(self):
         """The field the sensor measured (µT, chip axes): the chip's output plus the offsets it subtracted."""
-        status = self.status
-        if not status & ZYXDA:
+        counts = self.new_counts()
+        if counts is None:
             return None
-        if status & ZYXOR:
-            self.overruns += 1
-        return tuple((c + o) * self.UT_PER_LSB for c, o in zip(self.data, self.offset_lsb))
+        return tuple((c + o) * self.UT_PER_LSB for c, o in zip(counts, self.offset_lsb))
 
     def check_offsets(self, offset_uT, field_uT=None):
         for v in offset_uT:

@@ -8,6 +8,9 @@ little-endian. Multi-byte transfers need the MSB of the sub-address set (auto-in
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+from .bus import I2CBus
 from .registers import RegisterDevice, ROUnaryStruct, ROVector, RWBits, UnaryStruct
 
 LSB_PER_GAUSS = {0b00: 6842.0, 0b01: 3421.0, 0b10: 2281.0, 0b11: 1711.0}
@@ -15,7 +18,29 @@ UT_PER_GAUSS = 100.0
 ZYXDA, ZYXOR = 0x08, 0x80
 
 
-class LIS3MDL(RegisterDevice):
+class STMagnetometer(RegisterDevice):
+    """What ST's LIS3MDL and LIS2MDL read alike: STATUS_REG's ZYXDA says a new X, Y, Z triple is there, ZYXOR that
+    one was overwritten before it was read. Subclasses declare `status` and `data`."""
+
+    status: int
+    data: tuple[int, int, int]
+
+    def __init__(self, bus: I2CBus, address: int, sleep: Callable[[float], None] | None = None):
+        super().__init__(bus, address, sleep)
+        self.overruns = 0
+        self.overflows = 0
+
+    def new_counts(self) -> tuple[int, int, int] | None:
+        """The new output triple (counts), or None when no new one is ready; overruns are counted."""
+        status = self.status
+        if not status & ZYXDA:
+            return None
+        if status & ZYXOR:
+            self.overruns += 1
+        return self.data
+
+
+class LIS3MDL(STMagnetometer):
     NAME = "LIS3MDL"
     KEY = "lis3mdl"
     ADDRESSES = (0x1C, 0x1E)
@@ -33,11 +58,6 @@ class LIS3MDL(RegisterDevice):
     status = ROUnaryStruct(0x27, "B")
     data = ROVector(0x28, "<3h")
 
-    def __init__(self, bus, address, sleep=None):
-        super().__init__(bus, address, sleep)
-        self.overruns = 0
-        self.overflows = 0
-
     def setup(self):
         self.soft_rst = 1
         self.sleep(0.01)
@@ -54,10 +74,8 @@ class LIS3MDL(RegisterDevice):
         self.ctrl_reg3 = 0x03
 
     def read_mag(self):
-        status = self.status
-        if not status & ZYXDA:
+        counts = self.new_counts()
+        if counts is None:
             return None
-        if status & ZYXOR:
-            self.overruns += 1
         scale = UT_PER_GAUSS / LSB_PER_GAUSS[self.FULL_SCALE]
-        return tuple(c * scale for c in self.data)
+        return tuple(c * scale for c in counts)

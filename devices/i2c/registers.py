@@ -52,17 +52,24 @@ class _Register:
         device.write_registers(self.register, data, bank=self.bank)
 
 
-class UnaryStruct(_Register):
-    """One value packed with a struct format ("B", "<h", ">H", ...), read and written whole."""
+class _Packed(_Register):
+    """Registers read and written whole through a struct format."""
 
     def __init__(self, register, fmt, *, bank=0):
         super().__init__(register, bank=bank)
         self.format = struct.Struct(fmt)
 
+    def _values(self, device):
+        return self.format.unpack(self._read(device, self.format.size))
+
+
+class UnaryStruct(_Packed):
+    """One value packed with a struct format ("B", "<h", ">H", ...), read and written whole."""
+
     def __get__(self, device, owner=None):
         if device is None:
             return self
-        return self.format.unpack(self._read(device, self.format.size))[0]
+        return self._values(device)[0]
 
     def __set__(self, device, value):
         self._write(device, self.format.pack(value))
@@ -73,17 +80,13 @@ class ROUnaryStruct(UnaryStruct):
         raise AttributeError(f"{self.name} is a read-only register")
 
 
-class ROVector(_Register):
+class ROVector(_Packed):
     """Several values from consecutive registers in one read, e.g. "<3h" for X, Y, Z little-endian int16."""
-
-    def __init__(self, register, fmt, *, bank=0):
-        super().__init__(register, bank=bank)
-        self.format = struct.Struct(fmt)
 
     def __get__(self, device, owner=None):
         if device is None:
             return self
-        return self.format.unpack(self._read(device, self.format.size))
+        return self._values(device)
 
     def __set__(self, device, value):
         raise AttributeError(f"{self.name} is read-only")
