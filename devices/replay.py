@@ -56,7 +56,7 @@ class Capture:
         return self.header.get("transport", "serial")
 
     @classmethod
-    def load(cls, path) -> "Capture":
+    def load(cls, path: str | Path) -> Capture:
         path = Path(path)
         try:
             lines = path.read_text(encoding="utf-8").splitlines()
@@ -134,7 +134,7 @@ class Player:
             return 0.0
         return (self._anchor_wall + (t - self._anchor_t)) - time.monotonic()
 
-    def next_in(self):
+    def next_in(self) -> tuple[Any, float | None]:
         """(payload, wait): the next board data if it may be delivered now, else (None, seconds to wait or None)."""
         if self._next_in >= len(self._in):
             raise EndOfCapture(f"The replay of {self.capture.source} has ended.")
@@ -270,22 +270,22 @@ class ReplayHidDevice:
     def __init__(self, player: Player):
         self.player = player
 
-    def read(self, max_length, timeout_ms=0):
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
         payload, _ = self.player.next_in()
         if payload is None and timeout_ms:
             self.player.wait(timeout_ms / 1000.0)
             payload, _ = self.player.next_in()
         return list(payload[:max_length]) if payload is not None else []
 
-    def write(self, buf):
+    def write(self, buf: bytes) -> int:
         buf = bytes(buf)
         self.player.host_wrote(buf[1:], whole_events=True)  # the leading byte is hidapi's report ID
         return len(buf)
 
-    def close(self):
+    def close(self) -> None:
         pass
 
-    def get_product_string(self):
+    def get_product_string(self) -> str:
         return self.player.capture.header.get("product", "replayed HID board")
 
 
@@ -295,7 +295,7 @@ class ReplayI2CBus:
     def __init__(self, player: Player):
         self.player = player
 
-    def i2c_rdwr(self, *msgs):
+    def i2c_rdwr(self, *msgs: Any) -> None:
         shape = [(m.addr, "r", m.len) if is_read(m) else (m.addr, "w", bytes(ctypes.string_at(m.buf, m.len)).hex())
                  for m in msgs]
         recorded, err = self.player.i2c_transaction(shape)
@@ -306,7 +306,7 @@ class ReplayI2CBus:
                 data = bytes.fromhex(rec["r"])
                 ctypes.memmove(msg.buf, data, min(len(data), msg.len))
 
-    def close(self):
+    def close(self) -> None:
         pass
 
 

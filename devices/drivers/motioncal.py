@@ -80,7 +80,7 @@ def _float32(values) -> tuple:
     return tuple(float(v) for v in np.asarray(values, dtype=np.float32))
 
 
-def encode_packet(accel_offsets, gyro_offsets, hard_iron_uT, field_uT, soft_iron) -> bytes:
+def encode_packet(accel_offsets: Any, gyro_offsets: Any, hard_iron_uT: Any, field_uT: float, soft_iron: Any) -> bytes:
     """The 68-byte calibration packet (all values in the sketch's own axes and units)."""
     s = np.asarray(soft_iron, dtype=float).reshape(3, 3)
     floats = (*accel_offsets, *gyro_offsets, *hard_iron_uT, field_uT,
@@ -101,7 +101,7 @@ def decode_packet(packet: bytes) -> dict:
     return {"accel": v[0:3], "gyro": v[3:6], "hard_iron": v[6:9], "field": v[9], "soft_iron": soft}
 
 
-def parse_line(line: bytes):
+def parse_line(line: bytes) -> tuple[str, Any]:
     """('raw', 9 ints) | ('cal1', 10 floats) | ('cal2', 9 floats) | ('text', str); ValueError for a broken line."""
     text = line.decode("ascii", errors="replace").strip()
     for tag, kind, count, conv in (("Raw:", "raw", 9, int), ("Cal1:", "cal1", 10, float), ("Cal2:", "cal2", 9, float)):
@@ -288,7 +288,7 @@ class MotionCalBoard(PendingReader, Board):
         """The same for the magnetometer, whose chip may sit in other axes (axes=imu:MAP;mag:MAP)."""
         return self._mount @ self._axes[2]
 
-    def set_mount(self, rotation) -> None:
+    def set_mount(self, rotation: Any) -> None:
         """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far); samples not yet
         handed out are dropped, as they are in the old frame. Calibrations read and written follow the new frame."""
         self._mount = np.asarray(rotation, dtype=float) @ self._mount
@@ -376,7 +376,7 @@ class MotionCalBoard(PendingReader, Board):
         accel, gyro = self._offsets_to_send(cal1)
         self._send_and_confirm(accel, gyro, hard_c, float(record.field_uT), soft_c)
 
-    def set_imu_offsets(self, accel=None, gyro=None) -> None:
+    def set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> None:
         """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame, for the next packet
         (the sketch subtracts them from its readings); None keeps what the board holds. The body frame is the one
         samples come in, so a mount set by set_mount is undone too."""

@@ -439,7 +439,7 @@ def _find_mag(bus, imu, mag_key, mag_address, sleep):
     raise DeviceError(f"No magnetometer ({names}) answers next to the {imu.NAME} on {bus.name}; check the wiring.")
 
 
-def parse_eeprom(eeprom):
+def parse_eeprom(eeprom: Any) -> tuple[str, int] | None:
     """(kind, address) from eeprom= ("24c32", "24c32@0x51"); None for off. The type is required: from the 24C32 up
     the parts take 2-byte word addresses, and a write with the wrong width lands elsewhere and "will overwrite
     data" (Linux drivers/misc/eeprom/at24.c), and no read can tell the width."""
@@ -529,7 +529,7 @@ def open_i2c_board(bus: Any, chip: str | None = None, address: int | None = None
         raise
 
 
-def scan(bus, probe_bypass=False):
+def scan(bus: Any, probe_bypass: bool = False) -> list[tuple[int, str]]:
     """[(address, chip key)] of the supported chips answering on the bus, sorted by address. Only reads.
 
     The magnetometer inside an MPU-9250 / ICM-20948 is listed when it answers (its host's I2C bypass is on).

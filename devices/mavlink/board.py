@@ -357,7 +357,7 @@ def connection_string(target: str) -> str:
 
 
 def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: float | None = None,
-                 _connection=None) -> MavlinkBoard:
+                 _connection: Any = None) -> MavlinkBoard:
     """mavlink://LINK[?baud=115200&compass=1|2|3&timeout=S]."""
     try:
         from pymavlink import mavutil

@@ -13,6 +13,8 @@ Facts from ArduPilot's libraries/AP_Compass:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 MILLIGAUSS_PER_UT = 10.0
@@ -53,12 +55,12 @@ def effective_scale(scale: float) -> float:
     return scale if SCALE_RANGE[0] <= scale <= SCALE_RANGE[1] else 1.0
 
 
-def apply(raw, ofs, matrix, scale, motor=(0.0, 0.0, 0.0)) -> np.ndarray:
+def apply(raw: Any, ofs: Any, matrix: Any, scale: float, motor: Any = (0.0, 0.0, 0.0)) -> np.ndarray:
     """The reported field for rows of raw readings (milligauss)."""
     return (matrix @ (scale * (np.asarray(raw, float) + ofs)).T).T + np.asarray(motor, float)
 
 
-def undo(field, ofs, matrix, scale, motor=(0.0, 0.0, 0.0)) -> np.ndarray:
+def undo(field: Any, ofs: Any, matrix: Any, scale: float, motor: Any = (0.0, 0.0, 0.0)) -> np.ndarray:
     """The raw readings behind rows of reported field values (the inverse of `apply`)."""
     corrected = np.linalg.solve(matrix, (np.asarray(field, float) - np.asarray(motor, float)).T).T
     return corrected / scale - np.asarray(ofs, float)
@@ -70,7 +72,7 @@ def as_hard_soft(params: dict, compass: int = 1) -> tuple[np.ndarray, np.ndarray
     return -ofs / MILLIGAUSS_PER_UT, scale * matrix
 
 
-def params_for(hard_uT, soft, scale_param: float, compass: int = 1) -> dict:
+def params_for(hard_uT: Any, soft: Any, scale_param: float, compass: int = 1) -> dict[str, float]:
     """The OFS/DIA/ODI values that make ArduPilot apply magcal's (hard, soft), keeping COMPASS_SCALE as it is.
 
     `soft` must be symmetric (ArduPilot has no other form); the caller checks with `problems`."""
@@ -82,7 +84,7 @@ def params_for(hard_uT, soft, scale_param: float, compass: int = 1) -> dict:
     return values
 
 
-def problems(hard_uT, soft, params: dict, compass: int = 1) -> list[str]:
+def problems(hard_uT: Any, soft: Any, params: dict, compass: int = 1) -> list[str]:
     """Why ArduPilot would refuse (hard, soft), as short phrases; [] when it fits its form and limits."""
     soft = np.asarray(soft, float).reshape(3, 3)
     out = []

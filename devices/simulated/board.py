@@ -125,7 +125,7 @@ class SimulatedSource:
     def next_time(self) -> float:
         return self.simulator.sensors.rows_done / self.rate_hz
 
-    def read_until(self, t: float):
+    def read_until(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, accel, gyro, mag) arrays of the rows with time <= t."""
         self.hand.ensure(t)
         n = int(math.floor(t * self.rate_hz + 1e-9)) + 1 - self.simulator.sensors.rows_done
@@ -151,7 +151,7 @@ class RecordingSource:
     def next_time(self) -> float:
         return float(self._t[self._next]) if self._next < self._t.size else math.inf
 
-    def read_until(self, t: float):
+    def read_until(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         end = int(np.searchsorted(self._t, t + 1e-9, side="right"))
         rows = slice(self._next, max(self._next, end))
         self._next = max(self._next, end)
@@ -421,7 +421,7 @@ class SimulatedBoard(ProtocolBoard):
         return info
 
     @property
-    def true_calibration(self):
+    def true_calibration(self) -> Any:
         """The place's true calibration (hard iron µT, soft iron), in the project convention."""
         return self.simulator.sensors.true_calibration
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import errno
 import os
 import time
+from typing import Any
 
 import serial
 
@@ -63,7 +64,7 @@ class SerialTransport(Transport):
 
     @classmethod
     def open(cls, url: str, baud: int = DEFAULT_BAUD, poll_s: float = 0.05, reset: bool = True,
-             serial_module=serial) -> "SerialTransport":
+             serial_module: Any = serial) -> SerialTransport:
         """Open a port by path or pyserial URL; failures become one-sentence DeviceErrors.
 
         reset=False: open with DTR and RTS low, so a board that resets on DTR keeps running."""
