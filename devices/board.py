@@ -210,6 +210,7 @@ class Backend(abc.ABC):
     form: ClassVar[str]                          # the address form, shown in errors
     options: ClassVar[Mapping[str, Converter]]   # each ?key=value option and what converts its text
     takes_target: ClassVar[bool] = True          # False: scheme://?options only (sim://)
+    records_itself: ClassVar[bool] = False       # True: open() takes capture= and starts it where replay needs it
 
     @classmethod
     @abc.abstractmethod

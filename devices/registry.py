@@ -124,8 +124,8 @@ def open_board(address: str, *, capture: str | Path | None = None, **options: An
     opts.update(options)
     if not chosen.takes_target and target not in ("", "/"):
         raise AddressError(f"{scheme}:// takes options only, not a path ({target!r}); the form is {chosen.form}.")
-    if scheme == "serial" and capture:
-        return chosen.open(target, capture=capture, **opts)  # recorded from after the protocol detection
+    if capture and chosen.records_itself:
+        return chosen.open(target, capture=capture, **opts)
     board = chosen.open(target, **opts)
     if capture:
         try:

@@ -182,6 +182,7 @@ class SerialBackend(Backend):
 
     scheme = "serial"
     form = FORM
+    records_itself = True  # from after the protocol detection, so a replay needs none
     options = {"baud": int, "protocol": str, "profile": str, "axes": str, "timeout": float, "reset": str}
 
     @classmethod
