@@ -4,6 +4,7 @@ handing out what arrived before it."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from devices.errors import DeviceDisconnected
 
@@ -13,10 +14,7 @@ class PendingReader:
 
     _pending: list
     _deferred_error: DeviceDisconnected | None = None
-
-    def _pump(self, timeout: float) -> object:
-        """Read once, waiting up to `timeout`; append what came to self._pending."""
-        raise NotImplementedError
+    _pump: Callable[[float], object]  # the driver's: read once, waiting up to the timeout in seconds
 
     def _take_pending(self, timeout: float) -> list:
         """Everything pumped so far, waiting up to `timeout` s for the first item; [] when none came."""

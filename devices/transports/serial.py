@@ -17,17 +17,21 @@ from __future__ import annotations
 import errno
 import os
 import time
+from types import ModuleType
 from typing import Any
 
 import serial
 
-try:  # a pty whose other end died makes tcdrain (pyserial's flush) raise termios.error, not OSError
-    from termios import error as _TermiosError
-except ImportError:  # not on this platform
-    _TermiosError = OSError  # type: ignore[misc, assignment]
-
 from devices.errors import DeviceDisconnected, DeviceError, DeviceTimeout
 from devices.transports import Transport
+
+_PORT_ERRORS: tuple[type[Exception], ...] = (serial.SerialException, OSError)
+try:  # a pty whose other end died makes tcdrain (pyserial's flush) raise termios.error, not OSError
+    from termios import error as _termios_error
+except ImportError:  # not on this platform
+    pass
+else:
+    _PORT_ERRORS += (_termios_error,)
 
 DEFAULT_BAUD = 115200
 FLUSH_TIMEOUT_S = 2.0
@@ -54,7 +58,7 @@ class SerialTransport(Transport):
 
     kind = "serial"
 
-    def __init__(self, port, name: str | None = None, poll_s: float = 0.05):
+    def __init__(self, port: Any, name: str | None = None, poll_s: float = 0.05):
         super().__init__()
         self.port = port
         self.name = name or getattr(port, "port", None) or "serial port"
@@ -64,7 +68,7 @@ class SerialTransport(Transport):
 
     @classmethod
     def open(cls, url: str, baud: int = DEFAULT_BAUD, poll_s: float = 0.05, reset: bool = True,
-             serial_module: Any = serial) -> SerialTransport:
+             serial_module: ModuleType | Any = serial) -> "SerialTransport":
         """Open a port by path or pyserial URL; failures become one-sentence DeviceErrors.
 
         reset=False: open with DTR and RTS low, so a board that resets on DTR keeps running."""
@@ -76,7 +80,7 @@ class SerialTransport(Transport):
                 port.dtr = False  # applied as the port opens (pyserial sets the lines right after open())
                 port.rts = False
             port.open()
-        except (serial.SerialException, OSError, _TermiosError) as exc:
+        except _PORT_ERRORS as exc:
             raise open_error(url, exc) from None
         except ValueError as exc:
             raise DeviceError(f"Cannot open serial port {url}: {exc}.") from None
@@ -100,7 +104,7 @@ class SerialTransport(Transport):
                     break
                 if time.monotonic() >= deadline:
                     return b""
-        except (serial.SerialException, OSError, _TermiosError) as exc:
+        except _PORT_ERRORS as exc:
             raise DeviceDisconnected(f"{self.name} went away while reading ({exc}); check the cable.") from None
         self._tap("in", data)
         return data
@@ -118,7 +122,7 @@ class SerialTransport(Transport):
         except serial.SerialTimeoutException:
             raise DeviceTimeout(f"{self.name} did not take the bytes written to it within 2 s; is the board "
                                 "reading its port?") from None
-        except (serial.SerialException, OSError, _TermiosError) as exc:
+        except _PORT_ERRORS as exc:
             raise DeviceDisconnected(f"{self.name} went away while writing ({exc}); check the cable.") from None
         self._tap("out", data)
 
