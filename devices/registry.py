@@ -1,4 +1,4 @@
-"""Device addresses -> boards, in the manner of pyserial's serial_for_url.
+"""Device addresses -> boards (docs/design.md, "Device addresses"), in the manner of pyserial's serial_for_url.
 
     /dev/ttyACM0                                  a serial port; protocol detected (magcal IDENTIFY, else Raw: lines)
     serial:///dev/ttyACM0?baud=115200&protocol=magcal|motioncal[&profile=adafruit|nxp&axes=x,-y,-z]

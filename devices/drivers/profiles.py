@@ -1,6 +1,6 @@
 """Board profiles: how a board's chip axes and count scales map onto the body frame (FRD) and SI units.
 
-Every driver maps axes explicitly. An axis map is written like "x,-y,-z": body x = chip x, body y =
+Every driver maps axes explicitly (docs/design.md). An axis map is written like "x,-y,-z": body x = chip x, body y =
 -chip y, body z = -chip z. It is a signed permutation, so it is orthogonal and its inverse is its transpose.
 """
 

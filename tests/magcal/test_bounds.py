@@ -1,4 +1,4 @@
-"""magcal.bounds and where it applies: fit, export, flash, restore (issue 13, "Files and output" item 3).
+"""magcal.bounds and where it applies: fit, export, flash, restore.
 
 The limits are the board's (firmware_protocol.record, SPEC.md §9): ArduPilot's soft-iron and field limits
 (libraries/AP_Compass/CompassCalibrator.cpp fit_acceptable(): diagonal 0.2-5.0; |off-diagonal| < 1; field radius
@@ -134,7 +134,7 @@ def test_writeback_refuses_even_without_the_cli():
 
 
 def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path):
-    """The issue's case: (900, -900, 900) µT was committed to the C emulator; now refused, the board unchanged."""
+    """A hard iron of (900, -900, 900) µT is refused before it reaches the C emulator; the board is unchanged."""
     from tests.doubles.emulator import EmulatorProcess, emulator_path
 
     binary = emulator_path(tmp_path / "build")

@@ -1,4 +1,4 @@
-"""The guided calibration of an ArduPilot vehicle over mavlink:// (issue 14's "Done when"), against the fake
+"""The guided calibration of an ArduPilot vehicle over mavlink://, against the fake
 vehicle of tests/doubles/ardupilot_vehicle.py on a real pseudo-terminal: it starts with non-zero COMPASS_OFS and
 COMPASS_DIA, streams a simulated turn (place B) when asked, and applies its parameters to the field it reports."""
 
