@@ -7,9 +7,10 @@ regular, so the n-th line since the start is stamped t0 + n * period, where
   arrival against line number (a line never arrives before it was printed, and the freshest line of a read arrives
   within a few ms of printing, however long the reader was away);
 - t0 is anchored to arrival: no line is stamped later than it arrived;
-- once the rate is measured (after MIN_FIT_SPAN_S), a line count that lags arrival by more than `gap_s` for `confirm_s` means lines were lost (a full buffer) or the
-  board stopped printing for a while: the count jumps by the missing lines there, so the gyro integral bridges the
-  gap instead of losing it, and the gap is recorded in `gaps`. A lag that goes away again was only a late delivery.
+- once the rate is measured (after MIN_FIT_SPAN_S), a line count that lags arrival by more than `gap_s` for
+  `confirm_s` means lines were lost (a full buffer) or the board stopped printing for a while: the count jumps by
+  the missing lines there, so the gyro integral bridges the gap instead of losing it, and the gap is recorded in
+  `gaps`. A lag that goes away again was only a late delivery.
 
 Written by hand: this is the timing of one line protocol, not something a library does.
 """

@@ -1,12 +1,12 @@
 """Bosch BNO055 (0x28 / 0x29, CHIP_ID 0x00 = 0xA0), read as a raw 9-axis sensor in AMG mode.
 
 Datasheet BST-BNO055-DS000-14: page 0/1 via PAGE_ID 0x07. Data (page 0, little-endian int16): ACC_DATA 0x08,
-MAG_DATA 0x0E, GYR_DATA 0x14; UNIT_SEL 0x3B (bit0 accel 0 = m/s² at 100 LSB per m/s², bit1 gyro 1 = rad/s);
-mag 16 LSB per µT. The gyro's 900 LSB per rad/s holds in fusion modes only: in AMG the scale is the range of
-GYR_CONFIG_0 (page 1, 0x0A, bits 2..0; 0 = 2000 dps at power-up) over 2^15, 938.7 LSB per rad/s at 2000 dps
-(Linux drivers/iio/imu/bno055/bno055.c, bno055_gyr_scale). OPR_MODE 0x3D: CONFIG 0x00 (power-up mode, outputs zero, the only mode in
-which the other registers can be written), AMG 0x07 (non-fusion: data are *uncompensated*), fusion modes such as
-NDOF 0x0C (offset-compensated). Switching takes 7 ms from CONFIG and 19 ms into CONFIG.
+MAG_DATA 0x0E, GYR_DATA 0x14; UNIT_SEL 0x3B (bit0 accel 0 = m/s² at 100 LSB per m/s², bit1 gyro 1 = rad/s); mag 16
+LSB per µT. The gyro's 900 LSB per rad/s holds in fusion modes only: in AMG the scale is the range of GYR_CONFIG_0
+(page 1, 0x0A, bits 2..0; 0 = 2000 dps at power-up) over 2^15, 938.7 LSB per rad/s at 2000 dps (Linux
+drivers/iio/imu/bno055/bno055.c, bno055_gyr_scale). OPR_MODE 0x3D: CONFIG 0x00 (power-up mode, outputs zero, the
+only mode in which the other registers can be written), AMG 0x07 (non-fusion: data are *uncompensated*), fusion
+modes such as NDOF 0x0C (offset-compensated). Switching takes 7 ms from CONFIG and 19 ms into CONFIG.
 MAG_OFFSET_X..Z 0x5B..0x60 (1/16 µT per LSB, range ±6400; taken when MAG_OFFSET_Z_MSB is written) and
 MAG_RADIUS 0x69..0x6A (±960 LSB; taken when its MSB is written). The BNO055 has no data-ready flag for polling,
 so the driver reads on a timer and treats an unchanged magnetometer triple as "no new reading".

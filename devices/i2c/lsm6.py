@@ -1,9 +1,10 @@
 """ST LSM6DSOX / LSM6DS33 accelerometer + gyroscope (same register layout for what is used here).
 
 WHO_AM_I 0x0F (LSM6DSOX 0x6C, LSM6DS33 0x69, LSM6DS3TR-C 0x6A: the IMU of the current Feather Sense, named in
-Adafruit_AHRS's calibration sketch and driven by Adafruit_LSM6DS as an LSM6DS with the same registers). CTRL1_XL 0x10 / CTRL2_G 0x11: ODR in bits 7..4, full scale in
-bits 3..2. CTRL3_C 0x12: BDU bit6, IF_INC bit2 (auto-increment, 1 at power-up), SW_RESET bit0. STATUS_REG 0x1E:
-XLDA bit0, GDA bit1. OUTX_L_G 0x22 .. OUTZ_H_A 0x2D: gyro then accel, little-endian int16.
+Adafruit_AHRS's calibration sketch and driven by Adafruit_LSM6DS as an LSM6DS with the same registers). CTRL1_XL
+0x10 / CTRL2_G 0x11: ODR in bits 7..4, full scale in bits 3..2. CTRL3_C 0x12: BDU bit6, IF_INC bit2 (auto-increment,
+1 at power-up), SW_RESET bit0. STATUS_REG 0x1E: XLDA bit0, GDA bit1. OUTX_L_G 0x22 .. OUTZ_H_A 0x2D: gyro then
+accel, little-endian int16.
 """
 
 from __future__ import annotations

@@ -72,7 +72,8 @@ class VirtualHand:
         if action == "hold_still":
             self._queue.clear()
         elif action == "turn":
-            self._queue.append(Turn(float(params.get("degrees", 360.0)), mean_rate_dps=float(params.get("rate_dps", 15.0))))
+            self._queue.append(Turn(float(params.get("degrees", 360.0)),
+                                    mean_rate_dps=float(params.get("rate_dps", 15.0))))
         elif action == "tilt":
             self._queue.append(Tilt(float(params.get("roll", 0.0)), float(params.get("pitch", 0.0)),
                                     float(params.get("seconds", 2.0))))

@@ -33,7 +33,8 @@ class Hand:
         if not all(np.isfinite(v) and v >= 0 for v in sizes):
             raise SimulationError("hand radius, wobble, sway and rate variation must be non-negative numbers.")
         if not self.rate_variation < 1:
-            raise SimulationError(f"rate_variation (relative to the mean rate) must be below 1, got {self.rate_variation}.")
+            raise SimulationError(f"rate_variation (relative to the mean rate) must be below 1, got "
+                                  f"{self.rate_variation}.")
         if not (np.isfinite(self.ramp_s) and self.ramp_s > 0):
             raise SimulationError(f"ramp_s must be a positive number of seconds, got {self.ramp_s!r}.")
 
@@ -154,7 +155,8 @@ class _Placed:
                 for start, end in ((s.roll, self.end.roll), (s.pitch, self.end.pitch))
             )
             return (np.full(n, s.yaw), zeros, zeros), roll, pitch
-        held = (np.full(n, s.yaw), zeros, zeros), (np.full(n, s.roll), zeros, zeros), (np.full(n, s.pitch), zeros, zeros)
+        held = ((np.full(n, s.yaw), zeros, zeros), (np.full(n, s.roll), zeros, zeros),
+                (np.full(n, s.pitch), zeros, zeros))
         return held
 
     def _turn_progress(self, tau, dur):
@@ -262,7 +264,8 @@ class HandScript:
         t = np.asarray(t, dtype=float).reshape(-1)
         if t.size and (t.min() < 0 or t.max() > self.duration_s + 1e-9):
             raise SimulationError(
-                f"time {t.max():.3f} s is outside the hand script (0 to {self.duration_s:.3f} s); append a segment first."
+                f"time {t.max():.3f} s is outside the hand script (0 to {self.duration_s:.3f} s); append a segment "
+                "first."
             )
         n = t.size
         nominal = [np.zeros((3, n)) for _ in range(3)]  # yaw, roll, pitch -> (value, d, dd)

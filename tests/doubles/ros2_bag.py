@@ -46,7 +46,8 @@ def write_ros2_bag(path, t, accel, gyro, mag_uT, *, start_ns: int = 1_765_000_00
                 if kind == "imu":
                     msg = Imu(header=header(ns), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
                               orientation_covariance=unknown, angular_velocity=vec(gyro[i]),
-                              angular_velocity_covariance=unknown if no_gyro else np.zeros(9), linear_acceleration=vec(accel[i]),
+                              angular_velocity_covariance=unknown if no_gyro else np.zeros(9),
+                              linear_acceleration=vec(accel[i]),
                               linear_acceleration_covariance=np.zeros(9))
                 elif np.isfinite(mag_uT[i][0]):
                     msg = Mag(header=header(ns), magnetic_field=vec(np.asarray(mag_uT[i]) * 1e-6),
