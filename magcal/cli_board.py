@@ -14,6 +14,8 @@ from pathlib import Path
 
 import click
 
+from devices.capabilities import Capability
+
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
 from magcal.cli_devices import close_quietly, open_device
@@ -27,7 +29,7 @@ from magcal.writeback import (board_identity, calibration_to_record, read_calibr
 
 def _slots(board) -> tuple[str, ...]:
     """The calibrations a board can tell apart: a sketch that stores on receipt has only the one in force."""
-    return ("active",) if "no_staging" in board.info.capabilities else ("active", "staged", "stored")
+    return ("active",) if Capability.NO_STAGING in board.info.capabilities else ("active", "staged", "stored")
 
 
 def _number(value, fmt="{:.3f}") -> str:
@@ -95,7 +97,7 @@ def read(device, output, as_json):
         held = {which: read_calibration(board, which) for which in _slots(board)}
         params = board.compass_parameters() if hasattr(board, "compass_parameters") else None  # a vehicle's set
         offsets = _imu_offsets(board)
-        dip_known = "no_dip" not in board.info.capabilities
+        dip_known = Capability.NO_DIP not in board.info.capabilities
     finally:
         close_quietly(board)
     if output is not None:

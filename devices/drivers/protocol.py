@@ -18,7 +18,7 @@ from firmware_protocol.framing import VERSION, FrameDecoder
 from firmware_protocol.record import CalibrationRecord
 from firmware_protocol.samples import SampleBlock, concatenate
 
-from devices.board import Board, BoardInfo, Sample
+from devices.board import Board, BoardInfo, Capability, Sample
 from devices.drivers.framer import StreamFramer
 from devices.drivers.pending import PendingReader
 from devices.drivers.protocol_client import ProtocolClient
@@ -30,11 +30,11 @@ HOST_MAX_VERSION = VERSION
 WHICH = {"active": m.CalWhich.ACTIVE, "staged": m.CalWhich.STAGED, "stored": m.CalWhich.STORED}
 
 _CAPABILITY_NAMES = {
-    m.Capability.CAN_STREAM: "stream",
-    m.Capability.CAN_STORE: "store",
-    m.Capability.FACTORY_RESET: "factory_reset",
-    m.Capability.RATE_CONTROL: "rate_control",
-    m.Capability.APPLIES_CAL: "applies_calibration",
+    m.Capability.CAN_STREAM: Capability.STREAM,
+    m.Capability.CAN_STORE: Capability.STORE,
+    m.Capability.FACTORY_RESET: Capability.FACTORY_RESET,
+    m.Capability.RATE_CONTROL: Capability.RATE_CONTROL,
+    m.Capability.APPLIES_CAL: Capability.APPLIES_CALIBRATION,
 }
 
 
@@ -112,7 +112,6 @@ class ProtocolBoard(PendingReader, Board):
         self._rejected = 0
         self._deferred_error: DeviceDisconnected | None = None
         self._streaming = False
-        self._closed = False
         self.identity: m.Identity | None = None
         self.info = BoardInfo(name=transport.name, kind="magcal-protocol")
         self._scales = np.ones(9)
@@ -170,7 +169,7 @@ class ProtocolBoard(PendingReader, Board):
         self.client.board_name = self.info.name
         return self.info
 
-    def start_stream(self, rate_hz: float | None = None) -> None:
+    def _start_stream(self, rate_hz: float | None) -> None:
         rate = 0 if rate_hz is None else int(round(rate_hz))
         if not 0 <= rate <= 0xFFFF:
             raise DeviceError(f"A stream rate must be 0..65535 Hz, not {rate_hz}.")
@@ -179,11 +178,11 @@ class ProtocolBoard(PendingReader, Board):
         self.client.request(m.StreamStart(rate))
         self._streaming = True
 
-    def stop_stream(self) -> None:
+    def _stop_stream(self) -> None:
         self.client.request(m.StreamStop())
         self._streaming = False
 
-    def read_samples(self, timeout: float = 0.5) -> list[Sample]:
+    def _read_samples(self, timeout: float) -> list[Sample]:
         blocks = self._take_pending(timeout)
         return self._to_samples(blocks) if blocks else []
 
@@ -210,9 +209,7 @@ class ProtocolBoard(PendingReader, Board):
         """Decoder counters plus dropped samples, for status output."""
         return {**self.framer.counters(), "dropped_samples": self.dropped_samples}
 
-    def get_calibration(self, which: str = "active") -> CalibrationRecord | None:
-        if which not in WHICH:
-            raise DeviceError(f"Calibration 'which' must be one of {', '.join(WHICH)}, not {which!r}.")
+    def _get_calibration(self, which: str) -> CalibrationRecord | None:
         try:
             reply = self.client.request(m.GetCal(WHICH[which]))
         except BoardRejected as exc:
@@ -234,13 +231,5 @@ class ProtocolBoard(PendingReader, Board):
     def factory_reset(self) -> None:
         self.client.request(m.FactoryReset(), timeout=self.commit_timeout)
 
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        if self._streaming:
-            try:
-                self.stop_stream()
-            except DeviceError:
-                pass
+    def _close(self) -> None:
         self.framer.close()

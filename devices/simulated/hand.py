@@ -33,7 +33,8 @@ class Hand:
         if not all(np.isfinite(v) and v >= 0 for v in sizes):
             raise SimulationError("hand radius, wobble, sway and rate variation must be non-negative numbers.")
         if not self.rate_variation < 1:
-            raise SimulationError(f"rate_variation (relative to the mean rate) must be below 1, got {self.rate_variation}.")
+            raise SimulationError(f"rate_variation (relative to the mean rate) must be below 1, got "
+                                  f"{self.rate_variation}.")
         if not (np.isfinite(self.ramp_s) and self.ramp_s > 0):
             raise SimulationError(f"ramp_s must be a positive number of seconds, got {self.ramp_s!r}.")
 
@@ -108,11 +109,14 @@ class _Pose:
     pitch: float
 
 
+Segment = Still | Turn | Tilt
+
+
 @dataclass
 class _Placed:
     """A segment placed in time, with the nominal pose it starts from and (for a turn) its rate variation."""
 
-    segment: object
+    segment: Segment
     t0: float
     t1: float
     start: _Pose
@@ -151,7 +155,8 @@ class _Placed:
                 for start, end in ((s.roll, self.end.roll), (s.pitch, self.end.pitch))
             )
             return (np.full(n, s.yaw), zeros, zeros), roll, pitch
-        held = (np.full(n, s.yaw), zeros, zeros), (np.full(n, s.roll), zeros, zeros), (np.full(n, s.pitch), zeros, zeros)
+        held = ((np.full(n, s.yaw), zeros, zeros), (np.full(n, s.roll), zeros, zeros),
+                (np.full(n, s.pitch), zeros, zeros))
         return held
 
     def _turn_progress(self, tau, dur):
@@ -204,7 +209,7 @@ class HandScript:
         """Add a segment at the end of the script; returns its (name, t_start, t_end)."""
         if not isinstance(segment, (Still, Turn, Tilt)):
             raise SimulationError(f"a hand script takes Still, Turn or Tilt segments, not {type(segment).__name__}.")
-        dur = segment.duration_s
+        dur = float(segment.duration_s or 0.0)  # a Turn's is set in __post_init__
         if not np.isfinite(dur) or dur <= 0:
             raise SimulationError(f"a {segment.name} segment needs a positive finite duration, got {dur!r} s.")
         t0 = self.duration_s
@@ -232,7 +237,8 @@ class HandScript:
             return ()
         rng = np.random.default_rng([self.seed, 2, index])
         n_terms = 6
-        omega = 2 * np.pi * rng.uniform(*self.hand.rate_band_hz, n_terms) * dur  # rad per unit tau
+        low, high = self.hand.rate_band_hz
+        omega = 2 * np.pi * rng.uniform(low, high, n_terms) * dur  # rad per unit tau
         phase = rng.uniform(0, 2 * np.pi, n_terms)
         weights = rng.uniform(0.5, 1.0, n_terms)
         weights /= np.sqrt((weights**2).sum() / 2)
@@ -258,7 +264,8 @@ class HandScript:
         t = np.asarray(t, dtype=float).reshape(-1)
         if t.size and (t.min() < 0 or t.max() > self.duration_s + 1e-9):
             raise SimulationError(
-                f"time {t.max():.3f} s is outside the hand script (0 to {self.duration_s:.3f} s); append a segment first."
+                f"time {t.max():.3f} s is outside the hand script (0 to {self.duration_s:.3f} s); append a segment "
+                "first."
             )
         n = t.size
         nominal = [np.zeros((3, n)) for _ in range(3)]  # yaw, roll, pitch -> (value, d, dd)

@@ -5,10 +5,11 @@ import pytest
 from devices.errors import BoardRejected, DeviceError
 from devices.i2c.bus import I2CBus
 from devices.i2c.eeprom import Eeprom24C
-from devices.i2c.fakes import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
+from devices.registry import backend, convert_options, parse_address
 from firmware_protocol import storage
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord
+from tests.doubles.i2c_chips import FakeClock, FakeEeprom24C, FakeI2CBus, fake_board
 
 A = CalibrationRecord(method=4, hard_iron_uT=(12.5, -7.25, 30.0), soft_iron=(1.02, 0.01, 0, 0.01, 0.98, 0, 0, 0, 1.0),
                       deviation_deg=(0.5, -1.0, 0.25, 0, 0), field_uT=48.0, dip_deg=61.0, quality_deg=0.8,
@@ -165,10 +166,8 @@ def test_a_write_protected_eeprom_is_named_as_such():
 
 
 def test_the_i2c_address_takes_the_eeprom_type():
-    from devices.registry import parse_address, _convert
-
     scheme, target, options = parse_address("i2c://1?chip=mpu9250&eeprom=24c32@0x51")
-    assert _convert(scheme, options) == {"chip": "mpu9250", "eeprom": "24c32@0x51"}
+    assert convert_options(backend(scheme), options) == {"chip": "mpu9250", "eeprom": "24c32@0x51"}
 
 
 def test_offset_board_with_eeprom_restores_the_registers_at_open():

@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from devices.capture import capture_board
 from devices.errors import DeviceError
-from devices.registry import _attach_capture, open_board
+from devices.registry import open_board
 from devices.replay import EndOfCapture
 from devices.simulated.board import SimulatedBoard
+from magcal.recording import read_recording
 
 REPO = Path(__file__).resolve().parents[2]
 spec = importlib.util.spec_from_file_location("make_fixtures", REPO / "tools" / "make_fixtures.py")
@@ -55,8 +57,6 @@ def test_simulated_capture_replays_the_same_samples():
 
 
 def _broad_rows(broad_file, name, rows):
-    from magcal.recording import read_recording
-
     return read_recording(broad_file(name)).select(slice(0, rows))
 
 
@@ -112,7 +112,7 @@ def test_broken_captures_name_the_line(tmp_path):
 def test_capture_and_real_time_replay_round_trip(tmp_path):
     path = tmp_path / "short.jsonl"
     board = SimulatedBoard(seed=9, rate=50, identify=False)
-    _attach_capture(board, path, "serial")
+    capture_board(board, path)
     board.identify()
     board.start_stream()
     want = []

@@ -91,7 +91,6 @@ def test_export_refuses_a_hard_iron_of_1e30(run_cli, huge, tmp_path):
     assert forced.exit_code == 0 and "warning: " in forced.stderr and "COMPASS_OFS_X" in out.read_text()
 
 
-@pytest.mark.slow
 def test_fit_refuses_a_fit_outside_the_bounds(run_cli, tmp_path, monkeypatch):
     """Place C with every distortion 6 times stronger gives a hard iron of about 180 µT; with the bound lowered to
     100 µT it is outside (distortion strong enough for the real 600 µT bound breaks the fits themselves first)."""
@@ -113,8 +112,8 @@ def test_flash_and_restore_refuse_and_the_board_keeps_its_calibration(run_cli, t
 
     sim = SimulatedBoard(seed=1)
     before = read_calibration(sim)
-    monkeypatch.setattr(cli_board, "open_device", lambda device: sim)
-    monkeypatch.setattr(cli_board, "close_quietly", lambda board: None)
+    monkeypatch.setattr(cli_board, "_open", lambda device: sim)
+    monkeypatch.setattr(cli_board, "_close", lambda board: None)
     bad = tmp_path / "bad.json"
     cal_a(hard_iron=[900, -900, 900]).save(bad)
     for args in (("flash", bad, "sim://", "--yes", "--backup-dir", tmp_path), ("restore", bad, "sim://", "--yes")):
@@ -136,7 +135,7 @@ def test_writeback_refuses_even_without_the_cli():
 
 def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path):
     """A hard iron of (900, -900, 900) µT is refused before it reaches the C emulator; the board is unchanged."""
-    from devices.fakes.emulator import EmulatorProcess, emulator_path
+    from tests.doubles.emulator import EmulatorProcess, emulator_path
 
     binary = emulator_path(tmp_path / "build")
     if binary is None:
