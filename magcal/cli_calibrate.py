@@ -78,9 +78,9 @@ class TerminalView:
     # --- events -------------------------------------------------------------------------------------------
 
     def __call__(self, event) -> None:
-        handler = getattr(self, f"_on_{type(event).__name__.lower()}", None)
+        handler = self.HANDLERS.get(type(event))
         if handler is not None:
-            handler(event)
+            handler(self, event)
 
     def _on_identified(self, e: Identified) -> None:
         self.line(_step_header("identify"))
@@ -154,6 +154,9 @@ class TerminalView:
     def _on_failed(self, e: Failed) -> None:
         """Nothing here: the failure's sentence ends the session (`magcal: ...` on stderr), once."""
         self._flush_pending()
+
+    HANDLERS = {Identified: _on_identified, Prompt: _on_prompt, Progress: _on_progress, Warning: _on_warning,
+                Retry: _on_retry, StepDone: _on_stepdone, FitDone: _on_fitdone, Failed: _on_failed}
 
 
 def s_by_option(e: StepDone) -> bool:

@@ -309,10 +309,10 @@ class ProtocolFirmware:
             return self._nak(frame, exc.error_code)
         except ProtocolError as exc:
             return self._nak(frame, exc.error_code or ErrorCode.BAD_LENGTH)
-        if not m.is_request(frame.type):
+        handler = self.HANDLERS.get(type(msg))
+        if handler is None:  # a reply type sent to the board
             return self._nak(frame, ErrorCode.UNKNOWN_TYPE)
-        handler = getattr(self, f"_on_{type(msg).__name__.lower()}")
-        return handler(frame, msg)
+        return handler(self, frame, msg)
 
     def _on_identify(self, frame, msg) -> bytes:
         ident = self.identity
@@ -381,6 +381,10 @@ class ProtocolFirmware:
         self.staged = None
         self.active = CalibrationRecord.identity()
         return self._ack(frame)
+
+    HANDLERS = {m.Identify: _on_identify, m.StreamStart: _on_streamstart, m.StreamStop: _on_streamstop,
+                m.GetCal: _on_getcal, m.SetCal: _on_setcal, m.Commit: _on_commit, m.Revert: _on_revert,
+                m.FactoryReset: _on_factoryreset}
 
 
 # --- the board --------------------------------------------------------------------------------------------------

@@ -22,9 +22,9 @@ RAWHID_USAGE_PAGES = (0xFFAB,)
 SEREMU_USAGE_PAGE = 0xFFC9
 # The default hidapi wheel talks to libusb, not hidraw (cython-hidapi setup.py), so access needs a rule on the USB
 # device itself, not only on /dev/hidraw* (libusb/hidapi udev/69-hid.rules).
-UDEV_ADVICE = ('on Linux give yourself access with a udev rule such as SUBSYSTEM=="usb", ATTRS{{idVendor}}=="{vid:04x}", '
-               'ATTRS{{idProduct}}=="{pid:04x}", MODE="0660", TAG+="uaccess" (plus KERNEL=="hidraw*" for hidraw '
-               'builds of hidapi), then replug the board')
+UDEV_ADVICE = ('on Linux give yourself access with a udev rule such as SUBSYSTEM=="usb", '
+               'ATTRS{{idVendor}}=="{vid:04x}", ATTRS{{idProduct}}=="{pid:04x}", MODE="0660", TAG+="uaccess" '
+               '(plus KERNEL=="hidraw*" for hidraw builds of hidapi), then replug the board')
 
 
 def choose_interface(infos: list[dict[str, Any]], usage_page: int | None = None) -> dict[str, Any] | None:
@@ -78,7 +78,6 @@ class HidTransport(Transport):
         self.device = device
         self.name = name
         self.reassembler = ReportReassembler()
-        self._closed = False
         # cython-hidapi's read(n, 0) is hidapi's hid_read, which blocks until a report comes unless the device is
         # non-blocking (hid.pyx; hidapi.h). Draining what is queued needs it to return at once; waits with a
         # timeout use hid_read_timeout, which waits whatever this flag says.
@@ -132,8 +131,6 @@ class HidTransport(Transport):
         return bytes(report)
 
     def _read(self, timeout: float) -> bytes:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
         report = self._read_report(max(0, int(round(timeout * 1000))))
         if not report:
             return b""
@@ -149,9 +146,7 @@ class HidTransport(Transport):
                 break
         return b"".join(chunks)
 
-    def write(self, data: bytes) -> None:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
+    def _write(self, data: bytes) -> None:
         for report in to_reports(data):
             try:
                 written = self.device.write(for_hidapi_write(report))
@@ -161,10 +156,8 @@ class HidTransport(Transport):
                 raise DeviceDisconnected(f"{self.name} refused a report; is it still plugged in?")
             self._tap("out", report)
 
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            try:
-                self.device.close()
-            except Exception:  # noqa: BLE001
-                pass
+    def _close(self) -> None:
+        try:
+            self.device.close()
+        except Exception:  # noqa: BLE001 - closing a device that already vanished is not an error
+            pass

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from devices.errors import DeviceDisconnected
 from devices.transports import Transport
 
 
@@ -28,22 +27,16 @@ class MemoryTransport(Transport):
         super().__init__()
         self.endpoint = endpoint
         self.name = name
-        self._closed = False
 
     def _read(self, timeout: float) -> bytes:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
         data = self.endpoint.transmit(timeout)
         if data:
             self._tap("in", data)
         return data
 
-    def write(self, data: bytes) -> None:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
-        data = bytes(data)
+    def _write(self, data: bytes) -> None:
         self._tap("out", data)
         self.endpoint.receive(data)
 
-    def close(self) -> None:
-        self._closed = True
+    def _close(self) -> None:
+        pass  # nothing to release: the endpoint lives on

@@ -63,7 +63,6 @@ class SerialTransport(Transport):
         self.port = port
         self.name = name or getattr(port, "port", None) or "serial port"
         self._poll_s = poll_s
-        self._closed = False
         self._plain = "://" not in str(self.name) and hasattr(port, "fileno")
 
     @classmethod
@@ -87,8 +86,6 @@ class SerialTransport(Transport):
         return cls(port, name=url, poll_s=poll_s)
 
     def _read(self, timeout: float) -> bytes:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
         deadline = time.monotonic() + max(0.0, timeout)
         try:
             while True:
@@ -109,10 +106,7 @@ class SerialTransport(Transport):
         self._tap("in", data)
         return data
 
-    def write(self, data: bytes) -> None:
-        if self._closed:
-            raise DeviceDisconnected(f"{self.name} is closed.")
-        data = bytes(data)
+    def _write(self, data: bytes) -> None:
         try:
             self.port.write(data)
             if self._plain:
@@ -140,10 +134,8 @@ class SerialTransport(Transport):
                 raise serial.SerialTimeoutException("output did not drain")
             time.sleep(0.002)
 
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            try:
-                self.port.close()
-            except Exception:  # noqa: BLE001 - closing a port that already vanished is not an error
-                pass
+    def _close(self) -> None:
+        try:
+            self.port.close()
+        except Exception:  # noqa: BLE001 - closing a port that already vanished is not an error
+            pass

@@ -64,7 +64,8 @@ def fit_quadric(mag: np.ndarray, weight: np.ndarray | None = None) -> tuple[np.n
     return mean + scale * centre, _sqrtm_sym(a_norm) / scale
 
 
-def refine(mag: np.ndarray, weight: np.ndarray, hard: np.ndarray, soft: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def refine(mag: np.ndarray, weight: np.ndarray, hard: np.ndarray,
+           soft: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Levenberg-Marquardt on |S (m - h)| - 1; returns (h, S, RMS of the residual relative to the radius).
 
     Two weak priors ride along as extra residual rows: the hard iron near zero (sigma PRIOR_HARD_UT) and S near a

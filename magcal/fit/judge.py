@@ -28,8 +28,8 @@ from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.errors import CalibrationRefused
 from magcal.fit import evidence
-from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, gyro_offset_deg,
-                               spread_ratio)
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced,
+                               gyro_offset_deg, spread_ratio)
 
 CV_BLOCKS = 24  # 15° of a single turn per block
 CV_READINGS = 20000  # cross-validation uses at most this many readings, evenly spaced
@@ -46,7 +46,9 @@ class Scored:
 
     @property
     def rms(self) -> float:
-        return float(np.sqrt(np.sum(self.weight * self.squares) / np.sum(self.weight))) if len(self.squares) else float("nan")
+        if not len(self.squares):
+            return float("nan")
+        return float(np.sqrt(np.sum(self.weight * self.squares) / np.sum(self.weight)))
 
 
 def is_flat_turn(data: FitData) -> bool:

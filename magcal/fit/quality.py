@@ -87,7 +87,8 @@ class Gates:
         tilt = tilt_p95_deg(roll_rad, pitch_rad)
         self.refuse_if(
             tilt > MAX_TILT_2D_DEG,
-            f"the board was tilted up to {tilt:.0f}° (a 2-D method like {self.method} tolerates {MAX_TILT_2D_DEG:.0f}°); "
+            f"the board was tilted up to {tilt:.0f}° (a 2-D method like {self.method} tolerates "
+            f"{MAX_TILT_2D_DEG:.0f}°); "
             "hold it level during the turn or use a tilt-compensated method (ellipsoid, joint).",
         )
         return tilt

@@ -3,9 +3,9 @@
     mx = x_off + kx cos(phi + a1),    my = y_off - ky sin(phi + a2)
 
 with phi the gyro's rotation angle. The model is fitted by least squares (scipy's least_squares, started from the
-exact solution of its linear form on all readings, which it then polishes on at most POLISH_READINGS of them). The heading
-offset is the circular mean of a1 and a2; what is left of each phase, with kx and ky, is a 2x2 matrix K that maps
-(cos psi, sin psi) to the centred field, so H diag(1, -1) K^-1 maps the centred (mx, my) back to (H cos psi,
+exact solution of its linear form on all readings, which it then polishes on at most POLISH_READINGS of them). The
+heading offset is the circular mean of a1 and a2; what is left of each phase, with kx and ky, is a 2x2 matrix K that
+maps (cos psi, sin psi) to the centred field, so H diag(1, -1) K^-1 maps the centred (mx, my) back to (H cos psi,
 -H sin psi): a hard iron (x_off, y_off, 0) and a general 2x2 soft-iron block. The session heading is that
 correction applied to the session's own readings.
 """

@@ -8,7 +8,7 @@ import numpy as np
 
 from magcal.calibration import Calibration
 from magcal.ekf import NoStillPeriodError, estimate_still_bias
-from magcal.errors import UsageError
+from magcal.errors import InputDataError
 from magcal.heading.frames import quaternions_from_matrices, unit
 from magcal.heading.fusion import Fusion, FusionPass
 from magcal.heading.gyro_refinement import gyro_correction
@@ -41,9 +41,9 @@ def _check_recording(rec: Recording) -> None:
     """Refuse what gives no heading: fewer than two rows, or no magnetometer reading."""
     n = len(rec.t)
     if n < 2:
-        raise UsageError(f"{rec.source} has {n} row(s); the heading filter needs at least two.")
+        raise InputDataError(f"{rec.source} has {n} row(s); the heading filter needs at least two.")
     if not rec.has_mag.any():
-        raise UsageError(f"{rec.source} has no magnetometer readings, so it gives no heading.")
+        raise InputDataError(f"{rec.source} has no magnetometer readings, so it gives no heading.")
 
 
 def _starting_bias(rec: Recording, gyro_bias) -> tuple[np.ndarray, float, list]:

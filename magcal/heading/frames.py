@@ -4,6 +4,7 @@ axes, and the level frame of a body given its down direction."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def integrate_gyro(w: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -51,8 +52,6 @@ def rotation_matrices(q: np.ndarray) -> np.ndarray:
 
 def quaternions_from_matrices(R: np.ndarray) -> np.ndarray:
     """Unit quaternions [w, x, y, z] (w >= 0) of rotation matrices (N, 3, 3)."""
-    from scipy.spatial.transform import Rotation
-
     xyzw = Rotation.from_matrix(R).as_quat()
     q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
     return q * np.where(q[:, :1] < 0, -1.0, 1.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from magcal.heading.frames import rotate_about
 
@@ -34,7 +35,6 @@ def estimate_mag_delay(t, m_b, has_mag, R_g, w, max_delay_s=0.1, min_rate=0.5) -
     i = int(np.argmin(values))
     if i in (0, len(delays) - 1):
         return 0.0  # no minimum inside the range: do not trust it
-    from scipy.optimize import minimize_scalar
 
     best = minimize_scalar(roughness, bounds=(delays[i - 1], delays[i + 1]), method="bounded",
                            options={"xatol": 1e-4})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.ndimage import maximum_filter, median_filter
 
 from magcal.calibration import Calibration
 
@@ -70,7 +71,6 @@ def reference_field(t, m_g, magnitude, dip, rows, w, quiet, calibration: Calibra
 
 def _steady_readings(t, m_g, rows, w, s):
     """The magnetometer rows, which of them are steady in the gyro frame while the board turns, and their step."""
-    from scipy.ndimage import maximum_filter, median_filter
 
     idx = np.flatnonzero(rows)
     m = m_g[idx]

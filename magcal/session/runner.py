@@ -37,6 +37,7 @@ from devices.errors import DeviceDisconnected, DeviceTimeout
 from magcal.errors import DEVICE_FAILURES, BoardError, MagcalError, UsageError, device_failure_message
 from magcal.fit.common import heading_rms_vs_gyro
 from magcal.methods import PLAIN_IRON_NAMES
+from magcal.plot import save_session_plot
 from magcal.recording import RecordingWriter
 from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
@@ -424,9 +425,7 @@ class GuidedSession:
         if not self.options.plot or fit.fit_result is None:
             return
         try:
-            import matplotlib  # noqa: F401
-
-            from magcal.plot import save_session_plot
+            import matplotlib  # noqa: F401  - the optional plot extra: without it the session has no figure
         except ImportError:
             return
         path = self.options.out_dir / f"{self._stem('session')}.png"

@@ -52,8 +52,9 @@ def test_the_condition_number_catches_what_the_diagonal_and_off_diagonal_limits_
     assert bound_problems(cal_a(soft_iron=np.diag([2.0, 0.3, 1.0]))) == []        # Frobenius condition 11.6
     skewed = [[4.9, 0.9, 0], [0.9, 0.21, 0], [0, 0, 1]]                             # every term inside its limit
     assert np.linalg.cond(skewed, "fro") > 15
-    assert bound_problems(cal_a(soft_iron=skewed)) == [f"soft-iron condition number {np.linalg.cond(skewed, 'fro'):.3g} "
-                                                       "(Frobenius) is above 15"]
+    condition = np.linalg.cond(skewed, "fro")
+    expected = f"soft-iron condition number {condition:.3g} (Frobenius) is above 15"
+    assert bound_problems(cal_a(soft_iron=skewed)) == [expected]
 
 
 def test_a_planar_calibrations_field_is_horizontal():

@@ -74,7 +74,8 @@ def test_killing_the_emulator_mid_turn_is_exit_3_with_the_recording_kept(emulato
         board = open_board(emu.port)
 
         def pull_the_plug(event):
-            if isinstance(event, Progress) and event.step == "turn" and event.yaw_deg > 90 and emu.process.poll() is None:
+            turned_a_quarter = isinstance(event, Progress) and event.step == "turn" and event.yaw_deg > 90
+            if turned_a_quarter and emu.process.poll() is None:
                 emu.process.kill()
 
         result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True, plot=False),

@@ -66,7 +66,8 @@ def test_oracle_is_the_true_calibration():
 def test_real_recording_best_method_below_measured_bound():
     result = evaluate_recording(read_recording(FIXTURE))
     errors = result["errors"]
-    # measured 8.6° (joint and ellipsoid) against 16.0° with no correction; the 2-D methods are refused (full 3-D rotations)
+    # measured 8.6° (joint and ellipsoid) against 16.0° with no correction; the 2-D methods are refused
+    # (full 3-D rotations)
     assert min(errors["joint"], errors["ellipsoid"]) < 9.5
     assert errors["auto"] < 0.7 * errors["none (tilt-compensated)"]
     assert {"conventional", "linear", "sinusoidal"} <= set(result["gated"])

@@ -84,7 +84,8 @@ def test_bounds_follow_ardupilot():
     off = np.array([[1.0, 1.2, 0.0], [1.2, 2.0, 0.0], [0.0, 0.0, 1.0]])
     assert any("off-diagonal" in p for p in matrix_bound_problems(off, 48.0))
     assert "field strength 300.0 µT" in matrix_bound_problems(np.eye(3), 300.0)[0]
-    assert matrix_bound_problems(np.diag([1.0, 1.0, -1.0]), 48.0) == ["the soft-iron matrix is singular or flips an axis"]
+    flipped = np.diag([1.0, 1.0, -1.0])
+    assert matrix_bound_problems(flipped, 48.0) == ["the soft-iron matrix is singular or flips an axis"]
 
 
 def test_bound_gate_refuses_and_forced_warns():

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from magcal.calibration import Calibration
-from magcal.errors import UsageError
+from magcal.errors import InputDataError
 from magcal.heading import (HeadingSettings, estimate_mag_delay, headings_for, integrate_gyro, rotation_matrices,
                             track_heading)
 from magcal.recording import Recording, read_recording
@@ -121,7 +121,7 @@ def test_magnetometer_lag_is_measured(clean):
 def test_recording_without_magnetometer_is_refused(clean):
     rec = clean.select(slice(None))
     rec.mag = np.full_like(clean.mag, np.nan)
-    with pytest.raises(UsageError, match="no magnetometer readings"):
+    with pytest.raises(InputDataError, match="no magnetometer readings"):
         track_heading(rec, Calibration.identity())
 
 
