@@ -23,3 +23,7 @@ class BoardRejected(DeviceError):
     def __init__(self, message: str, code: str | int | None = None):
         super().__init__(message)
         self.code = code
+
+
+class EndOfCapture(DeviceDisconnected):
+    """The replayed capture has no more data: the normal end of a replay (replay://)."""

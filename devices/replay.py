@@ -30,14 +30,10 @@ from devices.capture import CAPTURE_FORMAT, is_read
 from devices.clock import VirtualClock
 from devices.drivers.protocol import ProtocolBoard
 from devices.drivers.serial_board import serial_board_on
-from devices.errors import AddressError, DeviceDisconnected, DeviceError
+from devices.errors import AddressError, DeviceError, EndOfCapture
 from devices.transports.hid import HidTransport
 from devices.transports.serial import SerialTransport
 REPO_ROOT = Path(__file__).resolve().parents[1]
-
-
-class EndOfCapture(DeviceDisconnected):
-    """The replayed capture has no more data: the normal end of a replay."""
 
 
 # --- reading captures -----------------------------------------------------------------------------------------

@@ -15,8 +15,8 @@ import time
 import click
 
 from devices.discovery import discover
+from devices.errors import EndOfCapture
 from devices.registry import open_board
-from devices.replay import EndOfCapture
 from magcal.errors import DEVICE_FAILURES, BoardError, device_errors
 from magcal.exit_codes import ExitCode
 

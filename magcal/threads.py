@@ -9,10 +9,6 @@ left alone.
 import contextlib
 import os
 
-# threadpoolctl limits only the libraries already loaded, and scipy's wheels bring a BLAS of their own besides
-# numpy's: both are loaded with this module, before any limit is set.
-import numpy  # noqa: F401
-import scipy.linalg  # noqa: F401
 from threadpoolctl import threadpool_limits
 
 # A user who sets any of these has chosen a thread count; magcal does not override it.
@@ -27,9 +23,16 @@ def user_chose_threads() -> bool:
 
 @contextlib.contextmanager
 def single_threaded_blas():
-    """BLAS and OpenMP run one thread inside the block (or the decorated function), as before outside it."""
+    """BLAS and OpenMP run one thread inside the block (or the decorated function), as before outside it.
+
+    threadpoolctl can limit only the libraries already loaded, and scipy's wheels bring a BLAS of their own besides
+    numpy's, so both are loaded first.
+    """
     if user_chose_threads():
         yield
         return
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
+
     with threadpool_limits(limits=1):
         yield

@@ -113,8 +113,8 @@ def test_flash_and_restore_refuse_and_the_board_keeps_its_calibration(run_cli, t
 
     sim = SimulatedBoard(seed=1)
     before = read_calibration(sim)
-    monkeypatch.setattr(cli_board, "_open", lambda device: sim)
-    monkeypatch.setattr(cli_board, "_close", lambda board: None)
+    monkeypatch.setattr(cli_board, "open_device", lambda device: sim)
+    monkeypatch.setattr(cli_board, "close_quietly", lambda board: None)
     bad = tmp_path / "bad.json"
     cal_a(hard_iron=[900, -900, 900]).save(bad)
     for args in (("flash", bad, "sim://", "--yes", "--backup-dir", tmp_path), ("restore", bad, "sim://", "--yes")):
