@@ -312,7 +312,7 @@ class ProtocolFirmware:
         handler = self.HANDLERS.get(type(msg))
         if handler is None:  # a reply type sent to the board
             return self._nak(frame, ErrorCode.UNKNOWN_TYPE)
-        return handler(self, frame, msg)
+        return getattr(self, handler)(frame, msg)  # by name, so a test can stand in for one handler
 
     def _on_identify(self, frame, msg) -> bytes:
         ident = self.identity
@@ -382,9 +382,9 @@ class ProtocolFirmware:
         self.active = CalibrationRecord.identity()
         return self._ack(frame)
 
-    HANDLERS = {m.Identify: _on_identify, m.StreamStart: _on_streamstart, m.StreamStop: _on_streamstop,
-                m.GetCal: _on_getcal, m.SetCal: _on_setcal, m.Commit: _on_commit, m.Revert: _on_revert,
-                m.FactoryReset: _on_factoryreset}
+    HANDLERS = {m.Identify: "_on_identify", m.StreamStart: "_on_streamstart", m.StreamStop: "_on_streamstop",
+                m.GetCal: "_on_getcal", m.SetCal: "_on_setcal", m.Commit: "_on_commit", m.Revert: "_on_revert",
+                m.FactoryReset: "_on_factoryreset"}
 
 
 # --- the board --------------------------------------------------------------------------------------------------
