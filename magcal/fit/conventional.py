@@ -68,9 +68,7 @@ def circle_matrix(q: np.ndarray) -> tuple[np.ndarray, float]:
 @single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("conventional", force)
-    quality = {"n_mag": gates.readings(len(data))}
-    quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
-    quality["tilt_p95_deg"] = gates.tilt_2d(data.roll, data.pitch)
+    quality = gates.level_turn(data)
     try:
         centre, q = fit_ellipse(data.mag[:, 0], data.mag[:, 1], data.weight)
     except EllipseFitError as exc:

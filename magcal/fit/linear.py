@@ -32,9 +32,7 @@ def fit_line(alpha_deg: np.ndarray, phi_deg: np.ndarray, weight: np.ndarray, fit
 @single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False, fit_slope: bool = False) -> FitResult:
     gates = Gates("linear", force)
-    quality = {"n_mag": gates.readings(len(data))}
-    quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
-    quality["tilt_p95_deg"] = gates.tilt_2d(data.roll, data.pitch)
+    quality = gates.level_turn(data)
     alpha = heading_2d(data.mag)
     phi = np.degrees(data.yaw)
     a, b = fit_line(alpha, phi, data.weight, fit_slope)

@@ -93,6 +93,13 @@ class Gates:
         )
         return tilt
 
+    def level_turn(self, data) -> dict[str, float]:
+        """The gates every 2-D method passes first (readings, turn coverage, tilt), as its quality entries."""
+        quality = {"n_mag": self.readings(len(data))}
+        quality["coverage_deg"], quality["max_gap_deg"] = self.coverage(data.yaw)
+        quality["tilt_p95_deg"] = self.tilt_2d(data.roll, data.pitch)
+        return quality
+
     def field_steady(self, spread: float) -> float:
         self.refuse_if(
             not np.isfinite(spread) or spread > MAX_FIELD_SPREAD,

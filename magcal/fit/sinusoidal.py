@@ -42,9 +42,7 @@ def linear_start(mx, my, phi, sw) -> np.ndarray:
 @single_threaded_blas()
 def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     gates = Gates("sinusoidal", force)
-    quality = {"n_mag": gates.readings(len(data))}
-    quality["coverage_deg"], quality["max_gap_deg"] = gates.coverage(data.yaw)
-    quality["tilt_p95_deg"] = gates.tilt_2d(data.roll, data.pitch)
+    quality = gates.level_turn(data)
     mx, my, phi, sw = data.mag[:, 0], data.mag[:, 1], data.yaw, np.sqrt(data.weight)
 
     start = linear_start(mx, my, phi, sw)

@@ -148,21 +148,17 @@ def test_a_bag_chooses_its_topics(tmp_path, sim_recording, run_cli):
     assert "has no topic /mag; its topics are: /camera/imu (sensor_msgs/msg/Imu), /imu/data" in result.stderr
 
 
-def test_a_bag_without_magnetometer(tmp_path, sim_recording):
+@pytest.mark.parametrize("what, options, message", [
+    ("no magnetometer", {"mag_topic": None},
+     r"has no sensor_msgs/msg/MagneticField topic; its topics are: /imu/data \(sensor_msgs/msg/Imu\)"),
+    ("an IMU without gyro", {"no_gyro": True},
+     r"topic /imu/data carries no angular velocity \(gyro\) \(angular_velocity_covariance\[0\] is -1"),
+])
+def test_a_bag_that_lacks_a_sensor_is_refused(tmp_path, sim_recording, what, options, message):
     rec = sim_recording
-    path = tmp_path / "imu_only"
-    write_ros2_bag(path, rec.t[:50], rec.accel[:50], rec.gyro[:50], rec.mag[:50], mag_topic=None)
-    with pytest.raises(RecordingError, match=r"has no sensor_msgs/msg/MagneticField topic; its topics are: "
-                                             r"/imu/data \(sensor_msgs/msg/Imu\)"):
-        read_recording(path)
-
-
-def test_a_bag_whose_imu_has_no_gyro_is_refused(tmp_path, sim_recording):
-    rec = sim_recording
-    path = tmp_path / "accel_only"
-    write_ros2_bag(path, rec.t[:50], rec.accel[:50], rec.gyro[:50], rec.mag[:50], no_gyro=True)
-    with pytest.raises(RecordingError, match=r"topic /imu/data carries no angular velocity \(gyro\) "
-                                             r"\(angular_velocity_covariance\[0\] is -1"):
+    path = tmp_path / "bag"
+    write_ros2_bag(path, rec.t[:50], rec.accel[:50], rec.gyro[:50], rec.mag[:50], **options)
+    with pytest.raises(RecordingError, match=message):
         read_recording(path)
 
 

@@ -54,11 +54,18 @@ class FaceDown:
                         tuple(flip * s.mag)) for s in self._board.read_samples(timeout)]
 
 
-def test_a_board_that_cannot_turn_its_axes_exits_2_with_one_sentence(tmp_path):
+def session_on(wrapper, tmp_path):
+    """A whole guided session on a sim:// board seen through `wrapper` (a class taking the board)."""
     board = open_board("sim://?place=A&seed=2")
-    result = GuidedSession(FaceDown(board), SessionOptions(out_dir=tmp_path, yes=True, plot=False),
-                           hand=virtual_hand_for(board)).run()
-    board.close()
+    try:
+        return GuidedSession(wrapper(board), SessionOptions(out_dir=tmp_path, yes=True, plot=False),
+                             hand=virtual_hand_for(board)).run()
+    finally:
+        board.close()
+
+
+def test_a_board_that_cannot_turn_its_axes_exits_2_with_one_sentence(tmp_path):
+    result = session_on(FaceDown, tmp_path)
     assert result.exit_code == 2
     assert result.message.startswith("The board lies face down and its driver cannot turn its axes; lay it face "
                                      "up, or open it with ")
@@ -74,10 +81,7 @@ class MirroredMagnetometer(FaceDown):
 
 
 def test_a_mirrored_magnetometer_exits_2_naming_the_per_sensor_map(tmp_path):
-    board = open_board("sim://?place=A&seed=2")
-    result = GuidedSession(MirroredMagnetometer(board), SessionOptions(out_dir=tmp_path, yes=True, plot=False),
-                           hand=virtual_hand_for(board)).run()
-    board.close()
+    result = session_on(MirroredMagnetometer, tmp_path)
     assert result.exit_code == 2
     assert "mirrored against the IMU's; open the board with axes=imu:x,y,z;mag:x,-y,z (relative to the map in " \
            "use)" in result.message
