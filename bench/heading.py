@@ -6,7 +6,11 @@ For each recording: heading RMS error (deg) against `heading_true` for magcal's 
 offline 9-D filter (`vqf.offlineVQF`) on the same calibrated magnetometer data. BROAD's magnetometers are already
 calibrated, so the calibration is the identity with the field strength and dip measured on the data (quasi-static
 rows: |f| within 0.3 m/s^2 of gravity, turning slower than 0.5 rad/s). Trial 36 also runs with the magnet's known
-hard iron, (0.1, 0.2, 6.1) µT. The last lines are the time per 10k rows, on the clock and in CPU time (the second
+hard iron, (0.1, 0.2, 6.1) µT. Each filter has two numbers: the RMS error, and the RMS once the recording's
+constant heading offset is taken out (BROAD's truth has its north from the field at the rest pose; see the second
+table). The second table gives, for the magnetometer rows at rest and while turning, the calibrated field turned
+into the truth's frame (truth heading, the filter's roll and pitch): strength, dip and the angle of its horizontal
+part from the truth's north. The last lines are the time per 10k rows, on the clock and in CPU time (the second
 does not count other processes sharing the machine).
 """
 
@@ -64,6 +68,27 @@ def rms_error(heading, truth) -> float:
     return float(np.sqrt(np.mean(err**2)))
 
 
+def offset_free_error(heading, truth) -> float:
+    """RMS error (deg) once the recording's constant heading offset (the mean error) is taken out."""
+    ok = ~np.isnan(truth)
+    err = (heading[ok] - truth[ok] + 180.0) % 360.0 - 180.0
+    return float(np.std(err))
+
+
+def field_in_truth_frame(rec, cal: Calibration, track, rows):
+    """Median strength (µT), dip (deg) and horizontal angle from the truth's north (deg, clockwise) of the
+    calibrated field over `rows`, turned into NED with the truth heading and the filter's roll and pitch."""
+    from scipy.spatial.transform import Rotation
+
+    rows = rows & rec.has_mag & ~np.isnan(rec.extra["heading_true"])
+    angles = np.column_stack([rec.extra["heading_true"][rows], track.pitch[rows], track.roll[rows]])
+    ned = Rotation.from_euler("ZYX", angles, degrees=True).apply(cal.correct(rec.mag[rows]))
+    strength = np.linalg.norm(ned, axis=1)
+    dip = np.degrees(np.arcsin(ned[:, 2] / strength))
+    return float(np.median(strength)), float(np.median(dip)), float(np.median(np.degrees(np.arctan2(ned[:, 1],
+                                                                                                     ned[:, 0]))))
+
+
 def cases(data_dir: Path):
     for name in FILES:
         path = data_dir / name
@@ -83,9 +108,11 @@ def cases(data_dir: Path):
 
 def main(argv):
     data_dir = Path(argv[1]) if len(argv) > 1 else DATA
-    print(f"{'file':36s} {'calibration':17s} {'field':>6s} {'dip':>5s} {'magcal':>7s} {'vqf':>6s}  coasted")
+    print(f"{'file':36s} {'calibration':17s} {'field':>6s} {'dip':>5s} {'magcal':>7s} {'offset-free':>11s} "
+          f"{'vqf':>6s} {'offset-free':>11s}  coasted")
     rows = 0
     elapsed = cpu = 0.0
+    north_rows = []
     for name, label, rec, cal in cases(data_dir):
         start, start_cpu = time.perf_counter(), time.process_time()
         track = track_heading(rec, cal)
@@ -93,12 +120,20 @@ def main(argv):
         cpu += time.process_time() - start_cpu
         rows += len(rec)
         truth = rec.extra["heading_true"]
-        ours, theirs = rms_error(track.heading, truth), rms_error(vqf_heading(rec, cal), truth)
-        print(f"{name:36s} {label:17s} {cal.field_uT:6.1f} {cal.dip_deg:5.1f} {ours:7.2f} {theirs:6.2f}  "
-              f"{track.coasted_fraction:.0%}")
+        theirs = vqf_heading(rec, cal)
+        print(f"{name:36s} {label:17s} {cal.field_uT:6.1f} {cal.dip_deg:5.1f} {rms_error(track.heading, truth):7.2f} "
+              f"{offset_free_error(track.heading, truth):11.2f} {rms_error(theirs, truth):6.2f} "
+              f"{offset_free_error(theirs, truth):11.2f}  {track.coasted_fraction:.0%}")
+        if label == "identity" and "36" not in name:  # 36: the magnet is on the board for most of the turning
+            turning = np.linalg.norm(rec.gyro, axis=1)
+            for state, sel in (("at rest", turning < 0.05), ("turning", turning > 0.3)):
+                north_rows.append((name, state, *field_in_truth_frame(rec, cal, track, sel)))
     if rows == 0:
         print(f"no BROAD files in {data_dir}")
         return 1
+    print(f"\n{'file':36s} {'rows':8s} {'field':>6s} {'dip':>5s} {'from truth north':>17s}")
+    for name, state, strength, dip, angle in north_rows:
+        print(f"{name:36s} {state:8s} {strength:6.1f} {dip:5.1f} {angle:17.2f}")
     print(f"heading_filter_time_per_10k_rows: {elapsed / rows * 1e4:.3f} s")
     print(f"heading_filter_cpu_time_per_10k_rows: {cpu / rows * 1e4:.3f} s")
     return 0

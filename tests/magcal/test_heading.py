@@ -219,14 +219,21 @@ def broad_calibration(rec, rows=None):
     return Calibration.identity(float(np.median(np.linalg.norm(m, axis=1))), float(np.median(dip)))
 
 
-@pytest.mark.parametrize("name, bound", [
-    ("broad_01_slow_rotation.csv", 3.5),  # measured 3.12 (VQF 3.18)
-    ("broad_04_slow_rotation_breaks.csv", 2.0),  # measured 1.69 (VQF 1.21)
+@pytest.mark.parametrize("name, bound, offset_free_bound", [
+    ("broad_01_slow_rotation.csv", 3.5, 1.2),  # measured 3.12 and 0.90 (VQF 3.18 and 0.91)
+    ("broad_04_slow_rotation_breaks.csv", 2.0, 0.6),  # measured 1.69 and 0.35 (VQF 1.21 and 0.69)
 ])
-def test_broad_heading_error(broad_file, name, bound):
+def test_broad_heading_error(broad_file, name, bound, offset_free_bound):
+    """Most of the error is a constant offset: BROAD's truth takes its north from the field at the rest pose, and
+    where the board turns the field points 2.5-3.4° away (docs/heading.md). Taken out, what is left is the
+    filter's own error, bounded tighter."""
     rec = read_recording(broad_file(name))
     track = track_heading(rec, broad_calibration(rec))
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < bound
+    truth = rec.extra["heading_true"]
+    assert rms_error(track.heading, truth)[0] < bound
+    rows = ~np.isnan(truth)
+    error = (track.heading[rows] - truth[rows] + 180.0) % 360.0 - 180.0
+    assert np.std(error) < offset_free_bound
 
 
 @pytest.mark.slow
