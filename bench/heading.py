@@ -62,17 +62,19 @@ def vqf_heading(rec, cal: Calibration) -> np.ndarray:
     return np.degrees(np.arctan2(x_axis[:, 0], x_axis[:, 1])) % 360.0
 
 
-def rms_error(heading, truth) -> float:
+def heading_errors(heading, truth) -> np.ndarray:
+    """Heading minus truth (deg, wrapped to ±180) on the rows that have a truth."""
     ok = ~np.isnan(truth)
-    err = (heading[ok] - truth[ok] + 180.0) % 360.0 - 180.0
-    return float(np.sqrt(np.mean(err**2)))
+    return (heading[ok] - truth[ok] + 180.0) % 360.0 - 180.0
+
+
+def rms_error(heading, truth) -> float:
+    return float(np.sqrt(np.mean(heading_errors(heading, truth) ** 2)))
 
 
 def offset_free_error(heading, truth) -> float:
     """RMS error (deg) once the recording's constant heading offset (the mean error) is taken out."""
-    ok = ~np.isnan(truth)
-    err = (heading[ok] - truth[ok] + 180.0) % 360.0 - 180.0
-    return float(np.std(err))
+    return float(np.std(heading_errors(heading, truth)))
 
 
 def field_in_truth_frame(rec, cal: Calibration, track, rows):
@@ -125,8 +127,8 @@ def main(argv):
               f"{offset_free_error(track.heading, truth):11.2f} {rms_error(theirs, truth):6.2f} "
               f"{offset_free_error(theirs, truth):11.2f}  {track.coasted_fraction:.0%}")
         if label == "identity" and "36" not in name:  # 36: the magnet is on the board for most of the turning
-            turning = np.linalg.norm(rec.gyro, axis=1)
-            for state, sel in (("at rest", turning < 0.05), ("turning", turning > 0.3)):
+            rate = np.linalg.norm(rec.gyro, axis=1)
+            for state, sel in (("at rest", rate < 0.05), ("turning", rate > 0.3)):
                 north_rows.append((name, state, *field_in_truth_frame(rec, cal, track, sel)))
     if rows == 0:
         print(f"no BROAD files in {data_dir}")

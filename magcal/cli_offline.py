@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import click
@@ -173,7 +174,7 @@ def heading(recording, calibration_path, output, as_json, log_options):
                "mag_rejected_fraction": float(track.mag_rejected_fraction),
                "coasted_fraction": float(track.coasted_fraction), "longest_coast_s": float(track.longest_coast_s),
                "field_uT": float(track.field_uT), "dip_deg": float(track.dip_deg), "notes": list(track.notes),
-               "output": output}
+               "body_offsets": [dataclasses.asdict(run) for run in track.body_offsets], "output": output}
     if "heading_true" in rec.extra:
         truth = rec.extra["heading_true"][rows]
         ok = np.isfinite(truth)

@@ -98,5 +98,5 @@ def _track(rec: Recording, fused: FusionPass, bias, notes) -> HeadingTrack:
         quaternion=quaternions_from_matrices(R_nb), has_mag=rec.has_mag, mag_used=used, coasted=fused.weak,
         gyro_bias=bias, field_uT=float(np.median(fused.field_ref[used])) if used.any() else math.nan,
         dip_deg=float(np.median(fused.dip_ref[used])) if used.any() else math.nan, mag_delay_s=float(fused.delay),
-        notes=list(dict.fromkeys(notes + fused.notes)),
+        body_offsets=list(fused.offset_runs), notes=list(dict.fromkeys(notes + fused.notes)),
     )

@@ -10,6 +10,7 @@ import numpy as np
 
 from magcal.calibration import Calibration
 from magcal.heading.body_field import apply_deviation, planar_field
+from magcal.heading.body_offset import body_offsets
 from magcal.heading.frames import integrate_gyro, rotation_matrices, unit
 from magcal.heading.lag import estimate_mag_delay, undo_lag
 from magcal.heading.reference_field import reference_field
@@ -35,6 +36,7 @@ class FusionPass:
     dip_ref: np.ndarray  # (N,) deg, the local dip
     coasted_all: bool  # no reading looked like the local field, so all were used as read
     weak: np.ndarray  # (N,) bool: magnetometer rows unused or outside the same-field tolerances
+    offset_runs: list  # body_offset.OffsetRun: where a body-fixed offset was found and taken out
     notes: list = field(default_factory=list)
 
 
@@ -47,6 +49,7 @@ class _Field:
     dip: np.ndarray
     usable: np.ndarray
     delay: float
+    offset_runs: list  # body_offset.OffsetRun: where a body-fixed offset was found and taken out
 
 
 class Fusion:
@@ -71,6 +74,7 @@ class Fusion:
         down_g = -up_g
         mag = self._field_in_gyro_frame(R_g, down_g, w)
         var_m, field_ref, dip_ref, c_var, notes = self._field_weights(mag, rate, w)
+        notes += [_offset_note(run) for run in mag.offset_runs]
         usable, coasted_all = mag.usable, not mag.usable.any()
         if coasted_all:
             usable, var_m = self._every_reading_as_read(var_m, rate)
@@ -84,7 +88,8 @@ class Fusion:
         return FusionPass(R_g=R_g, down_g=down_g, f_unit=unit(f_g), var_f=var_a / self.gravity**2, m_unit=m_unit,
                           var_u=var_u, usable=usable, north_raw=north_raw, delay=mag.delay, field_ref=field_ref,
                           dip_ref=dip_ref, coasted_all=coasted_all,
-                          weak=self._weak(mag, usable, field_ref, dip_ref, coasted_all), notes=notes)
+                          weak=self._weak(mag, usable, field_ref, dip_ref, coasted_all),
+                          offset_runs=mag.offset_runs, notes=notes)
 
     def _up(self, R_g, rate):
         """Step 2: up in the gyro frame, the accelerometer smoothed with weights from |f| - g and the turn rate."""
@@ -110,10 +115,16 @@ class Fusion:
         if self.delay is None:  # measured once: the lag is the sensor's, the gyro refinement hardly changes it
             self.delay = estimate_mag_delay(self.t, m_b, has_mag, R_g, w)
         delay = self.delay
-        m_g = np.einsum("nij,nj->ni", R_g, undo_lag(m_b, w, delay))
+        m_b = undo_lag(m_b, w, delay)
+        s, runs = self.s, []
+        if s.find_body_offset and self.learns_field:
+            offsets, runs = body_offsets(self.t, m_b, usable, R_g, s.offset_block_s, s.offset_max_run_s,
+                                         s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT)
+            m_b = m_b - offsets
+        m_g = np.einsum("nij,nj->ni", R_g, m_b)
         magnitude = np.linalg.norm(m_g, axis=1)
         dip = np.degrees(np.arcsin(np.clip(np.einsum("ni,ni->n", m_g, down_g) / magnitude, -1.0, 1.0)))
-        return _Field(m_g=m_g, magnitude=magnitude, dip=dip, usable=usable, delay=delay)
+        return _Field(m_g=m_g, magnitude=magnitude, dip=dip, usable=usable, delay=delay, offset_runs=runs)
 
     def _field_weights(self, mag: _Field, rate, w):
         """Each reading's variance: noise and lag, plus the disturbance its distance from the local field implies.
@@ -183,3 +194,10 @@ class Fusion:
         return ((np.abs(mag.magnitude - field_ref) > s.field_tolerance * field_ref)
                 | (np.abs(mag.dip - dip_ref) > s.dip_tolerance_deg))
 
+
+def _offset_note(run) -> str:
+    x, y, z = run.offset_uT
+    strength = math.sqrt(x * x + y * y + z * z)
+    return (f"from {run.start_s:.1f} s to {run.end_s:.1f} s the readings carry a body-fixed offset of "
+            f"{strength:.1f} µT ({x:.1f}, {y:.1f}, {z:.1f}) that the calibration does not have (a magnet or a "
+            "changed hard iron near the sensor); it was taken out")

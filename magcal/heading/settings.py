@@ -47,6 +47,12 @@ class HeadingSettings:
     steady_s 2, steady_sigma 4, steady_turn_deg 30, new_field_s 5: learning the local field (`reference_field`):
         a field counts as steady when it stays within 4 robust sigma over 2 s while the board turns 30° or more,
         and a new one is taken up after 5 s of that (vqf's magNewFirstTime; vqf waits 20 s after a disturbance).
+    find_body_offset True, offset_block_s 1, offset_max_run_s 60, offset_prior_uT 10, offset_false_alarm 0.001:
+        a body-fixed offset the calibration does not know (a magnet attached, a stale hard iron) is found from
+        the rotation and taken out (`body_offsets`): runs of whole 1 s blocks, at most 60 s (the gyro frame's
+        drift over that is negligible); an offset is taken where the readings are more than 1000 times likelier
+        with it than without (Bayes factor, offsets a priori within 10 µT a axis: a magnet a few cm away, or a
+        phone's hard iron moving), and a new run must pay its way at the same false-alarm rate.
     """
 
     drift_noise: float = 0.001  # rad/sqrt(s)
@@ -74,6 +80,11 @@ class HeadingSettings:
     steady_sigma: float = 4.0
     steady_turn_deg: float = 30.0
     new_field_s: float = 5.0
+    find_body_offset: bool = True
+    offset_block_s: float = 1.0  # s
+    offset_max_run_s: float = 60.0  # s
+    offset_prior_uT: float = 10.0  # µT
+    offset_false_alarm: float = 0.001
     gate_magnetometer: bool = True  # False: every reading at the plain noise level (for comparison)
 
     @classmethod
@@ -100,6 +111,7 @@ class HeadingTrack:
     field_uT: float  # the local field strength the filter used (median over the used rows; NaN if none)
     dip_deg: float  # the local dip the filter used (likewise)
     mag_delay_s: float  # s, the magnetometer lag behind the gyro that was taken out
+    body_offsets: list = field(default_factory=list)  # OffsetRun: body-fixed offsets found and taken out
     notes: list = field(default_factory=list)
 
     @property

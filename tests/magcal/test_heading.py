@@ -238,23 +238,26 @@ def test_broad_heading_error(broad_file, name, bound, offset_free_bound):
 
 @pytest.mark.slow
 def test_broad_magnet_attached(broad_file):
-    """A magnet fixed to the board from 7.6 s to 68.1 s. While the board mostly yaws, a body-fixed field is as
-    steady in space as a new room's, so the filter takes it up as the local field (as vqf's acceptance would);
-    with the magnet's hard iron in the calibration the heading is better, and the magnet-free parts are the
-    disturbed ones."""
+    """A magnet fixed to the board from 7.6 s to 68.1 s, about (0.1, 0.2, 6.1) µT in the body frame. The filter
+    finds it as a body-fixed offset from the turns (from 13.6 s, when the board starts turning), with the board's
+    own calibration; with the magnet's hard iron in the calibration it finds the magnet's removal instead."""
     rec = read_recording(broad_file("broad_36_attached_magnet.csv"))
     magnet_on = (rec.t > 7.6) & (rec.t < 68.1)
     identity = broad_calibration(rec, ~magnet_on)
     track = track_heading(rec, identity)
-    # measured 3.33 (VQF 3.39); 5.3 when the gyro refinement counted every reading as independent evidence and
-    # read the fast turns' systematic errors as a 4-5 % gyro scale error
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 3.8
+    # measured 1.93 (VQF 3.39; 3.33 before the offset was looked for, 2.60 with the gated filter of 5344cc3)
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 2.4
+    (run,) = track.body_offsets
+    assert 12.0 < run.start_s < 17.0 and 67.0 < run.end_s < 70.0  # measured 15.0 to 69.0
+    assert np.linalg.norm(np.array(run.offset_uT) - [0.1, 0.2, 6.1]) < 0.8  # measured (0.3, 0.2, 5.6)
     magnet = Calibration(hard_iron=np.array([0.1, 0.2, 6.1]), soft_iron=np.eye(3), deviation=np.zeros(5),
                          heading_mode="tilt", field_uT=identity.field_uT, dip_deg=identity.dip_deg, method="external")
     track = track_heading(rec, magnet)
-    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 2.6  # measured 2.16 (VQF 1.83)
+    assert rms_error(track.heading, rec.extra["heading_true"])[0] < 2.3  # measured 1.90 (VQF 1.83)
+    (run,) = track.body_offsets
+    assert 67.0 < run.start_s < 70.0  # measured 68.0 s
+    assert np.linalg.norm(np.array(run.offset_uT) + [0.1, 0.2, 6.1]) < 0.8  # measured (-0.2, -0.3, -5.6)
     assert track.coasted[magnet_on & rec.has_mag].mean() < 0.15  # measured 0.02
-    assert track.coasted[~magnet_on & rec.has_mag].mean() > 0.7  # measured 0.89
 
 
 # ---------------------------------------------------------------------------------------------------------------
