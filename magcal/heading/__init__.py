@@ -28,8 +28,11 @@ frame, here as a random-walk Kalman smoother):
 4. Build north-east-down in the gyro frame from up and north (TRIAD), and the body attitude in NED at every
    sample from it and q_g(t). Heading, roll and pitch follow.
 
-Two refinements run before step 4. The magnetometer's lag behind the gyro (BROAD: ~10 ms) is measured on the
-recording and undone by turning each reading with the gyro (`estimate_mag_delay`). And after a first pass, the
+Three refinements run before step 4. The magnetometer's lag behind the gyro (BROAD: ~10 ms) is measured on the
+recording and undone by turning each reading with the gyro (`estimate_mag_delay`). A body-fixed offset that the
+calibration does not know (a magnet attached, a stale hard iron) is found from the turns and taken out before
+step 3 (`body_offset`: runs by optimal partitioning, an offset only where a Bayes factor says the readings show
+one; a still board, a turn about one axis or a room's disturbance gives none). And after a first pass, the
 residual gyro bias and scale error are solved from how gravity and north drift in the gyro frame
 (`gyro_correction`, a linear least-squares problem, damped and repeated), and steps 1-3 run again with the
 corrected gyro: through a long disturbance the gyro carries the heading, so its errors are what is left. No
@@ -40,10 +43,12 @@ outweighed it a hundredfold and fast turns were read as gyro scale errors of 5-2
 
 Assumptions, in short: the gyro's residual bias and scale error are constant over the recording; the
 undisturbed field is fixed in space and changes only in steps (a new place); disturbances are brief compared
-with the recording or show in the field's strength or dip; hand accelerations average out over seconds.
+with the recording or show in the field's strength or dip; a change of the board's own offset is a step that
+then holds while the board turns; hand accelerations average out over seconds.
 
 The modules: `settings` (the noise levels, gates and their reasons; the returned track), `frames` (rotations),
-`body_field` (the calibrated field in the body frame), `lag`, `reference_field` (learning the local field),
+`body_field` (the calibrated field in the body frame), `lag`, `body_offset` (the offset the calibration does
+not know), `reference_field` (learning the local field),
 `smoother`, `fusion` (steps 1-3 for one gyro signal), `gyro_refinement`, `filter` (`track_heading`, step 4).
 Everything is vectorised numpy except the smoothers' scalar variance recursions and the walk through candidate
 fields; the sequential state recursions and the gyro integration are doubling scans (`smoother.linear_scan`).

@@ -42,9 +42,11 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
     rows = np.flatnonzero(valid & np.isfinite(m_b).all(axis=1))
     if rows.size < 20:
         return offsets, []
-    block = np.floor((t - t[0]) / block_s).astype(int)
-    n_blocks = int(block[-1]) + 1
-    sums = _prefix_sums(block[rows], n_blocks, m_b[rows], R_g[rows])
+    # blocks that hold readings, numbered in order (a gap in the recording holds no block)
+    slot = np.floor((t[rows] - t[0]) / block_s).astype(np.int64)
+    slots, block_of_row = np.unique(slot, return_inverse=True)
+    n_blocks = len(slots)
+    sums = _prefix_sums(block_of_row, n_blocks, m_b[rows], R_g[rows])
     max_len = max(1, int(round(max_run_s / block_s)))
     new_run, evidence = chi2.ppf(1.0 - false_alarm, 4), 2.0 * np.log(1.0 / false_alarm)
     best = np.full(n_blocks + 1, np.inf)  # best[j]: the cost of the best partition of blocks [0, j)
@@ -52,7 +54,8 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
     start = np.zeros(n_blocks + 1, dtype=int)
     chosen: list = [None] * (n_blocks + 1)
     for j in range(1, n_blocks + 1):
-        first = np.arange(max(0, j - max_len), j)
+        # runs [i, j) that span at most max_run_s
+        first = np.arange(int(np.searchsorted(slots, slots[j - 1] - max_len + 1)), j)
         cost, run_offsets = _run_costs(sums, first, j, block_s, correlation_s, prior_uT, evidence)
         total = best[first] + cost + new_run
         k = int(np.argmin(total))
@@ -61,8 +64,11 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
     j = n_blocks
     while j > 0:  # walk the chosen partition back
         i = int(start[j])
-        if chosen[j] is not None:
-            inside = (block >= i) & (block < j)
+        if chosen[j] is not None:  # the rows from the run's first reading to the next run's first
+            inside = np.zeros(len(t), bool)
+            inside[rows[np.searchsorted(block_of_row, i)]:] = True
+            if j < n_blocks:
+                inside[rows[np.searchsorted(block_of_row, j)]:] = False
             offsets[inside] = chosen[j]
             times = t[inside]
             runs.append(OffsetRun(float(times[0]), float(times[-1]), tuple(float(v) for v in chosen[j])))

@@ -112,3 +112,15 @@ def test_magcal_heading_reports_the_offset_it_took_out(tmp_path):
     assert result.exit_code == 0, result.output
     offsets = json.loads(result.output)["body_offsets"]
     assert len(offsets) == 1 and np.linalg.norm(np.array(offsets[0]["offset_uT"]) - [0.1, 0.2, 6.1]) < 0.7
+
+
+def test_a_gap_in_the_recording_and_missing_readings_are_handled():
+    """A clock jump of 11 days (a logger restarted) costs no time, and NaN readings are left out."""
+    t, R_g = turning()
+    m_b = readings(t, R_g, offset=(3.0, -2.0, 5.0))
+    m_b[::7] = np.nan
+    t = np.where(t >= 35.0, t + 1e6, t)
+    offsets, runs = find(t, R_g, m_b)
+    assert len(runs) == 2  # a run does not span the gap
+    assert abs(runs[0].start_s - 20.0) <= 1.0 and abs(runs[1].end_s - (50.0 + 1e6)) <= 1.0
+    assert np.abs(offsets[(t > 21.0) & (t < 34.0)] - [3.0, -2.0, 5.0]).max() < 0.3
