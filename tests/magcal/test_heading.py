@@ -293,6 +293,7 @@ def test_real_excerpt_disturbed_room_heading():
     track = track_heading(rec, cal)
     assert rms_on_truth_rows(track, t_truth, h_truth) < 6.0
     assert 0.3 < track.coasted_fraction < 0.7  # measured 0.47
+    assert track.body_offsets == []  # the room's disturbances are fixed in space, not a body offset
     ungated = track_heading(rec, cal, HeadingSettings.ungated())
     assert rms_on_truth_rows(ungated, t_truth, h_truth) > 20.0
     moved = Calibration(hard_iron=cal.hard_iron, soft_iron=cal.soft_iron, deviation=np.zeros(5), heading_mode="tilt",
