@@ -32,9 +32,9 @@ Three refinements run before step 4. The magnetometer's lag behind the gyro (BRO
 recording and undone by turning each reading with the gyro (`estimate_mag_delay`). A body-fixed offset that the
 calibration does not know (a magnet attached, a stale hard iron) is found from the turns and taken out before
 step 3 (`body_offset`: runs by optimal partitioning, an offset only where a Bayes factor says the readings show
-one; a still board, a turn about one axis or a room's disturbance gives none). And after a first pass, the
-residual gyro bias and scale error are solved from how gravity and north drift in the gyro frame
-(`gyro_correction`, a linear least-squares problem, damped and repeated), and steps 1-3 run again with the
+one; a still board gives none, a turn about one axis none along it, a room's disturbance none). And after a
+first pass, the residual gyro bias and scale error are solved from how gravity and north drift in the gyro
+frame (`gyro_correction`, a linear least-squares problem, damped and repeated), and steps 1-3 run again with the
 corrected gyro: through a long disturbance the gyro carries the heading, so its errors are what is left. No
 still period is needed for this; a still period only sets the starting bias. The readings' errors there last
 about a second (hand accelerations, the calibration's orientation-dependent error, residual lag), so a second of
