@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.heading import track_heading
 from magcal.recording import read_recording
@@ -65,7 +66,7 @@ def vqf_heading(rec, cal: Calibration) -> np.ndarray:
 def heading_errors(heading, truth) -> np.ndarray:
     """Heading minus truth (deg, wrapped to ±180) on the rows that have a truth."""
     ok = ~np.isnan(truth)
-    return (heading[ok] - truth[ok] + 180.0) % 360.0 - 180.0
+    return wrap_180(heading[ok] - truth[ok])
 
 
 def rms_error(heading, truth) -> float:

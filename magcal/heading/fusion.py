@@ -117,7 +117,7 @@ class Fusion:
         delay = self.delay
         m_b = undo_lag(m_b, w, delay)
         s, runs = self.s, []
-        if s.find_body_offset and self.learns_field:
+        if s.find_body_offset and self.learns_field:  # every pass: the offsets depend on the gyro frame
             offsets, runs = body_offsets(self.t, m_b, usable, R_g, s.offset_block_s, s.offset_max_run_s,
                                          s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT)
             m_b = m_b - offsets

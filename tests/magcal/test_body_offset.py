@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.heading import HeadingSettings, track_heading
 from magcal.heading.body_offset import body_offsets
@@ -90,8 +91,7 @@ def test_the_magnet_on_the_broad_board_is_found_and_taken_out():
     assert any("body-fixed offset of 5.9 µT" in note for note in track.notes)
     without = track_heading(rec, calibration, HeadingSettings(find_body_offset=False))
     truth = rec.extra["heading_true"]
-    errors = [np.sqrt(np.nanmean(((h - truth + 180.0) % 360.0 - 180.0) ** 2)) for h in (track.heading,
-                                                                                         without.heading)]
+    errors = [np.sqrt(np.nanmean(wrap_180(h - truth) ** 2)) for h in (track.heading, without.heading)]
     assert errors[0] < 3.2 and errors[1] > errors[0] + 1.5, errors  # measured 2.62 against 5.19
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from magcal.angles import wrap_180
 from magcal.calibration import Calibration
 from magcal.errors import InputDataError
 from magcal.heading import (HeadingSettings, estimate_mag_delay, headings_for, integrate_gyro, rotation_matrices,
@@ -232,8 +233,7 @@ def test_broad_heading_error(broad_file, name, bound, offset_free_bound):
     truth = rec.extra["heading_true"]
     assert rms_error(track.heading, truth)[0] < bound
     rows = ~np.isnan(truth)
-    error = (track.heading[rows] - truth[rows] + 180.0) % 360.0 - 180.0
-    assert np.std(error) < offset_free_bound
+    assert np.std(wrap_180(track.heading[rows] - truth[rows])) < offset_free_bound
 
 
 @pytest.mark.slow
