@@ -35,6 +35,9 @@ class Recording:
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     metadata: dict[str, str] = field(default_factory=dict)
     source: str = "<memory>"
+    # The calibration in force when a log was written (ArduPilot's COMPASS_*, PX4's CAL_MAG*), as the log states
+    # it; its readings are then raw (that calibration undone). None for a recording CSV: the board's is unknown.
+    current: object = None
 
     def __post_init__(self):
         n = len(self.t)
@@ -91,7 +94,7 @@ class Recording:
         pick = lambda a: a[mask_or_slice]  # noqa: E731
         return Recording(
             pick(self.t), pick(self.accel), pick(self.gyro), pick(self.mag),
-            {k: pick(v) for k, v in self.extra.items()}, dict(self.metadata), self.source,
+            {k: pick(v) for k, v in self.extra.items()}, dict(self.metadata), self.source, self.current,
         )
 
 
