@@ -83,8 +83,10 @@ def vehicle_field(raw_mG, params: dict, motor_mG=(0.0, 0.0, 0.0), compass=1) -> 
 def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int = 20_000_000, mag_lead_us: int = 0,
                     imu_instance: int = 0, compass: int = 1, motor_mG=(0.0, 0.0, 0.0), old_names: bool = False):
     """A log of one IMU and one compass: IMU rows at times `t` (s, from `boot_us` after boot), a MAG message for
-    each row whose `mag_uT` is finite, timed `mag_lead_us` before that row (the compass is read just before the
-    IMU sample it is logged beside). `params` (COMPASS_*) are logged first and applied to the field.
+    each row whose `mag_uT` is finite. A reading is ArduPilot's mean of the samples since the previous compass
+    read (AP_Compass_Backend::accumulate_sample / drain_accumulated_samples), logged at that read: a reading
+    centred at its row's time, `mag_lead_us` before it, is logged half a compass period later. `params`
+    (COMPASS_*) are logged first and applied to the field.
     `old_names`: the second IMU and compass as IMU2 / MAG2 messages without an I field, as ArduPilot 3.x wrote."""
     log = DataFlashWriter(("PARM", "IMU", "MAG", "IMU2", "MAG2") if old_names else ("PARM", "IMU", "MAG"))
     for name, value in params.items():
@@ -94,12 +96,13 @@ def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int 
     has_mag = np.isfinite(mag_uT[:, 0])
     field = np.full(mag_uT.shape, np.nan)
     field[has_mag] = vehicle_field(mag_uT[has_mag] * 10.0, params, motor_mG, compass)
-    ofs = [int(round(params.get(ardupilot.param_name("OFS", compass, a), 0.0))) for a in "XYZ"]
+    ofs = [int(params.get(ardupilot.param_name("OFS", compass, a), 0.0)) for a in "XYZ"]  # C's cut to int16
+    half_period_us = int(np.median(np.diff(t_us[has_mag]))) // 2 if has_mag.sum() > 1 else 0
     motor = [int(round(v)) for v in motor_mG]
     for i, ti in enumerate(t_us):
         if has_mag[i]:
             mx, my, mz = (int(round(v)) for v in field[i])
-            mag_t = int(ti) - mag_lead_us
+            mag_t = int(ti) - mag_lead_us + half_period_us
             if old_names and compass == 2:
                 log.add("MAG2", mag_t, mx, my, mz, *ofs, *motor, 1, mag_t)
             else:
