@@ -9,6 +9,7 @@ import json
 import click
 
 from magcal.outputs import output_path
+from magcal.progress import quiet
 from magcal.recording import read_recording, write_recording
 
 _LOG_OPTIONS = (
@@ -50,8 +51,9 @@ def convert(log, output, as_json, log_options):
     from tesla to µT. The log's own details (topics, instance, clock, rates) go in the CSV's metadata lines.
     """
     output_path(output, inputs=[log])  # refuse a bad output before reading the log
-    rec = read_recording(log, **log_options)
-    write_recording(output, rec, inputs=[log])
+    with quiet(as_json):  # a progress bar only for a person watching (magcal.progress)
+        rec = read_recording(log, **log_options)
+        write_recording(output, rec, inputs=[log])
     summary = {**{k: v for k, v in rec.metadata.items() if k != "log_file"},
                "log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),
                "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0}

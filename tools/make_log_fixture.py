@@ -11,7 +11,6 @@ log reader needs (IMU, IMU2, MAG, MAG2, ATT, GPS, CURR, CTUN).
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from magcal.logs.dataflash_format import read_dataflash_log
 

@@ -131,7 +131,10 @@ def read_dataflash_log(path, names=None, *, describe_progress: str | None = None
     a DataFlash log is a RecordingError naming what it looks like."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as handle:
+            head = handle.read(_START_SEARCH_BYTES + len(FMT_OF_FMT))
+            _refuse_unless_dataflash(head, path)  # before reading the rest: a large file of another kind costs nothing
+            data = head + handle.read()
     except FileNotFoundError:
         raise RecordingError(path, None, "no such file; check the path") from None
     except IsADirectoryError:
@@ -144,12 +147,18 @@ def read_dataflash_log(path, names=None, *, describe_progress: str | None = None
 def parse_dataflash(data: bytes, names=None, *, source: str = "<bytes>", describe_progress: str | None = None
                     ) -> DataFlashLog:
     """Parse DataFlash bytes (see read_dataflash_log)."""
-    start = data.find(FMT_OF_FMT, 0, _START_SEARCH_BYTES)
-    if start < 0:
-        raise RecordingError(source, None, f"is not an ArduPilot DataFlash log: {looks_like(data[:512])}")
+    start = _refuse_unless_dataflash(data[:_START_SEARCH_BYTES + len(FMT_OF_FMT)], source)
     with progress(len(data), describe_progress or "reading log", unit="B") as advance:
         walk = _walk(data, start, advance)
     return _decode(data, walk, names, source)
+
+
+def _refuse_unless_dataflash(head: bytes, source) -> int:
+    """Where the log starts (the FMT of FMT record); a RecordingError saying what the file looks like otherwise."""
+    start = head.find(FMT_OF_FMT)
+    if start < 0:
+        raise RecordingError(source, None, f"is not an ArduPilot DataFlash log: {looks_like(head[:512])}")
+    return start
 
 
 def looks_like(head: bytes) -> str:

@@ -1,0 +1,201 @@
+"""The DataFlash binary parser (magcal/logs/dataflash_format.py): exact against pymavlink's DFReader on a real log,
+its excerpt and synthetic logs of both layouts; FMT records met mid-log; a cut-off end, damaged bytes, a file of
+another kind.
+
+The synthetic logs come from tests/doubles/ardupilot_log.py (ArduPilot's documented layouts); the real ones are
+dronekit-la-testdata's log171.bin (shared data, skipped when absent) and its excerpt in fixtures/logs/.
+"""
+
+import contextlib
+import io
+import math
+import os
+
+import numpy as np
+import pytest
+
+from magcal.errors import RecordingError
+from magcal.logs.dataflash_format import FMT_OF_FMT, looks_like, parse_dataflash, read_dataflash_log
+from tests.conftest import REPO
+from tests.doubles.ardupilot_log import FORMATS, DataFlashWriter, compass_params, write_dataflash
+
+DFReader = pytest.importorskip("pymavlink.DFReader")
+
+LOG171 = REPO.parent / "shared" / "data" / "logs" / "log171.bin"
+EXCERPT = REPO / "fixtures" / "logs" / "log171_excerpt.bin"
+COMPARED = ("IMU", "IMU2", "IMU3", "MAG", "MAG2", "MAG3", "PARM", "ATT", "GPS", "CURR", "BAT")
+
+
+def dfreader_messages(path, names):
+    """name -> list of {column: value} as DFReader gives them, in log order."""
+    out = {}
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        reader = DFReader.DFReader_binary(str(path))
+        while (msg := reader.recv_match(type=list(names))) is not None:
+            out.setdefault(msg.get_type(), []).append({c: getattr(msg, c) for c in msg.get_fieldnames()})
+    return out
+
+
+def assert_same(ours, theirs):
+    """Every field of every message equal (NaN equal to NaN)."""
+    assert set(theirs) <= set(ours.messages), set(theirs) - set(ours.messages)
+    for name, rows in theirs.items():
+        messages = ours[name]
+        assert len(messages) == len(rows), name
+        for column in rows[0]:
+            values = messages[column]
+            for i, row in enumerate(rows):
+                mine, expected = values[i], row[column]
+                mine = mine.item() if hasattr(mine, "item") else mine
+                if isinstance(expected, float) and math.isnan(expected):
+                    assert math.isnan(mine), (name, column, i)
+                else:
+                    assert mine == expected, (name, column, i, mine, expected)
+
+
+def test_exact_on_the_real_excerpt():
+    """Every message of the log171 excerpt (ArduCopter 3.3) equals DFReader's, field by field."""
+    ours = read_dataflash_log(EXCERPT)
+    names = [n for n, c in ours.counts.items() if c and n != "FMT"]
+    assert {"IMU", "IMU2", "MAG", "MAG2", "PARM", "ATT", "GPS", "CURR", "CTUN", "MSG"} <= set(names)
+    assert_same(ours, dfreader_messages(EXCERPT, names))
+    assert ours.skipped_bytes == ours.trailing_bytes == 0
+
+
+@pytest.mark.slow
+def test_exact_on_log171():
+    """The whole real flight: every IMU, MAG, PARM, ATT, GPS, CURR (and BAT) message equals DFReader's."""
+    if not LOG171.exists():
+        pytest.skip(f"shared data {LOG171} is not present")
+    ours = read_dataflash_log(LOG171, COMPARED)
+    assert_same(ours, dfreader_messages(LOG171, COMPARED))
+    assert sum(read_dataflash_log(LOG171, ()).counts.values()) == 91530  # DFReader's count of every message
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """A short turn written in both layouts with every context message."""
+    from magcal.simulation import simulated_recording
+
+    rec = simulated_recording(place="B", seed=4, still_s=0.5, turn_s=4.0, mag_rate_hz=50)
+    n = len(rec)
+    context = dict(attitude=(np.linspace(-5, 5, n), np.linspace(2, -2, n), np.linspace(0, 359, n)),
+                   battery_A=np.linspace(1, 20, n), throttle=np.linspace(0, 0.7, n), gps=(-35.36, 149.16, 584.2),
+                   vehicle="ArduCopter V4.5.7 (2a3dc4b7)")
+    folder = tmp_path_factory.mktemp("layouts")
+    paths = {}
+    for layout in ("4.x", "3.3"):
+        paths[layout] = folder / f"{layout}.bin"
+        write_dataflash(paths[layout], rec.t, rec.accel, rec.gyro, rec.mag, compass_params((10, -20, 30)),
+                        layout=layout, repeats=(3, 7), **context)
+    return rec, paths
+
+
+@pytest.mark.parametrize("layout", ["4.x", "3.3"])
+def test_exact_on_both_synthetic_layouts(synthetic, layout):
+    path = synthetic[1][layout]
+    ours = read_dataflash_log(path)
+    names = [n for n, c in ours.counts.items() if c and n != "FMT"]
+    assert_same(ours, dfreader_messages(path, names))
+
+
+def test_fmt_records_written_just_before_first_use_are_followed(synthetic):
+    """In the 4.x layout each FMT comes just before its type's first message, deep inside the log."""
+    imu = read_dataflash_log(synthetic[1]["4.x"], ["IMU"])["IMU"]
+    everything = read_dataflash_log(synthetic[1]["4.x"], ["FMT", "IMU", "ATT"])
+    fmts = dict(zip(everything["FMT"]["Name"], everything["FMT"].offsets))
+    assert fmts["ATT"] > everything["IMU"].offsets[0]  # declared after data of other types
+    assert fmts["ATT"] < everything["ATT"].offsets[0]
+    assert len(everything["ATT"]) == len(imu) // 5 + (len(imu) % 5 > 0)
+
+
+def test_units_multipliers_and_instance_field_from_fmtu(synthetic):
+    log = read_dataflash_log(synthetic[1]["4.x"], ["MAG"])
+    mag = log.formats["MAG"]
+    assert mag.instance_field == "I"
+    assert mag.units["MagX"] == "Gauss" and mag.multipliers["MagX"] == pytest.approx(1e-3)
+    assert mag.units["TimeUS"] == "s" and mag.multipliers["TimeUS"] == pytest.approx(1e-6)
+    assert read_dataflash_log(synthetic[1]["3.3"]).formats["MAG"].units == {}  # 3.3 wrote no FMTU
+
+
+def test_a_cut_off_last_message_is_dropped_and_counted(synthetic, tmp_path):
+    data = synthetic[1]["4.x"].read_bytes()
+    whole = parse_dataflash(data, ["IMU", "MAG"])
+    last = max(whole["IMU"].offsets[-1], whole["MAG"].offsets[-1])
+    cut = parse_dataflash(data[:last + 7], ["IMU", "MAG"])
+    assert cut.trailing_bytes == 7 and cut.skipped_bytes == 0
+    assert len(cut["IMU"]) + len(cut["MAG"]) == len(whole["IMU"]) + len(whole["MAG"]) - 1
+    assert np.array_equal(cut["IMU"]["GyrX"], whole["IMU"]["GyrX"][:len(cut["IMU"])])
+
+
+def test_damaged_bytes_are_skipped_and_the_rest_read_exactly(synthetic):
+    """Garbage inserted mid-log (with a false header of a known type in it) and a message with lost bytes: the
+    damaged messages are dropped, the reader resynchronises, and every other message is read as before."""
+    data = bytearray(synthetic[1]["4.x"].read_bytes())
+    whole = parse_dataflash(bytes(data), ["IMU"])
+    a, b = int(whole["IMU"].offsets[100]), int(whole["IMU"].offsets[300])
+    junk = b"\x00\xff" * 20 + bytes([0xA3, 0x95, FORMATS["IMU"][0]]) + b"\x11" * 9  # a false IMU header
+    damaged = bytes(data[:a]) + junk + bytes(data[a:b + 5]) + bytes(data[b + 9:])  # 4 bytes lost in IMU 300
+    log = parse_dataflash(damaged, ["IMU"])
+    assert log.resyncs == 2 and log.skipped_bytes >= len(junk)
+    kept = np.delete(whole["IMU"]["GyrX"], 300)
+    assert np.array_equal(log["IMU"]["GyrX"], kept)
+    assert np.array_equal(log["IMU"]["TimeUS"], np.delete(whole["IMU"]["TimeUS"], 300))
+
+
+def test_a_block_of_zeros_inside_the_log(synthetic):
+    """The message before the block cannot be told from a damaged one (its successor fails), so it goes too."""
+    data = synthetic[1]["3.3"].read_bytes()
+    whole = parse_dataflash(data, ["MAG", "IMU"])
+    at = int(whole["MAG"].offsets[20])
+    before = int(whole["IMU"].offsets[whole["IMU"].offsets < at][-1])
+    assert at - before == whole.formats["IMU"].length  # an IMU message just before the MAG
+    log = parse_dataflash(data[:at] + bytes(4096) + data[at:], ["MAG", "IMU"])
+    assert np.array_equal(log["MAG"]["MagX"], whole["MAG"]["MagX"])
+    assert np.array_equal(log["IMU"]["GyrX"], whole["IMU"]["GyrX"][whole["IMU"].offsets != before])
+    assert log.skipped_bytes == 4096 + whole.formats["IMU"].length and log.resyncs == 1
+
+
+def test_a_type_redefined_mid_log_is_read_in_both_forms():
+    """Two logs joined, the second from firmware whose MAG has one more field: both halves are read, with the
+    columns they share."""
+    first = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"], "MAG": (131, "Qhhh", "TimeUS,MagX,MagY,MagZ")})
+    first.add("MAG", 1000, 1, 2, 3)
+    second = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"],
+                                                "MAG": (131, "QhhhB", "TimeUS,MagX,MagY,MagZ,Health")})
+    second.add("MAG", 2000, 4, 5, 6, 1)
+    log = parse_dataflash(first.to_bytes() + second.to_bytes())
+    assert log["MAG"]["MagX"].tolist() == [1, 4] and "Health" not in log["MAG"]
+
+
+def test_other_files_are_refused_from_their_first_bytes(tmp_path):
+    """Bounded work: a 2 GB file of another kind (sparse here) is refused from its first bytes, never read whole."""
+    big = tmp_path / "big.bin"
+    with open(big, "wb") as out:
+        out.write(b"ULog\x01\x12\x35" + bytes(100))
+        out.truncate(2 << 30)
+    with pytest.raises(RecordingError, match=r"big.bin: is not an ArduPilot DataFlash log: it looks like a PX4 ULog"):
+        read_dataflash_log(big)
+    os.remove(big)
+
+
+@pytest.mark.parametrize("head, what", [
+    (b"", "the file is empty"),
+    (b"t,ax,ay,az\n0,1,2,3\n", "text (a CSV file?)"),
+    (b"FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n", "an ArduPilot text log"),
+    (b"#ROSBAG V2.0\n", "a ROS 1 bag"),
+    (bytes(8) + b"\xfe\x1c\x00\x01\x01\x1e", "a MAVLink telemetry log"),
+    (b"\xa3\x95\x81" + bytes(40), "starts like a DataFlash record but not with the FMT record"),
+    (bytes(range(200, 256)) * 3, "binary data of another kind (it starts c8 c9 ca"),
+])
+def test_what_a_file_looks_like(head, what):
+    assert what in looks_like(head)
+    with pytest.raises(RecordingError, match="is not an ArduPilot DataFlash log"):
+        parse_dataflash(head)
+
+
+def test_the_log_start_and_a_junk_prefix(synthetic):
+    data = synthetic[1]["3.3"].read_bytes()
+    assert data.startswith(FMT_OF_FMT)
+    log = parse_dataflash(b"\x00" * 17 + data, ["IMU"])
+    assert log.skipped_bytes == 17 and len(log["IMU"]) == len(parse_dataflash(data, ["IMU"])["IMU"])
