@@ -229,7 +229,7 @@ def _current_calibration(params: dict, compass: int, changes: int, metadata: dic
     if not in_log:
         return Calibration.identity(heading_mode="tilt")
     if changes:
-        metadata["compass_calibration_changes"] = f"{changes} (the last values are the current calibration)"
+        metadata["compass_calibration_changes"] = f"{changes} value(s) changed during the log; the last are current"
     hard, soft = ardupilot.as_hard_soft(params, compass)
     try:
         return Calibration(hard_iron=hard, soft_iron=soft, deviation=np.zeros(5), heading_mode="tilt",

@@ -175,7 +175,10 @@ def write_dataflash(path, t, accel, gyro, mag_uT, params: dict, *, boot_us: int 
     pending = []  # MAG messages due later: (log time, message values)
     reading = 0
     for i, ti in enumerate(t_us):
-        if params_later is not None and i == halfway:
+        if params_later is not None and i == halfway:  # readings made with the old values are logged first
+            for item in pending:
+                _write_mag(log, *item, compass=compass, old=old, old_names=old_names)
+            pending = []
             _write_params(log, params_later, int(ti), old)
             in_force = {**params, **params_later}
             field = _logged_field(mag_uT, has_mag, in_force, motor_mG, compass)
