@@ -58,7 +58,7 @@ def progress(total: float | None, description: str, unit: str = "it", stream=Non
     from tqdm import tqdm  # imported only when a bar is drawn: the CLI starts faster without it
 
     bar = tqdm(total=total, desc=description, unit=unit, unit_scale=unit == "B", unit_divisor=1000,
-               file=stream, delay=_delay_s(), leave=False, dynamic_ncols=True)
+               file=stream, delay=_delay_s(), leave=False)
     try:
         yield bar.update
     finally:
