@@ -25,6 +25,7 @@ first bytes, with what it looks like.
 
 from __future__ import annotations
 
+import bisect
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,9 +149,10 @@ def parse_dataflash(data: bytes, names=None, *, source: str = "<bytes>", describ
                     ) -> DataFlashLog:
     """Parse DataFlash bytes (see read_dataflash_log)."""
     start = _refuse_unless_dataflash(data[:_START_SEARCH_BYTES + len(FMT_OF_FMT)], source)
-    with progress(len(data), describe_progress or "reading log", unit="B") as advance:
-        walk = _walk(data, start, advance)
-    return _decode(data, walk, names, source)
+    # the bar counts each byte twice: once when the messages are found, once when they are decoded
+    with progress(2 * len(data), describe_progress or "reading log", unit="B") as advance:
+        walk = _walk_fast(data, start, advance) or _walk(data, start, advance)
+        return _decode(data, walk, names, source, advance)
 
 
 def _refuse_unless_dataflash(head: bytes, source) -> int:
@@ -196,10 +198,94 @@ class _Walk:
     trailing: int
 
 
+def _walk_fast(data: bytes, start: int, advance) -> _Walk | None:
+    """The walk of `_walk`, with the work per message done by numpy: every 0xA3 0x95 in the file, each one's
+    length from one table of every FMT record in the file, and whether the next message starts right after it.
+    Python visits only where that chain is not simply the next head: false heads inside a message, and damage.
+    The one table is right only when no type is defined twice with two lengths and every message met is defined
+    by an FMT record before it; otherwise this returns None and `_walk` follows the log in order."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    n = len(b)
+    if n < 3:
+        return None
+    heads = np.flatnonzero((b[:-2] == 0xA3) & (b[1:-1] == 0x95))
+    heads = heads[heads >= start]
+    types = b[heads + 2]
+    lengths = np.zeros(256, dtype=np.int64)
+    lengths[FMT_TYPE] = FMT_LENGTH
+    candidates = [f for p in heads[types == FMT_TYPE] if (f := _parse_fmt(data, int(p))) and _plausible(f)]
+    for fmt in candidates:
+        if lengths[fmt.type_id] and lengths[fmt.type_id] != fmt.length and fmt.type_id != FMT_TYPE:
+            return None  # a type with two lengths: only the log's order says which holds where
+        lengths[fmt.type_id] = fmt.length
+    if lengths[FMT_TYPE] != FMT_LENGTH:
+        return None
+    size = lengths[types]
+    after = heads + size
+    is_head = np.zeros(n + 1, dtype=bool)
+    is_head[heads] = True
+    is_head[n] = True  # the end of the file counts as a successor
+    linked = (size > 0) & (after <= n)
+    linked[linked] = is_head[after[linked]]
+    following = np.where(linked, np.searchsorted(heads, np.minimum(after, n)), -1)
+    following[linked & (after == n)] = len(heads)
+    advance(n // 2)
+    # The chain runs through consecutive heads wherever each links to the next one; Python visits only the heads
+    # where that does not hold (false heads inside a message are jumped over, damage is resynchronised).
+    irregular = np.flatnonzero(following != np.arange(1, len(heads) + 1)).tolist()
+    last_header = data.rfind(HEADER)
+    runs: list[tuple[int, int]] = []  # chain as ranges of head indices
+    skips = [(0, start, True)] if start else []
+    i, count = 0, len(heads)
+    while i < count:
+        k = bisect.bisect_left(irregular, i)
+        stop = irregular[k] if k < len(irregular) else count
+        if stop > i:
+            runs.append((i, stop))
+            i = stop
+            continue
+        j = int(following[i])
+        if j >= 0:
+            runs.append((i, i + 1))
+            i = j
+            continue
+        # the successor fails (see _walk): the last message of the log, an FMT record that checks out, or damage
+        at, length = int(heads[i]), int(size[i])
+        end = int(heads[runs[-1][1] - 1] + size[runs[-1][1] - 1]) if runs else start
+        if length and at + length <= n and at + length > last_header:
+            runs.append((i, i + 1))
+            break
+        if length and at + length <= n and types[i] == FMT_TYPE and _fmt_checks_out(data, at):
+            runs.append((i, i + 1))
+            i = int(np.searchsorted(heads, at + length))
+            if i < count:
+                skips.append((at + length, int(heads[i]) - at - length, True))
+            continue
+        if i + 1 < count:
+            skips.append((at, int(heads[i + 1]) - at, at == end))
+        i += 1
+    advance(n - n // 2)
+
+    chain_array = (np.concatenate([np.arange(a, b) for a, b in runs]) if runs else np.zeros(0, np.int64))
+    positions = heads[chain_array]
+    chain_types = types[chain_array]
+    definitions = [(int(p), f) for p in positions[chain_types == FMT_TYPE] if (f := _parse_fmt(data, int(p)))
+                   and f.length >= 3]
+    first_definition = np.full(256, n, dtype=np.int64)
+    first_definition[FMT_TYPE] = start
+    for at, fmt in reversed(definitions):
+        first_definition[fmt.type_id] = at
+    if np.any(positions < first_definition[chain_types]):
+        return None  # a message before its type's FMT record on the chain: the log's order decides
+    accepted_end = int(positions[-1] + size[chain_array[-1]]) if len(positions) else start
+    damage = [(size_, first) for at, size_, first in skips if at < accepted_end]
+    return _Walk(positions, definitions, sum(s for s, _ in damage), sum(f for _, f in damage), n - accepted_end)
+
+
 def _walk(data: bytes, start: int, advance) -> _Walk:
     """Follow the chain of messages from `start`: each message's type gives its length, and the next message must
     start right after it. A Python loop over messages (not bytes): the lengths depend on FMT records met on the
-    way, which a whole-file vectorised pass cannot know in order; it runs at about 60 MB/s."""
+    way, read in order; it runs at about 60 MB/s and is what `_walk_fast` falls back to."""
     n = len(data)
     # A header after the end makes "a message ends exactly at the end" pass the successor check; the zeros let a
     # message that runs past the end be looked at without an IndexError (it then fails the check).
@@ -260,7 +346,17 @@ def _walk(data: bytes, start: int, advance) -> _Walk:
 
 def _fmt_checks_out(data: bytes, pos: int) -> bool:
     fmt = _parse_fmt(data, pos)
-    return fmt is not None and fmt.decodable and fmt.name.isprintable() and bool(fmt.name)
+    return fmt is not None and _checks_out(fmt)
+
+
+def _plausible(fmt: MessageFormat) -> bool:
+    """An FMT record that may be one (a format character unknown here still gives its type a length)."""
+    return fmt.length >= 3 and bool(fmt.name) and fmt.name.isprintable() and fmt.format.isprintable()
+
+
+def _checks_out(fmt: MessageFormat) -> bool:
+    """An FMT record that is surely one: a printable name and a format that fills exactly its length."""
+    return fmt.decodable and fmt.name.isprintable() and bool(fmt.name)
 
 
 def _define(data: bytes, pos: int, lengths: list, definitions: list) -> None:
@@ -300,7 +396,7 @@ def _dtype_of(fmt: str) -> np.dtype:
 # Decoding
 
 
-def _decode(data: bytes, walk: _Walk, names, source: str) -> DataFlashLog:
+def _decode(data: bytes, walk: _Walk, names, source: str, advance=lambda _: None) -> DataFlashLog:
     buffer = np.frombuffer(data, dtype=np.uint8)
     positions = walk.positions
     types = buffer[positions + 2] if len(positions) else np.zeros(0, np.uint8)
@@ -321,9 +417,14 @@ def _decode(data: bytes, walk: _Walk, names, source: str) -> DataFlashLog:
     formats = {name: units.get(fmt.type_id, lambda f: f)(fmt) for name, fmt in formats.items()}
     wanted = set(groups) if names is None else set(names) & set(groups)
     messages = {}
+    done = 0
     for name in wanted:
         parts = [(formats[name] if fmt == formats[name] else fmt, offsets) for fmt, offsets in groups[name]]
         messages[name] = _messages(buffer, name, parts)
+        size = sum(fmt.length * len(offsets) for fmt, offsets in parts)
+        advance(size)
+        done += size
+    advance(len(data) - done)
     return DataFlashLog(source, len(data), messages, counts, formats, walk.skipped, walk.resyncs, walk.trailing)
 
 

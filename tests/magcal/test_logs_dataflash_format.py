@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from magcal.errors import RecordingError
-from magcal.logs.dataflash_format import FMT_OF_FMT, looks_like, parse_dataflash, read_dataflash_log
+from magcal.logs.dataflash_format import FMT_LENGTH, FMT_OF_FMT, looks_like, parse_dataflash, read_dataflash_log
 from tests.conftest import REPO
 from tests.doubles.ardupilot_log import FORMATS, DataFlashWriter, compass_params, write_dataflash
 
@@ -199,3 +199,31 @@ def test_the_log_start_and_a_junk_prefix(synthetic):
     assert data.startswith(FMT_OF_FMT)
     log = parse_dataflash(b"\x00" * 17 + data, ["IMU"])
     assert log.skipped_bytes == 17 and len(log["IMU"]) == len(parse_dataflash(data, ["IMU"])["IMU"])
+
+
+def test_the_vectorised_walk_is_the_walk_in_order(synthetic):
+    """The fast walk (numpy) and the walk in log order accept the same messages and count the same damage, on a
+    clean log and on damaged ones; where the one length table cannot hold it declines."""
+    from magcal.logs import dataflash_format as f
+
+    data = synthetic[1]["4.x"].read_bytes()
+    imu = parse_dataflash(data, ["IMU"])["IMU"].offsets
+    a, b = int(imu[50]), int(imu[400])
+    unknown = DataFlashWriter(("X",), formats={"FMT": FORMATS["FMT"], "X": (140, "Qf", "TimeUS,V")})
+    unknown.add("X", 5, 1.5)
+    odd = unknown.to_bytes().replace(b"Qf\0", b"Qy\0")  # a format character this reader does not know
+    variants = [data, data[:-9], b"\x07" * 5 + data, data[:a] + bytes(333) + data[a:], odd + data[FMT_LENGTH:],
+                data[:a] + b"\xa3\x95\x82\x00\xa3\x95" + data[a + 3:b] + data[b + 11:],
+                data[:b] + bytes([0xA3, 0x95, FORMATS["IMU"][0]]) + b"\x11" * 9 + data[b:]]
+    for variant in variants:
+        start = variant.find(FMT_OF_FMT)
+        fast, ordered = f._walk_fast(variant, start, lambda _: None), f._walk(variant, start, lambda _: None)
+        assert fast is not None
+        assert np.array_equal(fast.positions, ordered.positions)
+        assert (fast.skipped, fast.resyncs, fast.trailing) == (ordered.skipped, ordered.resyncs, ordered.trailing)
+        assert [(p, x.name) for p, x in fast.definitions] == [(p, x.name) for p, x in ordered.definitions]
+    odd_log = parse_dataflash(odd + data[FMT_LENGTH:])
+    assert odd_log.counts["X"] == 1 and odd_log["X"].columns == {} and odd_log.skipped_bytes == 0
+    first = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"], "MAG": (131, "Qh", "TimeUS,MagX")})
+    second = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"], "MAG": (131, "Qhh", "TimeUS,MagX,MagY")})
+    assert f._walk_fast(first.to_bytes() + second.to_bytes(), 0, lambda _: None) is None
