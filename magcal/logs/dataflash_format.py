@@ -133,9 +133,9 @@ def read_dataflash_log(path, names=None, *, describe_progress: str | None = None
     path = Path(path)
     try:
         with open(path, "rb") as handle:
-            head = handle.read(_START_SEARCH_BYTES + len(FMT_OF_FMT))
-            _refuse_unless_dataflash(head, path)  # before reading the rest: a large file of another kind costs nothing
-            data = head + handle.read()
+            _refuse_unless_dataflash(handle.read(_START_SEARCH_BYTES + len(FMT_OF_FMT)), path)  # a large file of
+            handle.seek(0)  # another kind is refused before it is read
+            data = handle.read()
     except FileNotFoundError:
         raise RecordingError(path, None, "no such file; check the path") from None
     except IsADirectoryError:
@@ -208,8 +208,7 @@ def _walk_fast(data: bytes, start: int, advance) -> _Walk | None:
     n = len(b)
     if n < 3:
         return None
-    heads = np.flatnonzero((b[:-2] == 0xA3) & (b[1:-1] == 0x95))
-    heads = heads[heads >= start]
+    heads = _heads(data, start)
     types = b[heads + 2]
     lengths = np.zeros(256, dtype=np.int64)
     lengths[FMT_TYPE] = FMT_LENGTH
@@ -222,13 +221,9 @@ def _walk_fast(data: bytes, start: int, advance) -> _Walk | None:
         return None
     size = lengths[types]
     after = heads + size
-    is_head = np.zeros(n + 1, dtype=bool)
-    is_head[heads] = True
-    is_head[n] = True  # the end of the file counts as a successor
-    linked = (size > 0) & (after <= n)
-    linked[linked] = is_head[after[linked]]
-    following = np.where(linked, np.searchsorted(heads, np.minimum(after, n)), -1)
-    following[linked & (after == n)] = len(heads)
+    following = np.searchsorted(heads, after)  # the head at `after`, if there is one there
+    linked = (size > 0) & ((heads[np.minimum(following, len(heads) - 1)] == after) | (after == n))  # or the end
+    following[~linked] = -1
     advance(n // 2)
     # The chain runs through consecutive heads wherever each links to the next one; Python visits only the heads
     # where that does not hold (false heads inside a message are jumped over, damage is resynchronised).
@@ -280,6 +275,13 @@ def _walk_fast(data: bytes, start: int, advance) -> _Walk | None:
     accepted_end = int(positions[-1] + size[chain_array[-1]]) if len(positions) else start
     damage = [(size_, first) for at, size_, first in skips if at < accepted_end]
     return _Walk(positions, definitions, sum(s for s, _ in damage), sum(f for _, f in damage), n - accepted_end)
+
+
+def _heads(data: bytes, start: int) -> np.ndarray:
+    """Offsets (>= start) of every 0xA3 0x95 followed by a type byte."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    heads = np.flatnonzero((b[:-2] == 0xA3) & (b[1:-1] == 0x95))
+    return heads[heads >= start]
 
 
 def _walk(data: bytes, start: int, advance) -> _Walk:
