@@ -227,3 +227,39 @@ def test_the_vectorised_walk_is_the_walk_in_order(synthetic):
     first = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"], "MAG": (131, "Qh", "TimeUS,MagX")})
     second = DataFlashWriter(("MAG",), formats={"FMT": FORMATS["FMT"], "MAG": (131, "Qhh", "TimeUS,MagX,MagY")})
     assert f._walk_fast(first.to_bytes() + second.to_bytes(), 0, lambda _: None) is None
+
+
+def test_every_format_character_as_dfreader_reads_it(tmp_path):
+    """Messages with every format character ArduPilot declares (LogStructure.h, and DFReader's g, float16): the
+    same values as DFReader's, the 0.01 and 1e-7 scalings applied the same way."""
+    import struct
+
+    messages = {  # name: (type, format, struct packing, values); a format holds at most 16 characters
+        "EVR1": (150, "abBhHiIfdgnN", "<64sbBhHiIfde4s16s",
+                 (struct.pack("<32h", *range(-16, 16)), -7, 250, -30000, 60000, -2_000_000_000, 4_000_000_000, 1.25,
+                  -2.5e100, 0.333, b"NAME", b"sixteen chars!!!")),
+        "EVR2": (151, "ZcCeELMqQ", "<64shHiIiBqQ",
+                 (b"a message\0junk after the NUL", -12345, 54321, -123456789, 3_000_000_000, -353632621, 77,
+                  -(2 ** 60), 2 ** 63 + 5)),
+    }
+    log = DataFlashWriter(())
+    for name, (type_id, fmt, packing, values) in messages.items():
+        body = struct.pack(packing, *values)
+        columns = ",".join(f"F{c}{i}" for i, c in enumerate(fmt)).encode()
+        log.chunks.append(b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", type_id, 3 + len(body), name.encode(),
+                                                         fmt.encode(), columns))
+        log.chunks.append(b"\xa3\x95" + bytes([type_id]) + body)
+    path = tmp_path / "every.bin"
+    path.write_bytes(log.to_bytes())
+    ours = read_dataflash_log(path)
+    theirs = dfreader_messages(path, list(messages))
+    assert set(theirs) == set(messages)
+    for name, rows in theirs.items():
+        for column, expected in rows[0].items():
+            mine = ours[name][column][0]
+            if column.startswith("Fa"):
+                assert list(mine) == list(expected)
+            else:
+                assert (mine.item() if hasattr(mine, "item") else mine) == expected, column
+    assert ours["EVR2"]["FL5"][0] == pytest.approx(-35.3632621) and ours["EVR2"]["Fc1"][0] == pytest.approx(-123.45)
+    assert ours["EVR2"]["FZ0"][0] == "a message"
