@@ -263,3 +263,37 @@ def test_every_format_character_as_dfreader_reads_it(tmp_path):
                 assert (mine.item() if hasattr(mine, "item") else mine) == expected, column
     assert ours["EVR2"]["FL5"][0] == pytest.approx(-35.3632621) and ours["EVR2"]["Fc1"][0] == pytest.approx(-123.45)
     assert ours["EVR2"]["FZ0"][0] == "a message"
+
+
+def test_randomly_damaged_real_logs_never_crash(tmp_path):
+    """The real excerpt with bytes flipped, dropped and inserted at random: both walks agree, and the reader gives
+    a recording or one RecordingError, never another exception."""
+    from magcal.logs import dataflash_format as f
+    from magcal.recording import read_recording
+
+    clean = EXCERPT.read_bytes()
+    total = sum(parse_dataflash(clean).counts.values())
+    rng = np.random.default_rng(7)
+    for trial in range(12):
+        data = bytearray(clean)
+        for _ in range(int(rng.integers(1, 6))):
+            at = int(rng.integers(100, len(data) - 100))
+            kind = trial % 3
+            if kind == 0:
+                data[at] ^= int(rng.integers(1, 256))
+            elif kind == 1:
+                del data[at:at + int(rng.integers(1, 40))]
+            else:
+                data[at:at] = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
+        data = bytes(data)
+        fast, ordered = f._walk_fast(data, 0, lambda _: None), f._walk(data, 0, lambda _: None)
+        if fast is not None:
+            assert np.array_equal(fast.positions, ordered.positions) and fast.skipped == ordered.skipped
+        parsed = parse_dataflash(data)
+        assert sum(parsed.counts.values()) > 0.95 * total
+        path = tmp_path / f"damaged{trial}.bin"
+        path.write_bytes(data)
+        try:
+            read_recording(path)
+        except RecordingError:
+            pass
