@@ -65,6 +65,8 @@ class Calibration:
     method       name of the fit method ("conventional", "linear", "sinusoidal", "ellipsoid", "joint", ...).
     quality      figures of merit, floats (e.g. fit_rms_deg, est_heading_rms_deg, coverage_deg, n_mag).
     device       board identity when known (name, uid, firmware), JSON-serialisable.
+    forced       the gates `--force` overrode to give this calibration (one sentence each); empty when none was,
+                 so a file says whether it is a forced calibration, and `export` warns about one.
     created      UTC ISO-8601 time of creation.
     tool_version magcal version that made it.
     """
@@ -78,6 +80,7 @@ class Calibration:
     method: str
     quality: dict = field(default_factory=dict)
     device: dict | None = None
+    forced: list = field(default_factory=list)
     created: str = field(default_factory=_utc_now)
     tool_version: str = magcal.__version__
 
@@ -109,6 +112,9 @@ class Calibration:
         self.quality = {str(k): _optional_number(f"quality[{k!r}]", v) for k, v in self.quality.items()}
         if self.device is not None and not isinstance(self.device, dict):
             raise CalibrationError(f"device must be a dict or None, got {type(self.device).__name__}.")
+        if not isinstance(self.forced, (list, tuple)) or not all(isinstance(g, str) for g in self.forced):
+            raise CalibrationError(f"forced must be a list of the gates overridden (text), got {self.forced!r}.")
+        self.forced = list(self.forced)
         for name in ("created", "tool_version"):
             if not isinstance(getattr(self, name), str):
                 raise CalibrationError(f"{name} must be text, got {getattr(self, name)!r}.")
@@ -123,8 +129,8 @@ class Calibration:
                 and _same_number(self.field_uT, other.field_uT) and _same_number(self.dip_deg, other.dip_deg)
                 and self.quality.keys() == other.quality.keys()
                 and all(_same_number(v, other.quality[k]) for k, v in self.quality.items())
-                and (self.heading_mode, self.method, self.device, self.created, self.tool_version)
-                == (other.heading_mode, other.method, other.device, other.created, other.tool_version))
+                and (self.heading_mode, self.method, self.device, self.forced, self.created, self.tool_version)
+                == (other.heading_mode, other.method, other.device, other.forced, other.created, other.tool_version))
 
     __hash__ = None  # mutable, like the dataclass it is
 
@@ -172,8 +178,8 @@ class Calibration:
     # The file
 
     def to_dict(self) -> dict:
-        """The JSON-ready dict of the current format version (NaN becomes null)."""
-        return {
+        """The JSON-ready dict of the current format version (NaN becomes null); `forced` only when it was."""
+        data = {
             "format_version": self.FORMAT_VERSION,
             "method": self.method,
             "heading_mode": self.heading_mode,
@@ -187,6 +193,9 @@ class Calibration:
             "created": self.created,
             "tool_version": self.tool_version,
         }
+        if self.forced:  # an optional field: version-1 readers that predate it ignore it
+            data["forced"] = list(self.forced)
+        return data
 
     @classmethod
     def from_dict(cls, data, source: str = "calibration") -> "Calibration":
@@ -341,6 +350,7 @@ def _read_v1(data: dict, source: str) -> dict:
         "method": need("method"),
         "quality": {k: (math.nan if v is None else v) for k, v in quality.items()},
         "device": data.get("device"),
+        "forced": data.get("forced", []),
         "created": need("created"),
         "tool_version": need("tool_version"),
     }

@@ -8,16 +8,38 @@ import json
 
 import click
 
+from magcal.errors import UsageError
+from magcal.logs import current_metadata
 from magcal.outputs import output_path
 from magcal.recording import read_recording, write_recording
+
+ALL_COMPASSES = "all"
+
+
+class _CompassChoice(click.ParamType):
+    """A compass number 1-3, or `all` (every compass the log holds; only `fit` takes it)."""
+
+    name = "N|all"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int) or value == ALL_COMPASSES:
+            return value
+        text = str(value).strip().lower()
+        if text == ALL_COMPASSES:
+            return ALL_COMPASSES
+        if text.isdigit() and 1 <= int(text) <= 3:
+            return int(text)
+        self.fail(f"{value!r} is not a compass number 1-3 or 'all'.", param, ctx)
+
 
 _LOG_OPTIONS = (
     click.option("--imu-topic", default=None, metavar="TOPIC",
                  help="ROS 2 bag: the sensor_msgs/msg/Imu topic (default: the only one)."),
     click.option("--mag-topic", default=None, metavar="TOPIC",
                  help="ROS 2 bag: the sensor_msgs/msg/MagneticField topic (default: the only one)."),
-    click.option("--compass", type=click.IntRange(1, 3), default=None,
-                 help="DataFlash log: which compass's MAG messages, 1-3 (default 1)."),
+    click.option("--compass", type=_CompassChoice(), default=None,
+                 help="DataFlash log: which compass's MAG messages, 1-3 (default 1); `fit` takes `all` too (its "
+                      "default for a log with several compasses)."),
     click.option("--imu-instance", type=click.IntRange(1, 3), default=None,
                  help="DataFlash log: which IMU's messages, 1-3 (default 1)."),
 )
@@ -29,6 +51,8 @@ def log_options(command):
     @functools.wraps(command)
     def wrapper(*args, imu_topic, mag_topic, compass, imu_instance, **kwargs):
         chosen = {"imu_topic": imu_topic, "mag_topic": mag_topic, "compass": compass, "imu_instance": imu_instance}
+        if compass == ALL_COMPASSES and command.__name__ != "fit":
+            raise UsageError("--compass all applies to `magcal fit` only; name one compass, 1-3.")
         return command(*args, log_options={k: v for k, v in chosen.items() if v is not None}, **kwargs)
 
     for option in reversed(_LOG_OPTIONS):
@@ -51,8 +75,11 @@ def convert(log, output, as_json, log_options):
     """
     output_path(output, inputs=[log])  # refuse a bad output before reading the log
     rec = read_recording(log, **log_options)
+    if rec.current is not None:  # the flown calibration goes with the rows, so a fit of the CSV judges the same
+        rec.metadata[current_metadata.KEY] = current_metadata.to_metadata(rec.current)
     write_recording(output, rec, inputs=[log])
-    summary = {**{k: v for k, v in rec.metadata.items() if k != "log_file"},
+    summary = {**{k: v for k, v in rec.metadata.items() if k not in ("log_file", current_metadata.KEY)},
+               "current_calibration": rec.current.method if rec.current is not None else None,
                "log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),
                "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0}
     if as_json:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import click
 import numpy as np
@@ -11,16 +12,17 @@ import numpy as np
 from magcal.angles import wrap_180
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
-from magcal.cli_logs import log_options
+from magcal.cli_logs import ALL_COMPASSES, log_options
 from magcal.earth_field import from_location, parse_earth_field
-from magcal.errors import UsageError
+from magcal.errors import CalibrationRefused, MagcalError, UsageError
 from magcal.evaluate import format_table
 from magcal.evaluate import evaluate as run_evaluation
+from magcal.exports import EXPORT_FORMATS, export_warnings
 from magcal.exports import export as make_export
-from magcal.fit import fit as run_fit
 from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
 from magcal.heading import track_heading
+from magcal.logs.flight_fit import compare_compasses, fit_flight, format_agreement, format_motor
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
 from magcal.recording import read_recording
@@ -59,12 +61,14 @@ def _fmt_quality(quality: dict) -> str:
 @click.argument("recording", type=recording_path)
 @click.option("--method", type=click.Choice(FIT_METHODS), default="auto", show_default=True,
               help="Calibration method; auto picks one by cross-validation against the gyro track.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Save the calibration as JSON here.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
+              help="Save the calibration as JSON here (a log's other compasses: NAME-compassN.json beside it).")
 @click.option("--headings", type=click.Path(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
 @click.option("--current", "current_path", type=click.Path(dir_okay=False),
-              help="The calibration the board holds now (JSON); default identity, as for a raw recording. The fit "
-                   "replaces it only when clearly better on the recording's own evidence.")
+              help="The calibration the board holds now (JSON); default: a log's own calibration in force, else "
+                   "identity, as for a raw recording. The fit replaces it only when clearly better on the "
+                   "recording's own evidence.")
 @click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
               help="Gyro bias in rad/s to remove; auto: from a still period, or without one from the gyro's "
                    "agreement with the magnetometer over the motion.")
@@ -72,10 +76,10 @@ def _fmt_quality(quality: dict) -> str:
               help="The Earth's field where the recording was made: gives a level turn its vertical hard iron.")
 @click.option("--location", metavar="LAT,LON[,ALT_km]",
               help="Where the recording was made: the Earth's field from the World Magnetic Model (instead of "
-                   "--earth-field); the declination is reported too.")
+                   "--earth-field); the declination is reported too. Default: a log's GPS position.")
 @click.option("--force", is_flag=True,
               help="Fit even when a quality gate fails, and take the fit even when it is not clearly better than "
-                   "the current calibration (with a warning).")
+                   "the current calibration (with a warning; the saved file is marked forced).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @log_options
 def fit(recording, method, output, headings, current_path, gyro_bias, earth_field, location, force, as_json,
@@ -83,8 +87,11 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     """Fit a calibration to a recording: a level turn, or any hand-held motion through many orientations.
 
     Every method that the motion supports is scored against the gyro; the best replaces the current calibration
-    (identity unless --current is given) only when it is clearly better, and otherwise the current one is saved
-    as the result and the output says so.
+    (a log's own calibration in force, identity for a raw recording, or --current) only when it is clearly
+    better, and otherwise the current one is saved as the result and the output says so. Where a log has the
+    autopilot's attitude, each candidate's agreement with its GPS-aided yaw is shown, and a replacement that
+    agrees clearly worse than the flown calibration is not taken. A log with several compasses has each fitted
+    (or the one --compass N names), each judged against its own flown calibration, with a table comparing them.
     """
     inputs = [recording] + ([current_path] if current_path else [])
     for path, other in ((output, headings), (headings, output)):
@@ -92,58 +99,145 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
             output_path(path, inputs=inputs, others=[other])
     if earth_field and location:
         raise UsageError("give either --earth-field or --location, not both.")
-    field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
+    given_field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
     bias = parse_gyro_bias(gyro_bias)
-    current = Calibration.load(current_path) if current_path else None
-    rec = read_recording(recording, **log_options)
-    result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
+    explicit = Calibration.load(current_path) if current_path else None
+    recordings = read_compasses(recording, log_options)
+    multi = len(recordings) > 1
+    reports, refusals = [], []
+    for index, (compass, rec) in enumerate(recordings):
+        outputs = [compass_path(p, compass) if multi and index else p for p in (output, headings)]
+        for path in outputs:
+            if path and multi and index:
+                output_path(path, inputs=inputs)
+        try:
+            report = _fit_one(recording, rec, method, force, bias, explicit, given_field, *outputs, inputs)
+        except MagcalError as exc:
+            if not multi:
+                raise
+            refusals.append(f"compass {compass}: {exc}")
+            reports.append({"compass": compass, "error": str(exc), "exit_code": int(exc.exit_code)})
+            continue
+        report["compass"] = compass
+        reports.append(report)
+    if as_json:
+        click.echo(json.dumps({"recording": str(recording), "compasses": reports} if multi else reports[0],
+                              indent=2, default=float))
+    else:
+        for report in reports:
+            if multi:
+                click.echo(f"== compass {report['compass']} ==")
+            if "error" in report:
+                click.echo(f"refused: {report['error']}")
+            else:
+                _print_fit(report)
+        if multi:
+            click.echo("== every compass ==")
+            for line in compare_compasses(reports):
+                click.echo(line)
+    if refusals:
+        raise CalibrationRefused("; ".join(refusals) + (" (the other compasses' results were written)"
+                                                        if len(refusals) < len(reports) else ""))
+
+
+def read_compasses(recording, log_options) -> list[tuple[int | None, object]]:
+    """[(compass, Recording)]: the one --compass N names, else every compass a log lists (metadata `compasses`)
+    with `--compass all` or by default, each read through the reader; a recording CSV is one, compass None."""
+    chosen = log_options.get("compass")
+    first_options = {k: v for k, v in log_options.items() if k != "compass" or v != ALL_COMPASSES}
+    rec = read_recording(recording, **first_options)
+    listed = [int(c) for c in str(rec.metadata.get("compasses", "")).split(",") if c.strip().isdigit()]
+    if chosen not in (None, ALL_COMPASSES) or len(listed) < 2:
+        if chosen == ALL_COMPASSES and not listed:
+            raise UsageError(f"--compass all needs a log that lists its compasses, and {recording} lists none.")
+        number = chosen if isinstance(chosen, int) else (int(rec.metadata["compass"])
+                                                        if str(rec.metadata.get("compass", "")).isdigit() else None)
+        return [(number, rec)]
+    first = int(rec.metadata.get("compass", listed[0])) if str(rec.metadata.get("compass", "")).isdigit() else None
+    out = [(first, rec)] if first in listed else []
+    for compass in listed:
+        if compass != first:
+            out.append((compass, read_recording(recording, **{**first_options, "compass": compass})))
+    return out
+
+
+def compass_path(path, compass):
+    """cal.json -> cal-compass2.json."""
+    if not path:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}-compass{compass}{p.suffix}"))
+
+
+def _fit_one(recording, rec, method, force, bias, explicit, given_field, output, headings, inputs) -> dict:
+    field = given_field
+    if field is None and "gps_lat" in rec.metadata and "gps_lon" in rec.metadata:
+        alt_km = float(rec.metadata.get("gps_alt_m", 0.0) or 0.0) / 1000.0
+        field = from_location(f"{rec.metadata['gps_lat']},{rec.metadata['gps_lon']},{alt_km:g}")
+    outcome = fit_flight(rec, method=method, current=explicit, force=force, gyro_bias=bias, earth_field=field)
+    result = outcome.result
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
+    cal = outcome.calibration
+    if force and result.warnings:
+        cal.forced = list(result.warnings)
     if output:
-        result.calibration.save(output, inputs=inputs)
+        cal.save(output, inputs=inputs)
     if headings:
         write_headings(headings, result.t, result.heading, inputs=inputs)
-    report = {
+    return {
         "recording": str(recording),
         "method": result.method,
         "reason": result.reason,
-        "calibration": calibration_summary(result.calibration),
+        "calibration": calibration_summary(cal),
         "quality": result.quality,
         "warnings": result.warnings,
+        "forced": bool(cal.forced),
         "kept_current": bool(result.quality.get("kept_current")),
         "earth_field": field.summary() if field else None,
         "gyro_bias": result.gyro_bias.summary() if result.gyro_bias is not None else None,
         "calibration_file": output,
         "headings_file": headings,
+        "log": outcome.report(),
     }
-    if as_json:
-        click.echo(json.dumps(report, indent=2, default=float))
-        return
-    for warning in result.warnings:
+
+
+def _print_fit(report: dict) -> None:
+    for warning in report["warnings"]:
         click.echo(f"warning: {warning}", err=True)
     cal = report["calibration"]
     if report["kept_current"]:
-        click.echo(f"kept the current calibration ({result.method}): {result.reason}")
+        click.echo(f"kept the current calibration ({report['log']['current_calibration']}): {report['reason']}")
     else:
-        click.echo(f"method: {result.method}" + (f" ({result.reason})" if result.reason else ""))
-    if result.gyro_bias is not None:
-        dps = ", ".join(f"{v:.3f}" for v in result.gyro_bias.summary()["gyro_bias_dps"])
-        click.echo(f"gyro bias: ({dps}) deg/s, {result.gyro_bias.detail}")
+        click.echo(f"method: {report['method']}" + (f" ({report['reason']})" if report["reason"] else ""))
+    if report["gyro_bias"] is not None:
+        dps = ", ".join(f"{v:.3f}" for v in report["gyro_bias"]["gyro_bias_dps"])
+        click.echo(f"gyro bias: ({dps}) deg/s, {report['gyro_bias']['gyro_bias_detail']}")
     click.echo(f"hard iron: {cal['hard_iron_uT']} µT")
     click.echo(f"soft iron: {cal['soft_iron']}")
     click.echo(f"deviation A..E: {cal['deviation_deg']} deg; heading mode {cal['heading_mode']}")
     click.echo(f"field: {cal['field_uT']} µT, dip {cal['dip_deg']} deg")
-    click.echo(f"quality: {_fmt_quality(result.quality)}")
-    if result.quality.get("vertical_undetermined"):
+    click.echo(f"quality: {_fmt_quality(report['quality'])}")
+    log = report["log"]
+    if log["reference_agreement"]:
+        for line in format_agreement(log["reference_agreement"], log["reference_level_deg"],
+                                     log["reference_constant"]):
+            click.echo(line)
+    for line in format_motor(log["motor"]):
+        click.echo(line)
+    if report["quality"].get("vertical_undetermined"):
         click.echo("note: a level turn cannot tell the vertical hard iron from the vertical field; --earth-field "
                    "STRENGTH,DIP or --location LAT,LON gives it, or tip the board nose up and down and roll it onto "
                    "each side as well")
-    if field is not None and field.declination_deg is not None:
-        click.echo(f"declination: {field.declination_deg:.2f}° ({field.source}); add it to a magnetic heading for "
-                   "true north")
-    if output:
-        click.echo(f"saved calibration to {output}")
-    if headings:
-        click.echo(f"wrote headings to {headings}")
+    field = report["earth_field"]
+    if field is not None and field["declination_deg"] is not None:
+        click.echo(f"declination: {field['declination_deg']:.2f}° ({field['source']}); add it to a magnetic heading "
+                   "for true north")
+    if report["forced"]:
+        click.echo("note: this calibration was forced past the checks above; its file says so", err=True)
+    if report["calibration_file"]:
+        click.echo(f"saved calibration to {report['calibration_file']}")
+    if report["headings_file"]:
+        click.echo(f"wrote headings to {report['headings_file']}")
 
 
 @click.command()
@@ -195,22 +289,36 @@ def heading(recording, calibration_path, output, as_json, log_options):
 
 @click.command()
 @click.argument("calibration_path", type=click.Path(dir_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["ardupilot", "c", "adafruit"]), required=True,
-              help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
+@click.option("--format", "fmt", type=click.Choice(list(EXPORT_FORMATS)), required=True,
+              help="ardupilot: COMPASS_* parameters; px4: a kept PX4 calibration's CAL_MAG* parameters; c: a header; "
+                   "adafruit: MotionCal/Adafruit sensor_calib.json.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
 @click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
-@click.option("--compass", type=click.IntRange(1, 3), default=1, show_default=True,
-              help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...).")
-def export(calibration_path, fmt, output, force, compass):
-    """Export a calibration for ArduPilot, C or Adafruit."""
+@click.option("--compass", type=click.IntRange(1, 3), default=None,
+              help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...); default: "
+                   "the compass a log's calibration is for, else 1.")
+@click.option("--json", "as_json", is_flag=True, help="Print the export and its warnings as JSON.")
+def export(calibration_path, fmt, output, force, compass, as_json):
+    """Export a calibration for ArduPilot, C or Adafruit.
+
+    A calibration kept from a log (the one the vehicle flew with) is written back with exactly the log's
+    parameters. A calibration taken with --force is exported with a warning, on stderr and in the file.
+    """
     if output:
         output_path(output, inputs=[calibration_path])
     cal = Calibration.load(calibration_path)
-    for warning in check_bounds(cal, force=force, source=str(calibration_path)):
-        click.echo(f"warning: {warning}", err=True)
+    warnings = check_bounds(cal, force=force, source=str(calibration_path)) + export_warnings(cal)
     text = make_export(cal, fmt, compass=compass)
     if output:
         write_text(output, text, inputs=[calibration_path])
+    if as_json:
+        click.echo(json.dumps({"calibration": str(calibration_path), "format": fmt, "forced": bool(cal.forced),
+                               "forced_gates": list(cal.forced), "warnings": warnings, "output": output,
+                               "text": None if output else text}, indent=2))
+        return
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
+    if output:
         click.echo(f"wrote {fmt} export to {output}", err=True)
     else:
         click.echo(text, nl=not text.endswith("\n"))

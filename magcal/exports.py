@@ -24,15 +24,16 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import scipy.linalg
 
-from devices.mavlink.compass import param_name
+from devices.mavlink.compass import effective_scale, param_name
 from magcal.calibration import Calibration, CalibrationError
 
 MILLIGAUSS_PER_UT = 10.0
-EXPORT_FORMATS = ("ardupilot", "c", "adafruit")
+EXPORT_FORMATS = ("ardupilot", "px4", "c", "adafruit")
 
 
 def _number(value: float) -> str:
@@ -53,28 +54,127 @@ def symmetric_soft_iron(cal: Calibration) -> tuple[np.ndarray, float]:
 
 
 def ardupilot_params(cal: Calibration, compass: int = 1) -> dict[str, float]:
-    """The nine COMPASS_* parameters (offsets in mG, matrix dimensionless) of compass 1, 2 or 3."""
+    """The nine COMPASS_* parameters (offsets in mG, matrix dimensionless) of compass 1, 2 or 3.
+
+    A calibration fitted to an ArduPilot log carries the flown parameters (device["params"]): its matrix is then
+    written for the COMPASS_SCALE the vehicle holds (ArduPilot multiplies by the scale before the matrix)."""
     p, _ = symmetric_soft_iron(cal)
+    flown = _autopilot_params(cal, "ardupilot")
+    scale = effective_scale(float(_rename(flown, compass).get(param_name("SCALE", compass), 0.0)))
     ofs = -MILLIGAUSS_PER_UT * cal.hard_iron
     values = {param_name("OFS", compass, a): ofs[i] for i, a in enumerate("XYZ")}
-    values.update({param_name("DIA", compass, a): p[i, i] for i, a in enumerate("XYZ")})
-    values.update({param_name("ODI", compass, a): p[i, j] for a, (i, j) in zip("XYZ", ((0, 1), (0, 2), (1, 2)))})
+    values.update({param_name("DIA", compass, a): p[i, i] / scale for i, a in enumerate("XYZ")})
+    values.update({param_name("ODI", compass, a): p[i, j] / scale
+                   for a, (i, j) in zip("XYZ", ((0, 1), (0, 2), (1, 2)))})
     return values
 
 
-def to_ardupilot(cal: Calibration, compass: int = 1) -> str:
-    """A parameter file (NAME,VALUE lines, '#' comments) that Mission Planner and MAVProxy load (`param load`)."""
+# A flown calibration (the one in force in a log, which a fit kept) is exported as the very parameters the log
+# held, not recomputed through hard and soft iron, whose float round trip would change their last digits.
+_PARAM_PARTS = re.compile(r"COMPASS_([A-Z]+?)([23]?)(?:_([XYZ]))?")
+
+
+def _autopilot_params(cal: Calibration, autopilot: str) -> dict:
+    device = cal.device or {}
+    if device.get("autopilot") != autopilot or not isinstance(device.get("params"), dict):
+        return {}
+    return device["params"]
+
+
+def _rename(params: dict, compass: int) -> dict:
+    """ArduPilot parameters of one compass, renamed for compass `compass` (COMPASS_OFS2_X -> COMPASS_OFS_X); the
+    shared ones (COMPASS_MOTCT) keep their names."""
+    out = {}
+    for name, value in params.items():
+        match = _PARAM_PARTS.fullmatch(name)
+        if match is None or match.group(1) in _SHARED:
+            out[name] = value
+        else:
+            out[param_name(match.group(1), compass, match.group(3) or "")] = value
+    return out
+
+
+_SHARED = ("MOTCT",)
+
+
+def _param_text(value) -> str:
+    """A parameter as its shortest exact text: ArduPilot's parameters are float32, so the shortest decimal that
+    reads back as the same float32 (repr for a value that is not one)."""
+    value = float(value)
+    as_float32 = np.float32(value)
+    if float(as_float32) == value:
+        text = np.format_float_positional(as_float32, unique=True, trim="-")
+    else:
+        text = repr(value)
+    return "0" if text in ("-0", "0") else text
+
+
+def export_warnings(cal: Calibration) -> list[str]:
+    """What an export must say about a calibration before anyone loads it: that it was forced past checks."""
+    if not cal.forced:
+        return []
+    return [f"this calibration was taken with --force, overriding: {'; '.join(cal.forced)}"]
+
+
+def to_ardupilot(cal: Calibration, compass: int | None = None) -> str:
+    """A parameter file (NAME,VALUE lines, '#' comments) that Mission Planner and MAVProxy load (`param load`).
+
+    `compass` defaults to the one a log's calibration is for (device["compass"]), else 1. A flown calibration is
+    written back exactly as the log held it. A motor fit that is determined (device["motor"], from a log) adds
+    COMPASS_MOTCT and COMPASS_MOT*."""
+    device = cal.device or {}
+    if compass is None:
+        compass = int(device.get("compass", 1)) if str(device.get("compass", "")).isdigit() else 1
+    flown = _rename(_autopilot_params(cal, "ardupilot"), compass)
+    motor = device.get("motor") if isinstance(device.get("motor"), dict) else None
+    lines = [f"# magcal {cal.tool_version} calibration, method {cal.method}, created {cal.created}"]
+    lines += [f"# WARNING: {w}" for w in export_warnings(cal)]
+    if cal.method == "flown" and flown:
+        lines.append("# the calibration the vehicle flew with, kept: its parameters exactly as the log held them")
+        values = {k: v for k, v in flown.items() if k.startswith("COMPASS_")}
+        if motor and motor.get("determined"):
+            values = {k: v for k, v in values.items() if _PARAM_PARTS.fullmatch(k) is None
+                      or _PARAM_PARTS.fullmatch(k).group(1) not in ("MOT", "MOTCT")}
+            values.update(_motor_params(motor, compass))
+            lines.append("# COMPASS_MOTCT/MOT: the motor interference fitted to the log (it differs from the flown)")
+        return "\n".join(lines + [f"{name},{_param_text(value)}" for name, value in values.items()]) + "\n"
     _, dropped = symmetric_soft_iron(cal)
-    lines = [
-        f"# magcal {cal.tool_version} calibration, method {cal.method}, created {cal.created}",
-        "# corrected_mG = M @ (raw_mG + COMPASS_OFS), M from COMPASS_DIA/ODI; frame FRD after COMPASS_ORIENT",
-    ]
+    lines.append("# corrected_mG = M @ (raw_mG + COMPASS_OFS), M from COMPASS_DIA/ODI; frame FRD after COMPASS_ORIENT")
     if dropped > 0.01:
         lines.append(f"# NOTE: soft iron is not symmetric; its symmetric part is written, dropping a "
                      f"{dropped:.2f} deg rotation of the corrected field")
     if np.any(cal.deviation != 0):
         lines.append("# NOTE: the heading deviation curve (A..E) has no ArduPilot parameter and is not exported")
     lines += [f"{name},{_number(value)}" for name, value in ardupilot_params(cal, compass).items()]
+    if motor and motor.get("determined"):
+        lines.append("# COMPASS_MOTCT/MOT: the motor interference fitted to the log")
+        lines += [f"{name},{_number(value)}" for name, value in _motor_params(motor, compass).items()]
+    elif motor:
+        lines.append(f"# motor interference undetermined ({motor.get('undetermined')}); COMPASS_MOT* not written")
+    return "\n".join(lines) + "\n"
+
+
+def _motor_params(motor: dict, compass: int) -> dict[str, float]:
+    values = {"COMPASS_MOTCT": float(motor["motct"])}
+    values.update({param_name("MOT", compass, a): float(v) for a, v in zip("XYZ", motor["mot_mG"])})
+    return values
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# PX4
+
+
+def to_px4(cal: Calibration) -> str:
+    """PX4 parameters (NAME VALUE lines, as QGroundControl's parameter files hold them): the CAL_MAG* values of a
+    flown PX4 calibration, exactly as the log held them. A calibration magcal fitted is not written for PX4: PX4
+    applies its offsets and matrix in the sensor frame before CAL_MAGn_ROT, and magcal's are in the body frame."""
+    flown = _autopilot_params(cal, "px4")
+    if cal.method != "flown" or not flown:
+        raise CalibrationError("--format px4 writes a kept PX4 calibration (from a PX4 log) only; this one is "
+                               f"{cal.method}, in the body frame, and PX4's CAL_MAG* are in the sensor's frame.")
+    lines = [f"# magcal {cal.tool_version}: the calibration the vehicle flew with, kept, exactly as the log held it"]
+    lines += [f"# WARNING: {w}" for w in export_warnings(cal)]
+    lines += [f"{name}\t{_param_text(value)}" for name, value in flown.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -185,10 +285,11 @@ def to_c_header(cal: Calibration, name: str = "magcal_calibration") -> str:
     )
 
 
-def export(cal: Calibration, fmt: str, compass: int = 1) -> str:
+def export(cal: Calibration, fmt: str, compass: int | None = None) -> str:
     """The calibration as text in one of EXPORT_FORMATS (for `magcal export --format`); `compass` names
-    ArduPilot's compass 1, 2 or 3."""
-    writers = {"ardupilot": lambda c: to_ardupilot(c, compass), "c": to_c_header, "adafruit": to_adafruit_json}
+    ArduPilot's compass 1, 2 or 3 (default: the log's, else 1)."""
+    writers = {"ardupilot": lambda c: to_ardupilot(c, compass), "c": to_c_header, "adafruit": to_adafruit_json,
+               "px4": to_px4}
     if fmt not in writers:
         raise CalibrationError(f"unknown export format {fmt!r}; choose one of {', '.join(EXPORT_FORMATS)}.")
     return writers[fmt](cal)

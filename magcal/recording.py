@@ -18,6 +18,7 @@ import numpy as np
 
 from magcal.errors import RecordingError
 from magcal.logs import log_kind, read_log, refuse_foreign_options
+from magcal.logs.current_metadata import from_metadata
 from magcal.outputs import open_atomic, open_streaming
 
 REQUIRED = ("t", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz")
@@ -158,7 +159,9 @@ def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     if len(columns["t"]) == 0:
         raise RecordingError(source, None, "has a header but no data rows")
     _validate(columns, line_of, source)
-    return Recording.from_columns(columns, metadata, source)
+    rec = Recording.from_columns(columns, metadata, source)
+    rec.current = from_metadata(metadata, source)  # a converted log's calibration in force (magcal convert)
+    return rec
 
 
 _EMPTY = -9.87654321e300

@@ -1,0 +1,195 @@
+"""Motor interference: the compass-motor coefficients of a flight log, from its battery current or throttle.
+
+ArduPilot's model (AP_Compass_Backend::correct_field, and pymavlink's tools/magfit_WMM.py, MAVExplorer's MagFit,
+which fits it the same way): the field the autopilot uses is the calibrated field plus MOT · c, per axis, in
+milligauss, where c is the battery current in amperes (COMPASS_MOTCT = 2, MOT in mG/A) or the throttle 0..1
+(COMPASS_MOTCT = 1, mG at full throttle). The motors' own field, which rises with current, is what MOT cancels.
+
+The fit follows MagFit's: each reading's compensated field, S (raw - h) + 0.1 MOT c + o (µT), is turned level
+with the autopilot's roll and pitch (the log's ATT or vehicle_attitude), and must show the Earth's field there:
+a constant horizontal strength B_h and vertical component B_z. MagFit takes the heading of the expected field
+from the reading itself, so the fit does not depend on the yaw, and neither does this one: its residuals are
+|horizontal| - B_h and vertical - B_z. B_h and B_z are free (no location or model of the Earth's field is needed),
+and so is o, a body-fixed offset the calibration left, so a calibration's small hard-iron error is not read as
+motor interference: MOT is what changes with the current. Nonlinear least squares (scipy). One pass drops
+readings more than OUTLIER_SIGMAS robust standard deviations off (a magnet passing, a crash), and it runs again.
+
+Its uncertainty is a delete-one-block jackknife over JACKKNIFE_BLOCKS stretches of time (the readings' errors
+last seconds, so reading-by-reading least-squares errors would be far too small). MOT is "determined" when it
+differs from the flown value (zero when the vehicle flew without one of this type) by more than chance: its
+Mahalanobis distance under the jackknife covariance beyond the chi-square 99.9 % point for three axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import chi2
+
+from devices.mavlink.compass import param_name
+from magcal.logs.reference_yaw import MAX_GAP_S
+
+MILLIGAUSS_UT = 0.1
+CURRENT, THROTTLE = "current", "throttle"
+MOTCT = {THROTTLE: 1, CURRENT: 2}  # ArduPilot's COMPASS_MOTCT values
+COLUMNS = {CURRENT: "batt_current", THROTTLE: "throttle"}
+UNITS = {CURRENT: "mG/A", THROTTLE: "mG at full throttle"}
+MIN_READINGS = 100
+JACKKNIFE_BLOCKS = 20
+OUTLIER_SIGMAS = 4.0
+SIGNIFICANCE_P = 0.999
+MIN_SPAN = {CURRENT: 1.0, THROTTLE: 0.05}  # the input must vary by at least this (A, or a fraction of throttle)
+
+
+@dataclass
+class MotorFit:
+    """The fitted coefficients, or why there are none (`undetermined` says so in one phrase)."""
+
+    kind: str | None  # CURRENT or THROTTLE; None when the log has neither
+    mot_mG: np.ndarray | None = None  # per axis, in UNITS[kind]
+    se_mG: np.ndarray | None = None
+    flown_mG: np.ndarray | None = None  # the compensation the vehicle flew with, of this kind (zero if none)
+    distance: float = float("nan")  # Mahalanobis distance of (fit - flown)
+    readings: int = 0
+    span: float = 0.0  # the input's range (A or throttle fraction) over the readings used
+    undetermined: str | None = None  # why it is not determined; None when it is
+
+    @property
+    def determined(self) -> bool:
+        return self.undetermined is None
+
+    def summary(self) -> dict:
+        out = {"input": self.kind, "determined": self.determined, "readings": self.readings,
+               "motct": MOTCT.get(self.kind) if self.kind else None, "unit": UNITS.get(self.kind)}
+        if self.mot_mG is not None:
+            out.update(mot_mG=[round(float(v), 3) for v in self.mot_mG],
+                       se_mG=[round(float(v), 3) for v in self.se_mG],
+                       flown_mG=[round(float(v), 3) for v in self.flown_mG],
+                       distance=round(float(self.distance), 2), input_span=round(float(self.span), 3))
+        if self.undetermined:
+            out["undetermined"] = self.undetermined
+        return out
+
+    def params(self, compass: int) -> dict[str, float]:
+        """COMPASS_MOTCT and COMPASS_MOT[n]_X..Z for an ArduPilot parameter file (only when determined)."""
+        if not self.determined:
+            return {}
+        values = {"COMPASS_MOTCT": float(MOTCT[self.kind])}
+        values.update({param_name("MOT", compass, a): float(v) for a, v in zip("XYZ", self.mot_mG)})
+        return values
+
+
+def flown_motor(current_cal, kind: str) -> np.ndarray:
+    """The COMPASS_MOT values the vehicle flew with for this kind of input (zero when its MOTCT is another)."""
+    device = getattr(current_cal, "device", None) or {}
+    params = device.get("params") or {}
+    compass = int(device.get("compass", 1))
+    if device.get("autopilot") != "ardupilot" or int(params.get("COMPASS_MOTCT", 0)) != MOTCT[kind]:
+        return np.zeros(3)
+    return np.array([float(params.get(param_name("MOT", compass, a), 0.0)) for a in "XYZ"])
+
+
+def _at_mag_rows(rec, values: np.ndarray) -> np.ndarray:
+    """A column sampled on some rows, interpolated to the magnetometer rows (NaN beyond MAX_GAP_S of a sample)."""
+    have = np.isfinite(values)
+    t_mag = rec.t[rec.has_mag]
+    out = np.full(len(t_mag), np.nan)
+    if have.sum() < 2:
+        return out
+    t = rec.t[have]
+    after = np.clip(np.searchsorted(t, t_mag), 1, len(t) - 1)
+    gap = np.minimum(np.abs(t_mag - t[after - 1]), np.abs(t[after] - t_mag))
+    near = gap <= MAX_GAP_S
+    out[near] = np.interp(t_mag[near], t, values[have])
+    return out
+
+
+def _input_of(rec) -> tuple[str | None, np.ndarray | None]:
+    """Current when the log has it (and it varies), else throttle."""
+    for kind in (CURRENT, THROTTLE):
+        column = rec.extra.get(COLUMNS[kind])
+        if column is None:
+            continue
+        values = np.asarray(column, dtype=float)
+        if np.isfinite(values).sum() >= 2 and np.nanmax(values) - np.nanmin(values) >= MIN_SPAN[kind]:
+            return kind, _at_mag_rows(rec, values)
+    for kind in (CURRENT, THROTTLE):
+        if COLUMNS[kind] in rec.extra:
+            return kind, _at_mag_rows(rec, np.asarray(rec.extra[COLUMNS[kind]], dtype=float))
+    return None, None
+
+
+def levelling(roll_deg, pitch_deg) -> np.ndarray:
+    """(N, 3, 3) rotations that take a body-frame vector to the level frame (ZYX roll and pitch, no yaw)."""
+    r, p = np.radians(np.asarray(roll_deg, dtype=float)), np.radians(np.asarray(pitch_deg, dtype=float))
+    cr, sr, cp, sp = np.cos(r), np.sin(r), np.cos(p), np.sin(p)
+    zero = np.zeros_like(r)
+    return np.stack([np.stack([cp, sr * sp, cr * sp], axis=-1),
+                     np.stack([zero, cr, -sr], axis=-1),
+                     np.stack([-sp, sr * cp, cr * cp], axis=-1)], axis=-2)
+
+
+def _residuals(params, level, field, c):
+    mot, offset, b_h, b_z = params[0:3], params[3:6], params[6], params[7]
+    levelled = np.einsum("nij,nj->ni", level, field + MILLIGAUSS_UT * c[:, None] * mot + offset)
+    return np.concatenate([np.hypot(levelled[:, 0], levelled[:, 1]) - b_h, levelled[:, 2] - b_z])
+
+
+def _solve(level, field, c, start=None):
+    """(MOT in mG per unit input, per-reading residual norms in µT, the solution) by least squares."""
+    if start is None:
+        levelled = np.einsum("nij,nj->ni", level, field)
+        start = np.r_[np.zeros(6), np.median(np.hypot(levelled[:, 0], levelled[:, 1])), np.median(levelled[:, 2])]
+    solution = least_squares(_residuals, start, args=(level, field, c), method="lm").x
+    r = _residuals(solution, level, field, c).reshape(2, -1)
+    return solution[0:3], np.hypot(r[0], r[1]), solution
+
+
+def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
+    """The motor coefficients of `rec` with the calibration `cal` applied; `ref` (reference_yaw.Reference) gives
+    the autopilot's attitude at the magnetometer rows; `flown_cal` says what the vehicle flew with."""
+    kind, level = _input_of(rec)
+    if kind is None:
+        return MotorFit(None, undetermined="the log has no battery current or throttle")
+    if ref is None:
+        return MotorFit(kind, undetermined="the log has no autopilot attitude to fit it against")
+    level = level[ref.rows]
+    use = np.isfinite(level)
+    if use.sum() < MIN_READINGS:
+        return MotorFit(kind, readings=int(use.sum()),
+                        undetermined=f"only {int(use.sum())} readings have both {COLUMNS[kind]} and the attitude "
+                                     f"({MIN_READINGS} needed)")
+    field = cal.correct(rec.mag[rec.has_mag][ref.rows[use]])
+    rot = levelling(ref.roll[use], ref.pitch[use])
+    c = level[use]
+    span = float(np.ptp(c))
+    if span < MIN_SPAN[kind]:
+        return MotorFit(kind, readings=int(use.sum()), span=span,
+                        undetermined=f"the {kind} hardly changes ({span:.3g} over the flight)")
+    _, resid, _ = _solve(rot, field, c)
+    sigma = 1.4826 * np.median(resid)
+    keep = resid <= OUTLIER_SIGMAS * max(sigma, 1e-9)
+    rot, field, c = rot[keep], field[keep], c[keep]
+    mot, _, solution = _solve(rot, field, c)
+    n = len(c)
+    blocks = np.minimum((np.arange(n) * JACKKNIFE_BLOCKS) // n, JACKKNIFE_BLOCKS - 1)
+    leave_out = np.array([_solve(rot[blocks != b], field[blocks != b], c[blocks != b], solution)[0]
+                          for b in range(JACKKNIFE_BLOCKS)])
+    k = JACKKNIFE_BLOCKS
+    centred = leave_out - leave_out.mean(axis=0)
+    cov = (k - 1) / k * centred.T @ centred
+    flown = flown_motor(flown_cal, kind) if flown_cal is not None else np.zeros(3)
+    diff = mot - flown
+    try:
+        distance = float(np.sqrt(diff @ np.linalg.solve(cov, diff)))
+    except np.linalg.LinAlgError:
+        distance = 0.0
+    result = MotorFit(kind, mot, np.sqrt(np.diag(cov)), flown, distance, n, float(np.ptp(c)))
+    threshold = float(np.sqrt(chi2.ppf(SIGNIFICANCE_P, 3)))
+    if not distance > threshold:
+        what = "the flown compensation" if np.any(flown) else "zero (no compensation)"
+        result.undetermined = (f"it does not differ from {what} beyond chance ({distance:.1f} standard errors, "
+                               f"{threshold:.1f} needed)")
+    return result
