@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from magcal.angles import wrap_180
+from magcal.angles import wrap_180, wrap_360
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
 from magcal.cli_logs import ALL_COMPASSES, log_options
@@ -23,6 +23,7 @@ from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
 from magcal.heading import track_heading
 from magcal.logs.flight_fit import compare_compasses, fit_flight, format_agreement, format_motor
+from magcal.logs.reference_yaw import LEVEL_DEG, MIN_LEVEL_ROWS, agreement, headings_agreement, reference_of
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
 from magcal.recording import read_recording
@@ -31,11 +32,19 @@ FIT_METHODS = METHOD_NAMES
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
 
 
-def write_headings(path, t, heading, inputs=()):
-    """The `t,heading` CSV that `fit --headings` and `heading -o` write (external tools read these columns)."""
+def write_headings(path, t, heading, inputs=(), true=None, note=None):
+    """The `t,heading` CSV that `fit --headings` and `heading -o` write (external tools read these columns);
+    `true` adds a true_heading column, `note` a `#` line above the header (which clock, which declination)."""
     with open_atomic(path, inputs=inputs) as out:
-        out.write("t,heading\n")
-        out.writelines(f"{ti:.6f},{hi:.3f}\n" for ti, hi in zip(np.asarray(t), np.asarray(heading)))
+        if note:
+            out.write(f"# {note}\n")
+        if true is None:
+            out.write("t,heading\n")
+            out.writelines(f"{ti:.6f},{hi:.3f}\n" for ti, hi in zip(np.asarray(t), np.asarray(heading)))
+        else:
+            out.write("t,heading,true_heading\n")
+            out.writelines(f"{ti:.6f},{hi:.3f},{ui:.3f}\n" for ti, hi, ui in zip(np.asarray(t), np.asarray(heading),
+                                                                                  np.asarray(true)))
 
 
 def calibration_summary(cal) -> dict:
@@ -170,10 +179,7 @@ def compass_path(path, compass):
 
 
 def _fit_one(recording, rec, method, force, bias, explicit, given_field, output, headings, inputs) -> dict:
-    field = given_field
-    if field is None and "gps_lat" in rec.metadata and "gps_lon" in rec.metadata:
-        alt_km = float(rec.metadata.get("gps_alt_m", 0.0) or 0.0) / 1000.0
-        field = from_location(f"{rec.metadata['gps_lat']},{rec.metadata['gps_lon']},{alt_km:g}")
+    field = given_field or gps_field(rec)
     outcome = fit_flight(rec, method=method, current=explicit, force=force, gyro_bias=bias, earth_field=field)
     result = outcome.result
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
@@ -245,30 +251,45 @@ def _print_fit(report: dict) -> None:
 @click.option("-c", "--calibration", "calibration_path", type=click.Path(dir_okay=False), required=True,
               help="A calibration JSON saved by `magcal fit -o` or `magcal calibrate`.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
-              help="Write t,heading (degrees) for each magnetometer row (default: print a summary only).")
+              help="Write t,heading (degrees) for each magnetometer row (default: print a summary only); a log's "
+                   "times are in its own clock, and true_heading is added when the declination is known.")
+@click.option("--location", metavar="LAT,LON[,ALT_km]",
+              help="Where the recording was made: true heading from the World Magnetic Model's declination "
+                   "(default: a log's GPS position).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @log_options
-def heading(recording, calibration_path, output, as_json, log_options):
+def heading(recording, calibration_path, output, location, as_json, log_options):
     """Heading per reading of any recording, with a calibration.
 
     Runs an attitude filter over the whole recording (gyro, accelerometer, and the calibrated magnetometer), which
-    ignores the magnetometer while the field is disturbed and the accelerometer while the board accelerates.
+    ignores the magnetometer while the field is disturbed and the accelerometer while the board accelerates. For
+    a log, the times are the log's own clock (the recording's t plus its time_zero_s), the heading is also given
+    true (declination from --location or the log's GPS position), and it is compared with the autopilot's yaw.
     """
     inputs = [recording, calibration_path]
     if output:
         output_path(output, inputs=inputs)
+    given_field = from_location(location) if location else None
     cal = Calibration.load(calibration_path)
     rec = read_recording(recording, **log_options)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
+    clock = log_clock(rec)
+    field = given_field or gps_field(rec)
+    declination = field.declination_deg if field is not None else None
+    true = None if declination is None else np.asarray(wrap_360(h + declination))
     if output:
-        write_headings(output, t, h, inputs=inputs)
+        write_headings(output, t + (clock or 0.0), h, inputs=inputs, true=true,
+                       note=heading_file_note(clock, declination, field))
     summary = {"recording": str(recording), "calibration": str(calibration_path), "readings": int(rows.sum()),
                "mag_rejected_fraction": float(track.mag_rejected_fraction),
                "coasted_fraction": float(track.coasted_fraction), "longest_coast_s": float(track.longest_coast_s),
                "field_uT": float(track.field_uT), "dip_deg": float(track.dip_deg), "notes": list(track.notes),
-               "body_offsets": [dataclasses.asdict(run) for run in track.body_offsets], "output": output}
+               "body_offsets": [dataclasses.asdict(run) for run in track.body_offsets], "output": output,
+               "time_zero_s": clock, "declination_deg": declination,
+               "declination_source": field.source if field is not None else None,
+               "reference_agreement": heading_agreement(rec, cal, h, track, declination)}
     if "heading_true" in rec.extra:
         truth = rec.extra["heading_true"][rows]
         ok = np.isfinite(truth)
@@ -279,12 +300,73 @@ def heading(recording, calibration_path, output, as_json, log_options):
         return
     click.echo(f"{summary['readings']} headings; the gyro carried the heading through disturbed readings on "
                f"{100 * summary['coasted_fraction']:.0f}% of them (longest {summary['longest_coast_s']:.1f} s)")
+    if clock is not None:
+        click.echo(f"times are the log's own clock: recording t + {clock:g} s")
+    if declination is not None:
+        click.echo(f"true heading = magnetic + declination {declination:.2f}° ({field.source})")
     if "true_rms_deg" in summary:
         click.echo(f"RMS error against heading_true: {summary['true_rms_deg']:.2f} deg")
+    if summary["reference_agreement"]:
+        for line in format_agreement(summary["reference_agreement"], LEVEL_DEG, constant_text(declination)):
+            click.echo(line)
     for note in track.notes:
         click.echo(f"note: {note}")
     if output:
         click.echo(f"wrote headings to {output}")
+
+
+def log_clock(rec) -> float | None:
+    """A log's clock at the recording's t = 0 (metadata time_zero_s), None for a recording without one."""
+    try:
+        value = float(rec.metadata["time_zero_s"])
+    except (KeyError, ValueError):
+        return None
+    return value if np.isfinite(value) else None
+
+
+def gps_field(rec):
+    """The World Magnetic Model's field at a log's GPS position (metadata gps_lat, gps_lon, gps_alt_m), or None."""
+    if "gps_lat" not in rec.metadata or "gps_lon" not in rec.metadata:
+        return None
+    try:
+        alt_km = float(rec.metadata.get("gps_alt_m", 0.0) or 0.0) / 1000.0
+        field = from_location(f"{rec.metadata['gps_lat']},{rec.metadata['gps_lon']},{alt_km:g}")
+    except (UsageError, ValueError):  # a position the log got wrong is no reason to fail the command
+        return None
+    return dataclasses.replace(field, source=f"{field.source}, the log's GPS position")
+
+
+def constant_text(declination) -> str:
+    return ("the declination (World Magnetic Model)" if declination is not None else
+            "each candidate's own mean difference (declination unknown)")
+
+
+def heading_file_note(clock, declination, field) -> str | None:
+    """The comment line above a log's heading columns: which clock, and which declination made true_heading."""
+    parts = []
+    if clock is not None:
+        parts.append(f"t: the log's own clock, s (recording t + {clock:g})")
+    parts.append("heading: magnetic, degrees")
+    if declination is not None:
+        parts.append(f"true_heading: heading + declination {declination:.3f} ({field.source})")
+    return "; ".join(parts) if (clock is not None or declination is not None) else None
+
+
+def heading_agreement(rec, cal, h, track, declination) -> list[dict]:
+    """Agreement with the autopilot's yaw: the filter's heading (this command's output), this calibration's
+    tilt-compensated heading per reading, and the log's flown calibration's, on the same level rows."""
+    ref = reference_of(rec)
+    if ref is None or ref.n_level < MIN_LEVEL_ROWS:
+        return []
+    mag = rec.mag[rec.has_mag]
+    rows = [("output", "this calibration, filtered (the output)",
+             headings_agreement(h[ref.rows[ref.level]], ref, declination)),
+            ("calibration", f"this calibration ({cal.method}), per reading", agreement(cal, mag, ref, declination))]
+    if rec.current is not None and rec.current.method != "identity":
+        rows.append(("current", f"the log's {rec.current.method} calibration, per reading",
+                     agreement(rec.current, mag, ref, declination)))
+    return [{"candidate": kind, "label": label, "method": cal.method if kind != "current" else rec.current.method,
+             **a.summary()} for kind, label, a in rows if a is not None]
 
 
 @click.command()

@@ -142,11 +142,13 @@ def format_agreement(rows: list[dict], level_deg: float, constant: str) -> list[
     """The agreement table, one line per candidate."""
     lines = [f"agreement with the autopilot's yaw (EKF, GPS-aided) on level rows (|roll|, |pitch| < {level_deg:g}°), "
              f"after taking out one constant, {constant}:",
-             f"  {'candidate':<26}{'rows':>6}{'constant':>10}{'RMS':>8}{'median':>8}"]
-    for r in rows:
-        label = {"current": f"current ({r['method']})", "chosen": f"chosen ({r['method']})"}.get(r["candidate"],
-                                                                                              r["method"])
-        lines.append(f"  {label:<26}{r['level_rows']:>6}{r['constant_deg']:>9.1f}°{r['rms_deg']:>7.2f}°"
+             ]
+    labels = [r.get("label") or {"current": f"current ({r['method']})",
+                                 "chosen": f"chosen ({r['method']})"}.get(r["candidate"], r["method"]) for r in rows]
+    width = max([26] + [len(label) + 2 for label in labels])
+    lines.append(f"  {'candidate':<{width}}{'rows':>6}{'constant':>10}{'RMS':>8}{'median':>8}")
+    for label, r in zip(labels, rows):
+        lines.append(f"  {label:<{width}}{r['level_rows']:>6}{r['constant_deg']:>9.1f}°{r['rms_deg']:>7.2f}°"
                      f"{r['median_deg']:>7.2f}°")
     return lines
 

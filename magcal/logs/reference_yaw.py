@@ -103,7 +103,15 @@ def agreement(cal, mag_rows: np.ndarray, ref: Reference, declination_deg: float 
         return None
     pick = ref.rows[ref.level]
     heading = cal.heading(mag_rows[pick], np.radians(ref.roll[ref.level]), np.radians(ref.pitch[ref.level]))
-    diff = wrap_180(ref.yaw[ref.level] - heading)
+    return headings_agreement(heading, ref, declination_deg)
+
+
+def headings_agreement(heading_level: np.ndarray, ref: Reference,
+                       declination_deg: float | None = None) -> Agreement | None:
+    """A heading series (degrees, one per level reference row, as `agreement` computes it) against `ref`."""
+    if ref.n_level < MIN_LEVEL_ROWS:
+        return None
+    diff = wrap_180(ref.yaw[ref.level] - heading_level)
     if declination_deg is not None:
         constant = float(declination_deg)
     else:
