@@ -17,7 +17,9 @@ readings more than OUTLIER_SIGMAS robust standard deviations off (a magnet passi
 Its uncertainty is a delete-one-block jackknife over JACKKNIFE_BLOCKS stretches of time (the readings' errors
 last seconds, so reading-by-reading least-squares errors would be far too small). MOT is "determined" when it
 differs from the flown value (zero when the vehicle flew without one of this type) by more than chance: its
-Mahalanobis distance under the jackknife covariance beyond the chi-square 99.9 % point for three axes.
+Mahalanobis distance under the jackknife covariance beyond the 99.9 % point of Hotelling's T² for three axes and
+JACKKNIFE_BLOCKS blocks (the covariance is itself estimated from those blocks, so the chi-square point would
+call chance "determined" far too often; measured on synthetic flights without interference).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import chi2
+from scipy.stats import f as f_dist
 
 from devices.mavlink.compass import param_name
 from magcal.logs.reference_yaw import MAX_GAP_S
@@ -147,6 +149,12 @@ def _solve(level, field, c, start=None):
     return solution[0:3], np.hypot(r[0], r[1]), solution
 
 
+def hotelling_threshold(blocks: int, axes: int = 3) -> float:
+    """The Mahalanobis distance that chance exceeds with probability 1 - SIGNIFICANCE_P, for a covariance
+    estimated from `blocks` jackknife blocks: sqrt(p (k - 1) / (k - p) F(p, k - p))."""
+    return float(np.sqrt(axes * (blocks - 1) / (blocks - axes) * f_dist.ppf(SIGNIFICANCE_P, axes, blocks - axes)))
+
+
 def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     """The motor coefficients of `rec` with the calibration `cal` applied; `ref` (reference_yaw.Reference) gives
     the autopilot's attitude at the magnetometer rows; `flown_cal` says what the vehicle flew with."""
@@ -187,7 +195,7 @@ def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     except np.linalg.LinAlgError:
         distance = 0.0
     result = MotorFit(kind, mot, np.sqrt(np.diag(cov)), flown, distance, n, float(np.ptp(c)))
-    threshold = float(np.sqrt(chi2.ppf(SIGNIFICANCE_P, 3)))
+    threshold = hotelling_threshold(JACKKNIFE_BLOCKS)
     if not distance > threshold:
         what = "the flown compensation" if np.any(flown) else "zero (no compensation)"
         result.undetermined = (f"it does not differ from {what} beyond chance ({distance:.1f} standard errors, "
