@@ -154,7 +154,7 @@ int main(void) {{
 
 def test_unknown_format_and_bad_c_name_are_refused():
     with pytest.raises(CalibrationError, match="unknown export format"):
-        exports.export(make(), "px4")
+        exports.export(make(), "qgroundcontrol")  # (px4 is a format now: a kept PX4 calibration's parameters)
     with pytest.raises(CalibrationError, match="identifier"):
         exports.to_c_header(make(), name="my-cal")
 
