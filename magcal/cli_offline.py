@@ -23,6 +23,7 @@ from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
 from magcal.heading import track_heading
 from magcal.logs.flight_fit import compare_compasses, fit_flight, format_agreement, format_motor
+from magcal.logs.motor_fit import compensated
 from magcal.logs.reference_yaw import LEVEL_DEG, MIN_LEVEL_ROWS, agreement, headings_agreement, reference_of
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
@@ -271,7 +272,8 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
         output_path(output, inputs=inputs)
     given_field = from_location(location) if location else None
     cal = Calibration.load(calibration_path)
-    rec = read_recording(recording, **log_options)
+    original = read_recording(recording, **log_options)
+    rec, motor_input = compensated(original, cal)
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
@@ -287,9 +289,9 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
                "coasted_fraction": float(track.coasted_fraction), "longest_coast_s": float(track.longest_coast_s),
                "field_uT": float(track.field_uT), "dip_deg": float(track.dip_deg), "notes": list(track.notes),
                "body_offsets": [dataclasses.asdict(run) for run in track.body_offsets], "output": output,
-               "time_zero_s": clock, "declination_deg": declination,
+               "time_zero_s": clock, "declination_deg": declination, "motor_compensation_from": motor_input,
                "declination_source": field.source if field is not None else None,
-               "reference_agreement": heading_agreement(rec, cal, h, track, declination)}
+               "reference_agreement": heading_agreement(rec, original, cal, h, declination, motor_input)}
     if "heading_true" in rec.extra:
         truth = rec.extra["heading_true"][rows]
         ok = np.isfinite(truth)
@@ -304,6 +306,8 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
         click.echo(f"times are the log's own clock: recording t + {clock:g} s")
     if declination is not None:
         click.echo(f"true heading = magnetic + declination {declination:.2f}° ({field.source})")
+    if motor_input:
+        click.echo(f"motor interference compensated from {motor_input} (the calibration's COMPASS_MOT fit)")
     if "true_rms_deg" in summary:
         click.echo(f"RMS error against heading_true: {summary['true_rms_deg']:.2f} deg")
     if summary["reference_agreement"]:
@@ -352,19 +356,22 @@ def heading_file_note(clock, declination, field) -> str | None:
     return "; ".join(parts) if (clock is not None or declination is not None) else None
 
 
-def heading_agreement(rec, cal, h, track, declination) -> list[dict]:
+def heading_agreement(rec, original, cal, h, declination, motor_input) -> list[dict]:
     """Agreement with the autopilot's yaw: the filter's heading (this command's output), this calibration's
-    tilt-compensated heading per reading, and the log's flown calibration's, on the same level rows."""
+    tilt-compensated heading per reading (`rec`: with its motor compensation, if any), and the log's flown
+    calibration's (on the `original` readings), on the same level rows."""
     ref = reference_of(rec)
     if ref is None or ref.n_level < MIN_LEVEL_ROWS:
         return []
     mag = rec.mag[rec.has_mag]
+    motor = " with its motor fit" if motor_input else ""
     rows = [("output", "this calibration, filtered (the output)",
              headings_agreement(h[ref.rows[ref.level]], ref, declination)),
-            ("calibration", f"this calibration ({cal.method}), per reading", agreement(cal, mag, ref, declination))]
+            ("calibration", f"this calibration ({cal.method}){motor}, per reading",
+             agreement(cal, mag, ref, declination))]
     if rec.current is not None and rec.current.method != "identity":
         rows.append(("current", f"the log's {rec.current.method} calibration, per reading",
-                     agreement(rec.current, mag, ref, declination)))
+                     agreement(rec.current, original.mag[original.has_mag], ref, declination)))
     return [{"candidate": kind, "label": label, "method": cal.method if kind != "current" else rec.current.method,
              **a.summary()} for kind, label, a in rows if a is not None]
 

@@ -74,18 +74,20 @@ def fit_flight(rec, method: str = "auto", current: Calibration | None = None, fo
     outcome = FlightFit(rec, current, result, result.calibration)
     ref = reference_yaw.reference_of(rec)
     mag = rec.mag[rec.has_mag]
+    declination = earth_field.declination_deg if earth_field is not None else None
     if ref is None:
         outcome.reference_note = "the recording has no autopilot attitude (ref_yaw)"
     elif ref.n_level < reference_yaw.MIN_LEVEL_ROWS:
         outcome.reference_note = (f"only {ref.n_level} level readings have the autopilot's attitude "
                                   f"({reference_yaw.MIN_LEVEL_ROWS} needed)")
     else:
-        declination = earth_field.declination_deg if earth_field is not None else None
         outcome.reference_constant = ("the declination (World Magnetic Model)" if declination is not None else
                                       "each candidate's own mean difference (declination unknown)")
         _compare_with_reference(outcome, session, data, mag, ref, force, declination)
     if any(column in rec.extra for column in motor_fit.COLUMNS.values()):
         outcome.motor = motor_fit.fit_motor(rec, outcome.result.calibration, ref, current)
+        if outcome.motor.determined and outcome.agreement:
+            _add_motor_row(outcome, mag, ref, declination)
     outcome.calibration = _calibration_to_save(outcome, force)
     return outcome
 
@@ -118,6 +120,18 @@ def _compare_with_reference(outcome: FlightFit, session, data, mag, ref, force: 
     kept.quality.update(reference_rms_deg=flown.rms_deg, replacement_reference_rms_deg=chosen.rms_deg)
     kept.calibration.quality = dict(kept.quality)
     outcome.result, outcome.vetoed = kept, why
+
+
+def _add_motor_row(outcome: FlightFit, mag, ref, declination) -> None:
+    """The chosen calibration with the fitted motor compensation applied, beside the rest of the table."""
+    cal = outcome.result.calibration
+    extra = motor_fit.compensation_uT(outcome.rec, outcome.motor.summary())
+    moved = mag.copy()
+    moved += extra @ np.linalg.inv(cal.soft_iron).T
+    a = reference_yaw.agreement(cal, moved, ref, declination)
+    if a is not None:
+        outcome.agreement.append({"candidate": "chosen+motor", "method": cal.method,
+                                  "label": f"{cal.method} + motor fit ({outcome.motor.kind})", **a.summary()})
 
 
 def _calibration_to_save(outcome: FlightFit, force: bool) -> Calibration:

@@ -149,6 +149,33 @@ def _solve(level, field, c, start=None):
     return solution[0:3], np.hypot(r[0], r[1]), solution
 
 
+def compensation_uT(rec, motor: dict) -> np.ndarray | None:
+    """(M, 3) µT that ArduPilot's COMPASS_MOT adds to the corrected field at each magnetometer row, from a motor
+    fit's summary (MotorFit.summary, as a calibration file's device["motor"] holds it); None when it is not
+    determined or the recording lacks its input. Rows without the input get none."""
+    if not motor or not motor.get("determined") or motor.get("input") not in COLUMNS:
+        return None
+    column = rec.extra.get(COLUMNS[motor["input"]])
+    if column is None:
+        return None
+    level = np.nan_to_num(_at_mag_rows(rec, np.asarray(column, dtype=float)))
+    return MILLIGAUSS_UT * level[:, None] * np.asarray(motor["mot_mG"], dtype=float)
+
+
+def compensated(rec, cal):
+    """`rec` with the motor compensation of `cal` (device["motor"]) folded into its raw readings, so that
+    cal.correct of a reading gives the field ArduPilot would use; (rec, None) when there is none to apply, else
+    (a copy, the input's name)."""
+    motor = (cal.device or {}).get("motor")
+    extra = compensation_uT(rec, motor)
+    if extra is None:
+        return rec, None
+    out = rec.select(slice(None))
+    out.mag = rec.mag.copy()
+    out.mag[rec.has_mag] += extra @ np.linalg.inv(cal.soft_iron).T  # correct(raw') = correct(raw) + extra
+    return out, COLUMNS[motor["input"]]
+
+
 def hotelling_threshold(blocks: int, axes: int = 3) -> float:
     """The Mahalanobis distance that chance exceeds with probability 1 - SIGNIFICANCE_P, for a covariance
     estimated from `blocks` jackknife blocks: sqrt(p (k - 1) / (k - p) F(p, k - p))."""
