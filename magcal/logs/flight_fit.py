@@ -50,7 +50,7 @@ class FlightFit:
         return {"current_calibration": self.current.method,
                 "reference_agreement": self.agreement, "reference_note": self.reference_note,
                 "reference_level_deg": reference_yaw.LEVEL_DEG, "reference_constant": self.reference_constant,
-                "motor": self.motor.summary() if self.motor is not None else None,
+                "motor": self.motor.applied_summary() if self.motor is not None else None,
                 "vetoed_by_reference": self.vetoed}
 
 
@@ -70,10 +70,19 @@ def fit_flight(rec, method: str = "auto", current: Calibration | None = None, fo
                gyro_bias=None, earth_field=None) -> FlightFit:
     """Fit one compass's recording (see the module docstring); `current` defaults to the log's own."""
     current = current if current is not None else (rec.current or Calibration.identity())
-    data, session, result = _fit_session(rec, method, force, gyro_bias, current, earth_field)
-    outcome = FlightFit(rec, current, result, result.calibration)
     ref = reference_yaw.reference_of(rec)
-    mag = rec.mag[rec.has_mag]
+    motor, fitted_rec, as_flown = None, rec, None
+    if any(column in rec.extra for column in motor_fit.COLUMNS.values()):
+        # The motor interference first, on the current calibration: the readings are then compensated with it
+        # (or with the flown compensation the reader undid), so every calibration is judged, and fitted, on the
+        # field the vehicle will use once the exported COMPASS_MOT is in force.
+        motor = motor_fit.fit_motor(rec, current, ref, current)
+        fitted_rec = motor_fit.compensated(rec, current, motor.applied_summary())[0]
+        if motor.determined and motor.flown_mG is not None:
+            as_flown = motor_fit.compensated(rec, current, motor.flown_summary())[0]
+    data, session, result = _fit_session(fitted_rec, method, force, gyro_bias, current, earth_field)
+    outcome = FlightFit(rec, current, result, result.calibration, motor=motor)
+    mag = fitted_rec.mag[fitted_rec.has_mag]
     declination = earth_field.declination_deg if earth_field is not None else None
     if ref is None:
         outcome.reference_note = "the recording has no autopilot attitude (ref_yaw)"
@@ -84,10 +93,11 @@ def fit_flight(rec, method: str = "auto", current: Calibration | None = None, fo
         outcome.reference_constant = ("the declination (World Magnetic Model)" if declination is not None else
                                       "each candidate's own mean difference (declination unknown)")
         _compare_with_reference(outcome, session, data, mag, ref, force, declination)
-    if any(column in rec.extra for column in motor_fit.COLUMNS.values()):
-        outcome.motor = motor_fit.fit_motor(rec, outcome.result.calibration, ref, current)
-        if outcome.motor.determined and outcome.agreement:
-            _add_motor_row(outcome, mag, ref, declination)
+        if as_flown is not None:  # what the vehicle flew with, before the new motor compensation
+            a = reference_yaw.agreement(current, as_flown.mag[as_flown.has_mag], ref, declination)
+            outcome.agreement.insert(0, {"candidate": "as flown", "method": current.method,
+                                         "label": f"{current.method}, as flown (its own motor compensation)",
+                                         **a.summary()})
     outcome.calibration = _calibration_to_save(outcome, force)
     return outcome
 
@@ -122,18 +132,6 @@ def _compare_with_reference(outcome: FlightFit, session, data, mag, ref, force: 
     outcome.result, outcome.vetoed = kept, why
 
 
-def _add_motor_row(outcome: FlightFit, mag, ref, declination) -> None:
-    """The chosen calibration with the fitted motor compensation applied, beside the rest of the table."""
-    cal = outcome.result.calibration
-    extra = motor_fit.compensation_uT(outcome.rec, outcome.motor.summary())
-    moved = mag.copy()
-    moved += extra @ np.linalg.inv(cal.soft_iron).T
-    a = reference_yaw.agreement(cal, moved, ref, declination)
-    if a is not None:
-        outcome.agreement.append({"candidate": "chosen+motor", "method": cal.method,
-                                  "label": f"{cal.method} + motor fit ({outcome.motor.kind})", **a.summary()})
-
-
 def _calibration_to_save(outcome: FlightFit, force: bool) -> Calibration:
     """The chosen calibration with what a file must say: the gates --force overrode, the autopilot and compass
     it is for with the flown parameters it was fitted against, and the motor fit."""
@@ -146,8 +144,8 @@ def _calibration_to_save(outcome: FlightFit, force: bool) -> Calibration:
     for key in ("autopilot", "compass", "params"):
         if key in flown and key not in device:
             device[key] = flown[key]
-    if outcome.motor is not None and outcome.motor.mot_mG is not None:
-        device["motor"] = outcome.motor.summary()
+    if outcome.motor is not None and outcome.motor.kind is not None:
+        device["motor"] = outcome.motor.applied_summary()
     cal.device = device or None
     return cal
 

@@ -74,6 +74,18 @@ class MotorFit:
             out["undetermined"] = self.undetermined
         return out
 
+    def applied_summary(self) -> dict:
+        """The summary with `applied_mG`: the compensation the readings get, the fit's when determined, else the
+        flown one (which the reader undid in the raw readings)."""
+        out = self.summary()
+        if self.kind is not None:
+            chosen = self.mot_mG if self.determined else self.flown_mG
+            out["applied_mG"] = None if chosen is None else [float(v) for v in chosen]
+        return out
+
+    def flown_summary(self) -> dict:
+        return {**self.summary(), "applied_mG": None if self.flown_mG is None else [float(v) for v in self.flown_mG]}
+
     def params(self, compass: int) -> dict[str, float]:
         """COMPASS_MOTCT and COMPASS_MOT[n]_X..Z for an ArduPilot parameter file (only when determined)."""
         if not self.determined:
@@ -149,24 +161,27 @@ def _solve(level, field, c, start=None):
     return solution[0:3], np.hypot(r[0], r[1]), solution
 
 
-def compensation_uT(rec, motor: dict) -> np.ndarray | None:
+def compensation_uT(rec, motor: dict | None) -> np.ndarray | None:
     """(M, 3) µT that ArduPilot's COMPASS_MOT adds to the corrected field at each magnetometer row, from a motor
-    fit's summary (MotorFit.summary, as a calibration file's device["motor"] holds it); None when it is not
-    determined or the recording lacks its input. Rows without the input get none."""
-    if not motor or not motor.get("determined") or motor.get("input") not in COLUMNS:
+    summary's `applied_mG` (what a calibration file's device["motor"] holds: the fitted values when determined,
+    else the flown ones); None when there is nothing to apply or the recording lacks the input. Rows without the
+    input get none."""
+    if not motor or motor.get("input") not in COLUMNS or not np.any(motor.get("applied_mG") or ()):
         return None
     column = rec.extra.get(COLUMNS[motor["input"]])
     if column is None:
         return None
     level = np.nan_to_num(_at_mag_rows(rec, np.asarray(column, dtype=float)))
-    return MILLIGAUSS_UT * level[:, None] * np.asarray(motor["mot_mG"], dtype=float)
+    return MILLIGAUSS_UT * level[:, None] * np.asarray(motor["applied_mG"], dtype=float)
 
 
-def compensated(rec, cal):
-    """`rec` with the motor compensation of `cal` (device["motor"]) folded into its raw readings, so that
-    cal.correct of a reading gives the field ArduPilot would use; (rec, None) when there is none to apply, else
-    (a copy, the input's name)."""
-    motor = (cal.device or {}).get("motor")
+def compensated(rec, cal, motor: dict | None = None):
+    """(`rec` with a motor compensation folded into its raw readings, the input's name), so that cal.correct of a
+    reading gives the field ArduPilot uses: corrected + MOT · input. The compensation is `motor` (a summary), by
+    default the calibration file's device["motor"]; (rec, None) when there is none to apply. Folded in through
+    `cal`'s soft iron, it is exact for `cal` and, for another calibration fitted on the result, off only by that
+    one's soft iron relative to this one's (a few percent of the motor term)."""
+    motor = motor if motor is not None else (cal.device or {}).get("motor")
     extra = compensation_uT(rec, motor)
     if extra is None:
         return rec, None
@@ -188,12 +203,13 @@ def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     kind, level = _input_of(rec)
     if kind is None:
         return MotorFit(None, undetermined="the log has no battery current or throttle")
+    flown = flown_motor(flown_cal, kind) if flown_cal is not None else np.zeros(3)
     if ref is None:
-        return MotorFit(kind, undetermined="the log has no autopilot attitude to fit it against")
+        return MotorFit(kind, flown_mG=flown, undetermined="the log has no autopilot attitude to fit it against")
     level = level[ref.rows]
     use = np.isfinite(level)
     if use.sum() < MIN_READINGS:
-        return MotorFit(kind, readings=int(use.sum()),
+        return MotorFit(kind, flown_mG=flown, readings=int(use.sum()),
                         undetermined=f"only {int(use.sum())} readings have both {COLUMNS[kind]} and the attitude "
                                      f"({MIN_READINGS} needed)")
     field = cal.correct(rec.mag[rec.has_mag][ref.rows[use]])
@@ -201,7 +217,7 @@ def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     c = level[use]
     span = float(np.ptp(c))
     if span < MIN_SPAN[kind]:
-        return MotorFit(kind, readings=int(use.sum()), span=span,
+        return MotorFit(kind, flown_mG=flown, readings=int(use.sum()), span=span,
                         undetermined=f"the {kind} hardly changes ({span:.3g} over the flight)")
     _, resid, _ = _solve(rot, field, c)
     sigma = 1.4826 * np.median(resid)
@@ -215,7 +231,6 @@ def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     k = JACKKNIFE_BLOCKS
     centred = leave_out - leave_out.mean(axis=0)
     cov = (k - 1) / k * centred.T @ centred
-    flown = flown_motor(flown_cal, kind) if flown_cal is not None else np.zeros(3)
     diff = mot - flown
     try:
         distance = float(np.sqrt(diff @ np.linalg.solve(cov, diff)))

@@ -212,3 +212,20 @@ def test_heading_of_a_plain_recording_is_unchanged(run_cli, tmp_path):
     Calibration(HARD, SOFT, np.zeros(5), "tilt", np.nan, np.nan, "joint").save(tmp_path / "cal.json")
     assert run_cli("heading", tmp_path / "plain.csv", "-c", tmp_path / "cal.json", "-o", tmp_path / "h.csv").exit_code == 0
     assert (tmp_path / "h.csv").read_text().splitlines()[0] == "t,heading"
+
+
+def test_heading_applies_the_calibrations_motor_fit(run_cli, tmp_path):
+    """A fit with a determined motor fit saves it; `heading` then compensates the readings with it, as ArduPilot
+    does with the exported COMPASS_MOT, and agrees with the autopilot's yaw better than without it."""
+    motor = np.array([0.25, -0.15, 0.1])  # µT per A: 3-4 µT at cruise current
+    csv = flight_csv(tmp_path / "f.csv", flown(HARD, SOFT), motor_uT_per_A=motor)
+    fitted = json.loads(run_cli("fit", csv, "-o", tmp_path / "cal.json", "--json").stdout)
+    assert fitted["log"]["motor"]["determined"]
+    cal = Calibration.load(tmp_path / "cal.json")
+    np.testing.assert_allclose(cal.device["motor"]["mot_mG"], -10 * motor, atol=0.3)
+    exported = parse_params(run_cli("export", tmp_path / "cal.json", "--format", "ardupilot").stdout)
+    assert exported["COMPASS_MOTCT"] == "2" and float(exported["COMPASS_MOT_X"]) == pytest.approx(-2.5, abs=0.3)
+    summary = json.loads(run_cli("heading", csv, "-c", tmp_path / "cal.json", "--json").stdout)
+    assert summary["motor_compensation_from"] == "batt_current"
+    rows = {r["candidate"]: r for r in summary["reference_agreement"]}
+    assert rows["calibration"]["rms_deg"] < rows["current"]["rms_deg"] - 1.0
