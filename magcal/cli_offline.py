@@ -416,7 +416,8 @@ def export(calibration_path, fmt, output, force, compass, as_json):
 @click.command()
 @click.argument("recording", type=recording_path)
 @click.option("--current", "current_path", type=click.Path(dir_okay=False),
-              help="The calibration the board holds now (JSON), scored beside the methods; default identity.")
+              help="The calibration the board holds now (JSON), scored beside the methods; default: a log's own "
+                   "calibration in force, else identity.")
 @click.option("--gyro-bias", "gyro_bias", metavar="X,Y,Z|zero|auto", default="auto", show_default=True,
               help="Gyro bias in rad/s, as for `magcal fit`.")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
@@ -429,7 +430,8 @@ def compare(recording, current_path, gyro_bias, as_json, log_options):
     heading error over the moving rows.
     """
     current = Calibration.load(current_path) if current_path else None
-    result = compare_methods(read_recording(recording, **log_options), parse_gyro_bias(gyro_bias), current)
+    rec = read_recording(recording, **log_options)
+    result = compare_methods(rec, parse_gyro_bias(gyro_bias), current if current is not None else rec.current)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_comparison(result))
 
 

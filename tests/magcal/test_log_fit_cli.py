@@ -210,7 +210,8 @@ def test_heading_of_a_plain_recording_is_unchanged(run_cli, tmp_path):
     del rec.metadata["time_zero_s"]
     write_recording(tmp_path / "plain.csv", rec)
     Calibration(HARD, SOFT, np.zeros(5), "tilt", np.nan, np.nan, "joint").save(tmp_path / "cal.json")
-    assert run_cli("heading", tmp_path / "plain.csv", "-c", tmp_path / "cal.json", "-o", tmp_path / "h.csv").exit_code == 0
+    result = run_cli("heading", tmp_path / "plain.csv", "-c", tmp_path / "cal.json", "-o", tmp_path / "h.csv")
+    assert result.exit_code == 0
     assert (tmp_path / "h.csv").read_text().splitlines()[0] == "t,heading"
 
 
