@@ -114,6 +114,9 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     explicit = Calibration.load(current_path) if current_path else None
     recordings = read_compasses(recording, log_options)
     multi = len(recordings) > 1
+    if multi and explicit is not None:
+        raise UsageError(f"{recording} holds compasses {', '.join(str(c) for c, _ in recordings)}, each judged "
+                         "against its own flown calibration; give --compass N to judge one against --current.")
     reports, refusals = [], []
     for index, (compass, rec) in enumerate(recordings):
         outputs = [compass_path(p, compass) if multi and index else p for p in (output, headings)]
@@ -121,6 +124,8 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
             if path and multi and index:
                 output_path(path, inputs=inputs)
         try:
+            if isinstance(rec, MagcalError):
+                raise rec
             report = _fit_one(recording, rec, method, force, bias, explicit, given_field, *outputs, inputs)
         except MagcalError as exc:
             if not multi:
@@ -151,8 +156,9 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
 
 
 def read_compasses(recording, log_options) -> list[tuple[int | None, object]]:
-    """[(compass, Recording)]: the one --compass N names, else every compass a log lists (metadata `compasses`)
-    with `--compass all` or by default, each read through the reader; a recording CSV is one, compass None."""
+    """[(compass, Recording or the error reading it)]: the one --compass N names, else every compass a log lists
+    (metadata `compasses`) with `--compass all` or by default, each read through the reader; a recording CSV is
+    one, compass None."""
     chosen = log_options.get("compass")
     first_options = {k: v for k, v in log_options.items() if k != "compass" or v != ALL_COMPASSES}
     rec = read_recording(recording, **first_options)
@@ -167,7 +173,10 @@ def read_compasses(recording, log_options) -> list[tuple[int | None, object]]:
     out = [(first, rec)] if first in listed else []
     for compass in listed:
         if compass != first:
-            out.append((compass, read_recording(recording, **{**first_options, "compass": compass})))
+            try:
+                out.append((compass, read_recording(recording, **{**first_options, "compass": compass})))
+            except MagcalError as exc:  # one unreadable compass does not cost the others their fit
+                out.append((compass, exc))
     return out
 
 

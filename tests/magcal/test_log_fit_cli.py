@@ -230,3 +230,26 @@ def test_heading_applies_the_calibrations_motor_fit(run_cli, tmp_path):
     assert summary["motor_compensation_from"] == "batt_current"
     rows = {r["candidate"]: r for r in summary["reference_agreement"]}
     assert rows["calibration"]["rms_deg"] < rows["current"]["rms_deg"] - 1.0
+
+
+def test_a_compass_that_cannot_be_fitted_costs_the_others_nothing(run_cli, monkeypatch, tmp_path):
+    from magcal.errors import RecordingError
+
+    def read(path, compass=None, **options):
+        if compass == 2:
+            raise RecordingError(path, None, "has no MAG messages of compass 2")
+        rec = flight(seconds=60.0, hard_iron=HARD, soft_iron=SOFT, compasses="1,2")
+        rec.metadata["compass"] = "1"
+        rec.current = flown(HARD, SOFT)
+        return rec
+
+    monkeypatch.setattr("magcal.cli_offline.read_recording", read)
+    result = run_cli("fit", tmp_path / "f.bin", "-o", tmp_path / "cal.json")
+    assert result.exit_code == 1
+    assert "compass 2: " in result.stderr and "the other compasses' results were written" in result.stderr
+    assert Calibration.load(tmp_path / "cal.json").method == "flown"
+    assert not (tmp_path / "cal-compass2.json").exists()
+    current = tmp_path / "cur.json"
+    flown(HARD, SOFT).save(current)
+    refused = run_cli("fit", tmp_path / "f.bin", "--current", current)
+    assert refused.exit_code == 2 and "give --compass N" in refused.stderr
