@@ -11,10 +11,11 @@ a constant horizontal strength B_h and vertical component B_z. MagFit takes the 
 from the reading itself, so the fit does not depend on the yaw, and neither does this one: its residuals are
 |horizontal| - B_h and vertical - B_z. B_h and B_z are free (no location or model of the Earth's field is needed),
 and so is o, a body-fixed offset the calibration left, so a calibration's small hard-iron error is not read as
-motor interference: MOT is what changes with the current. Nonlinear least squares (scipy). One pass drops
+motor interference: MOT is what changes with the current. Gauss-Newton least squares. One pass drops
 readings more than OUTLIER_SIGMAS robust standard deviations off (a magnet passing, a crash), and it runs again.
 
-Its uncertainty is a delete-one-block jackknife over JACKKNIFE_BLOCKS stretches of time (the readings' errors
+Its uncertainty is a delete-one-block jackknife over JACKKNIFE_BLOCKS stretches of time (linearised: each
+block's solution one Gauss-Newton step from the full one, so an hour of readings costs one fit) (the readings' errors
 last seconds, so reading-by-reading least-squares errors would be far too small). MOT is "determined" when it
 differs from the flown value (zero when the vehicle flew without one of this type) by more than chance: its
 Mahalanobis distance under the jackknife covariance beyond the 99.9 % point of Hotelling's T² for three axes and
@@ -27,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.stats import f as f_dist
 
 from devices.mavlink.compass import param_name
@@ -145,20 +145,48 @@ def levelling(roll_deg, pitch_deg) -> np.ndarray:
                      np.stack([-sp, sr * cp, cr * cp], axis=-1)], axis=-2)
 
 
-def _residuals(params, level, field, c):
+def _residuals_and_jacobian(params, level, field, c):
+    """Residuals (2N: |horizontal| - B_h, then vertical - B_z) and their Jacobian (2N, 8) in the parameters
+    (MOT, o, B_h, B_z); written out because the model is this small and a numerical one costs 8 evaluations."""
     mot, offset, b_h, b_z = params[0:3], params[3:6], params[6], params[7]
     levelled = np.einsum("nij,nj->ni", level, field + MILLIGAUSS_UT * c[:, None] * mot + offset)
-    return np.concatenate([np.hypot(levelled[:, 0], levelled[:, 1]) - b_h, levelled[:, 2] - b_z])
+    horizontal = np.maximum(np.hypot(levelled[:, 0], levelled[:, 1]), 1e-9)
+    unit = levelled[:, :2] / horizontal[:, None]
+    d_h = np.einsum("nk,nkj->nj", unit, level[:, :2, :])  # d|horizontal| / d(field offset), (N, 3)
+    d_z = level[:, 2, :]
+    n = len(c)
+    jac = np.zeros((2 * n, 8))
+    jac[:n, 0:3], jac[:n, 3:6], jac[:n, 6] = d_h * (MILLIGAUSS_UT * c[:, None]), d_h, -1.0
+    jac[n:, 0:3], jac[n:, 3:6], jac[n:, 7] = d_z * (MILLIGAUSS_UT * c[:, None]), d_z, -1.0
+    return np.concatenate([horizontal - b_h, levelled[:, 2] - b_z]), jac
 
 
-def _solve(level, field, c, start=None):
-    """(MOT in mG per unit input, per-reading residual norms in µT, the solution) by least squares."""
-    if start is None:
-        levelled = np.einsum("nij,nj->ni", level, field)
-        start = np.r_[np.zeros(6), np.median(np.hypot(levelled[:, 0], levelled[:, 1])), np.median(levelled[:, 2])]
-    solution = least_squares(_residuals, start, args=(level, field, c), method="lm").x
-    r = _residuals(solution, level, field, c).reshape(2, -1)
-    return solution[0:3], np.hypot(r[0], r[1]), solution
+def _solve(level, field, c, iterations=50):
+    """(MOT in mG per unit input, per-reading residual norms in µT, the solution, the Jacobian, the residuals),
+    by Gauss-Newton iterations from no compensation (the model is nearly linear: a few steps converge)."""
+    levelled = np.einsum("nij,nj->ni", level, field)
+    params = np.r_[np.zeros(6), np.median(np.hypot(levelled[:, 0], levelled[:, 1])), np.median(levelled[:, 2])]
+    for _ in range(iterations):
+        r, jac = _residuals_and_jacobian(params, level, field, c)
+        step = np.linalg.lstsq(jac, -r, rcond=None)[0]
+        params = params + step
+        if np.max(np.abs(step)) < 1e-9 * max(1.0, float(np.max(np.abs(params)))):
+            break
+    r, jac = _residuals_and_jacobian(params, level, field, c)
+    n = len(c)
+    return params[0:3], np.hypot(r[:n], r[n:]), params, jac, r
+
+
+def _jackknife(jac, r, blocks, k):
+    """Leave-one-block-out solutions, each one Gauss-Newton step from the full one (the linearised jackknife):
+    theta_b = theta + (A - A_b)^-1 J_b^T r_b, with A = J^T J, for the MOT part."""
+    a = jac.T @ jac
+    rows = np.concatenate([blocks, blocks])  # residuals come as (horizontal, vertical) halves
+    out = []
+    for b in range(k):
+        jb, rb = jac[rows == b], r[rows == b]
+        out.append(np.linalg.solve(a - jb.T @ jb, jb.T @ rb)[0:3])
+    return np.array(out)
 
 
 def compensation_uT(rec, motor: dict | None) -> np.ndarray | None:
@@ -219,16 +247,19 @@ def fit_motor(rec, cal, ref, flown_cal=None) -> MotorFit:
     if span < MIN_SPAN[kind]:
         return MotorFit(kind, flown_mG=flown, readings=int(use.sum()), span=span,
                         undetermined=f"the {kind} hardly changes ({span:.3g} over the flight)")
-    _, resid, _ = _solve(rot, field, c)
+    resid = _solve(rot, field, c)[1]
     sigma = 1.4826 * np.median(resid)
     keep = resid <= OUTLIER_SIGMAS * max(sigma, 1e-9)
     rot, field, c = rot[keep], field[keep], c[keep]
-    mot, _, solution = _solve(rot, field, c)
+    mot, _, _, jac, r = _solve(rot, field, c)
     n = len(c)
-    blocks = np.minimum((np.arange(n) * JACKKNIFE_BLOCKS) // n, JACKKNIFE_BLOCKS - 1)
-    leave_out = np.array([_solve(rot[blocks != b], field[blocks != b], c[blocks != b], solution)[0]
-                          for b in range(JACKKNIFE_BLOCKS)])
     k = JACKKNIFE_BLOCKS
+    blocks = np.minimum((np.arange(n) * k) // n, k - 1)
+    try:
+        leave_out = mot + _jackknife(jac, r, blocks, k)
+    except np.linalg.LinAlgError:  # a block holds all of the input's variation: nothing to tell MOT by
+        return MotorFit(kind, flown_mG=flown, readings=n, span=span,
+                        undetermined="the current's changes all fall in one stretch of the flight")
     centred = leave_out - leave_out.mean(axis=0)
     cov = (k - 1) / k * centred.T @ centred
     diff = mot - flown
