@@ -145,7 +145,7 @@ def two_compass_log(monkeypatch, tmp_path):
     def read(path, compass=None, **options):
         calls.append(compass)
         number = compass or 1
-        rec = flight(seconds=60.0, hard_iron=HARD if number == 1 else hard2, soft_iron=SOFT if number == 1 else None,
+        rec = flight(seconds=45.0, hard_iron=HARD if number == 1 else hard2, soft_iron=SOFT if number == 1 else None,
                      compasses="1,2", seed=number)
         rec.metadata["compass"] = str(number)
         rec.current = flown(HARD, SOFT, compass=1) if number == 1 else flown(hard2 + [9.0, 7.0, 0.0], compass=2)
@@ -166,6 +166,10 @@ def test_every_compass_is_fitted_by_default(run_cli, two_compass_log, tmp_path):
     table = result.stdout.split("== every compass ==")[1].splitlines()
     assert table[1].startswith("compass") and table[2].split()[:3] == ["1", "kept", "flown"]
     assert table[3].split()[:2] == ["2", "new"] and table[3].endswith("cal-compass2.json")
+
+
+def test_compass_all_in_json(run_cli, two_compass_log):
+    log, _ = two_compass_log
     report = json.loads(run_cli("fit", log, "--compass", "all", "--json").stdout)
     assert [c["compass"] for c in report["compasses"]] == [1, 2]
     assert [c["kept_current"] for c in report["compasses"]] == [True, False]
