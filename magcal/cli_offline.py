@@ -117,12 +117,12 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     if multi and explicit is not None:
         raise UsageError(f"{recording} holds compasses {', '.join(str(c) for c, _ in recordings)}, each judged "
                          "against its own flown calibration; give --compass N to judge one against --current.")
+    paths = [[compass_path(p, compass) if multi and index else p for p in (output, headings)]
+             for index, (compass, _) in enumerate(recordings)]
+    for path in (p for pair in paths[1:] for p in pair if p):  # every compass's file refused before any fit
+        output_path(path, inputs=inputs)
     reports, refusals = [], []
-    for index, (compass, rec) in enumerate(recordings):
-        outputs = [compass_path(p, compass) if multi and index else p for p in (output, headings)]
-        for path in outputs:
-            if path and multi and index:
-                output_path(path, inputs=inputs)
+    for (compass, rec), outputs in zip(recordings, paths):
         try:
             if isinstance(rec, MagcalError):
                 raise rec
