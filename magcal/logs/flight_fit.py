@@ -90,8 +90,7 @@ def fit_flight(rec, method: str = "auto", current: Calibration | None = None, fo
         outcome.reference_note = (f"only {ref.n_level} level readings have the autopilot's attitude "
                                   f"({reference_yaw.MIN_LEVEL_ROWS} needed)")
     else:
-        outcome.reference_constant = ("the declination (World Magnetic Model)" if declination is not None else
-                                      "each candidate's own mean difference (declination unknown)")
+        outcome.reference_constant = reference_yaw.constant_text(declination)
         _compare_with_reference(outcome, session, data, mag, ref, force, declination)
         if as_flown is not None:  # what the vehicle flew with, before the new motor compensation
             a = reference_yaw.agreement(current, as_flown.mag[as_flown.has_mag], ref, declination)

@@ -125,6 +125,12 @@ def headings_agreement(heading_level: np.ndarray, ref: Reference,
     return Agreement(n, constant, float(np.sqrt(np.mean(left ** 2))), float(np.median(left)), left ** 2, block)
 
 
+def constant_text(declination_deg: float | None) -> str:
+    """What the constant taken out is, for a report."""
+    return ("the declination (World Magnetic Model)" if declination_deg is not None else
+            "each candidate's own mean difference (declination unknown)")
+
+
 def clearly_worse(candidate: Agreement, incumbent: Agreement) -> tuple[bool, float]:
     """The candidate agrees with the reference clearly worse than the incumbent: the paired block test of
     magcal.fit.judge (EVIDENCE SIGNIFICANCE standard errors), with the roles swapped. Returns (worse, z)."""
