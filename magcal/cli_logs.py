@@ -13,23 +13,36 @@ from magcal.recording import read_recording, write_recording
 
 _LOG_OPTIONS = (
     click.option("--imu-topic", default=None, metavar="TOPIC",
-                 help="ROS 2 bag: the sensor_msgs/msg/Imu topic (default: the only one)."),
+                 help="ROS bag: the sensor_msgs/Imu topic (default: the only one)."),
     click.option("--mag-topic", default=None, metavar="TOPIC",
-                 help="ROS 2 bag: the sensor_msgs/msg/MagneticField topic (default: the only one)."),
-    click.option("--compass", type=click.IntRange(1, 3), default=None,
-                 help="DataFlash log: which compass's MAG messages, 1-3 (default 1)."),
+                 help="ROS bag: the sensor_msgs/MagneticField topic (default: the only one)."),
+    click.option("--axes", default=None, metavar="MAP",
+                 help="ROS bag: each topic's axes as the body's (FRD), as for boards: one map, or imu:MAP;mag:MAP "
+                      "(default x,-y,-z, REP-103's FLU). Needed when the topics' frame_ids differ."),
+    click.option("--compass", type=click.IntRange(1, 4), default=None,
+                 help="DataFlash, ULog or tlog: which compass, from 1 (default 1). PX4: instance N-1 of "
+                      "vehicle_magnetometer/sensor_mag; tlog: 1 RAW_IMU/HIGHRES_IMU, 2 SCALED_IMU2, 3 SCALED_IMU3."),
     click.option("--imu-instance", type=click.IntRange(1, 3), default=None,
                  help="DataFlash log: which IMU's messages, 1-3 (default 1)."),
 )
 
 
 def log_options(command):
-    """Add the log options to a command; it receives them as one `log_options` dict for read_recording."""
+    """Add the log options to a command; it receives them as one `log_options` dict for read_recording.
+
+    The command's own --force (if it has one) also lets a log with a normalised magnetometer be read, with a
+    warning; `fit` and `compare` also refuse a log whose IMU is too slow to fit."""
 
     @functools.wraps(command)
-    def wrapper(*args, imu_topic, mag_topic, compass, imu_instance, **kwargs):
-        chosen = {"imu_topic": imu_topic, "mag_topic": mag_topic, "compass": compass, "imu_instance": imu_instance}
-        return command(*args, log_options={k: v for k, v in chosen.items() if v is not None}, **kwargs)
+    def wrapper(*args, imu_topic, mag_topic, axes, compass, imu_instance, **kwargs):
+        chosen = {"imu_topic": imu_topic, "mag_topic": mag_topic, "axes": axes, "compass": compass,
+                  "imu_instance": imu_instance}
+        options = {k: v for k, v in chosen.items() if v is not None}
+        if kwargs.get("force"):
+            options["allow_constant_field"] = True
+        if command.__name__ in ("fit", "compare"):
+            options["for_fit"] = True
+        return command(*args, log_options=options, **kwargs)
 
     for option in reversed(_LOG_OPTIONS):
         wrapper = option(wrapper)
@@ -43,14 +56,19 @@ def log_options(command):
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @log_options
 def convert(log, output, as_json, log_options):
-    """Write a log (ArduPilot DataFlash .bin, ROS 2 bag folder or .mcap) as a magcal recording CSV.
+    """Write a log as a magcal recording CSV; its kind is told by its content.
 
-    DataFlash: the IMU and MAG messages of one instance, with the logged offsets and COMPASS_* calibration undone
-    so the magnetometer columns are raw. ROS 2: sensor_msgs Imu and MagneticField, mapped from FLU to FRD and
-    from tesla to µT. The log's own details (topics, instance, clock, rates) go in the CSV's metadata lines.
+    ArduPilot DataFlash (.bin): the IMU and MAG messages of one instance, with the logged offsets and COMPASS_*
+    calibration undone so the magnetometer columns are raw. PX4 ULog (.ulg): sensor_combined and the
+    magnetometer in gauss, with CAL_MAGn_* undone. MAVLink telemetry logs (.tlog): RAW_IMU/SCALED_IMU2/3 or
+    HIGHRES_IMU, with the PARAM_VALUE calibration undone. ROS 1 and ROS 2 bags: sensor_msgs Imu and MagneticField,
+    mapped from FLU to FRD and from tesla to µT. The log's own details (topics, instance, clock, rates) go in the
+    CSV's metadata lines.
     """
     output_path(output, inputs=[log])  # refuse a bad output before reading the log
     rec = read_recording(log, **log_options)
+    if "warning" in rec.metadata:
+        click.echo(f"warning: {rec.metadata['warning']}", err=True)
     write_recording(output, rec, inputs=[log])
     summary = {**{k: v for k, v in rec.metadata.items() if k != "log_file"},
                "log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),

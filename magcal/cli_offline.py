@@ -97,6 +97,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     current = Calibration.load(current_path) if current_path else None
     rec = read_recording(recording, **log_options)
     result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
+    result.warnings[:0] = [rec.metadata["warning"]] if "warning" in rec.metadata else []  # a forced log read
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
     if output:
         result.calibration.save(output, inputs=inputs)

@@ -1,12 +1,15 @@
-"""ROS 2 bags (a bag folder with metadata.yaml, or one .mcap / .db3 file) as recordings, read with rosbags.
+"""ROS bags as recordings, read with rosbags' AnyReader, which reads ROS 1 bags (.bag, format 2.0) and ROS 2 bags
+(a folder with metadata.yaml, or one .db3 / .mcap file) alike and names the message types the ROS 2 way.
 
-Both topics are taken to share one body frame (their frame_ids go in the metadata); a bag whose magnetometer is
-mounted in another frame needs that transform applied first, which magcal does not do.
+sensor_msgs/Imu gives linear_acceleration (m/s², specific force: +9.81 on z at rest, level) and angular_velocity
+(rad/s); sensor_msgs/MagneticField gives magnetic_field in tesla. The message definitions are the same in ROS 1
+and every ROS 2 release. Both are in the body frame FLU (x forward, y left, z up; REP-103), which is magcal's FRD
+with y and z negated. The header stamps are the clock; when a topic's stamps are all zero (some drivers leave them
+unset), both topics use the bag's receive times.
 
-sensor_msgs/msg/Imu gives linear_acceleration (m/s², specific force: +9.81 on z at rest, level) and
-angular_velocity (rad/s); sensor_msgs/msg/MagneticField gives magnetic_field in tesla. Both are in the body frame
-FLU (x forward, y left, z up; REP-103), which is magcal's FRD with y and z negated. The header stamps are the
-clock; when a topic's stamps are all zero (some drivers leave them unset), both topics use the bag's receive times.
+Both topics must be in one frame: magcal does not read tf, so a magnetometer whose header.frame_id differs from the
+IMU's is refused unless `axes` gives the map from each message's frame to the body (devices/axes.py's syntax, as
+for boards: one map for both, or imu:MAP;mag:MAP; the default for both is FLU -> FRD, "x,-y,-z").
 """
 
 from __future__ import annotations
@@ -15,40 +18,46 @@ from pathlib import Path
 
 import numpy as np
 
+from devices.axes import format_axes, parse_axes
+from devices.drivers.profiles import split_sensor_maps
+from devices.errors import AddressError
 from magcal.errors import RecordingError, UsageError
 from magcal.logs.merge import merge_streams
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 MAG_TYPE = "sensor_msgs/msg/MagneticField"
-FLU_TO_FRD = np.array([1.0, -1.0, -1.0])
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 TESLA_UT = 1e6
 
 
-def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None):
-    """A ROS 2 bag as a recording's fields (magcal.logs.merge); the only Imu / MagneticField topic is used unless
-    one is named."""
+def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None, axes: str | None = None):
+    """A ROS 1 or ROS 2 bag as a recording's fields (magcal.logs.merge); the only Imu / MagneticField topic is
+    used unless one is named."""
     path = Path(path)
     try:
-        from rosbags.rosbag2 import Reader  # the optional `drones` extra: imported only to read a bag
+        from rosbags.highlevel import AnyReader  # the optional `drones` extra: imported only to read a bag
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
-        raise UsageError(f"Reading the ROS 2 bag {path} needs rosbags; install it with "
+        raise UsageError(f"Reading the ROS bag {path} needs rosbags; install it with "
                          "`pip install 'magcal-board[drones]'`.") from None
     if not path.exists():
         raise RecordingError(path, None, "no such file or bag folder; check the path")
+    imu_map, mag_map = _axis_maps(axes)
     try:
-        reader = Reader(path)
+        # ROS 1 bags carry their message definitions; ROS 2 bags may not (before Iron), and Imu and MagneticField
+        # are the same in every release, so the latest store serves them.
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as exc:  # rosbags raises its own errors, YAML and sqlite ones: all mean an unreadable bag
-        raise RecordingError(path, None, f"cannot be read as a ROS 2 bag ({exc})") from None
+        raise RecordingError(path, None, f"cannot be read as a ROS bag ({exc})") from None
+    version = "ros2-bag" if reader.is2 else "ros1-bag"
     try:
         imu_conn = _pick(path, reader.connections, IMU_TYPE, imu_topic, "--imu-topic")
         mag_conn = _pick(path, reader.connections, MAG_TYPE, mag_topic, "--mag-topic")
-        typestore = get_typestore(Stores.LATEST)  # Imu and MagneticField are the same in every ROS 2 release
         streams = {imu_conn.topic: ([], [], []), mag_conn.topic: ([], [], [])}
         frames = {}
         for conn, bag_ns, data in reader.messages(connections=[imu_conn, mag_conn]):
-            msg = typestore.deserialize_cdr(data, conn.msgtype)
+            msg = reader.deserialize(data, conn.msgtype)
             stamps, bag_times, values = streams[conn.topic]
             stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
             bag_times.append(bag_ns)
@@ -60,22 +69,52 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
             else:
                 b = msg.magnetic_field
                 values.append((b.x, b.y, b.z))
+    except RecordingError:
+        raise
+    except Exception as exc:  # a truncated chunk or a message that does not decode
+        raise RecordingError(path, None, f"cannot be read as a ROS bag: a message does not decode ({exc})") from None
     finally:
         reader.close()
     for topic, (stamps, _, _) in streams.items():
         if not stamps:
             raise RecordingError(path, None, f"has a topic {topic} but no messages on it")
+    imu_frame, mag_frame = frames.get(IMU_TYPE, ""), frames.get(MAG_TYPE, "")
+    if imu_frame != mag_frame and axes is None:
+        raise RecordingError(path, None, f"has its magnetometer ({mag_conn.topic}) in frame {mag_frame!r} and its "
+                                         f"IMU ({imu_conn.topic}) in frame {imu_frame!r}; magcal does not read tf, "
+                                         "so give each frame's map to the body with --axes imu:MAP;mag:MAP "
+                                         "(x,-y,-z is FLU to FRD, for a frame aligned with the body)")
     # Both streams must share one clock: the header stamps, unless a topic left them all zero.
     use_stamps = all(any(stamps) for stamps, _, _ in streams.values())
     (imu_ns, imu_values), (mag_ns, mag_values) = (
         _series(streams[c.topic], use_stamps) for c in (imu_conn, mag_conn))
-    metadata = {"log": "ros2-bag", "log_file": path.name, "imu_topic": imu_conn.topic, "mag_topic": mag_conn.topic,
+    metadata = {"log": version, "log_file": path.name, "imu_topic": imu_conn.topic, "mag_topic": mag_conn.topic,
                 "clock": "header stamps" if use_stamps else "bag receive times (header stamps unset)",
-                "imu_frame": frames.get(IMU_TYPE, ""), "mag_frame": frames.get(MAG_TYPE, "")}
-    accel = imu_values[:, 0:3] * FLU_TO_FRD
-    gyro = imu_values[:, 3:6] * FLU_TO_FRD
-    mag = mag_values * FLU_TO_FRD * TESLA_UT
-    return merge_streams(imu_ns, accel, gyro, mag_ns, mag, 1e-9, metadata, source=str(path))
+                "imu_frame": imu_frame, "mag_frame": mag_frame,
+                "imu_axes": format_axes(imu_map), "mag_axes": format_axes(mag_map), "compasses": "1", "imus": "1"}
+    accel = imu_values[:, 0:3] @ imu_map.T
+    gyro = imu_values[:, 3:6] @ imu_map.T
+    mag = mag_values @ mag_map.T * TESLA_UT
+    fields = merge_streams(imu_ns, accel, gyro, mag_ns, mag, 1e-9, metadata, source=str(path))
+    fields["current"] = None  # a bag carries no calibration of its magnetometer
+    return fields
+
+
+def _axis_maps(axes: str | None):
+    """(IMU map, magnetometer map) from message axes to FRD; FLU -> FRD for any not given."""
+    if axes is None:
+        return FLU_TO_FRD, FLU_TO_FRD
+    try:
+        maps = split_sensor_maps(axes)
+        chosen = [parse_axes(maps.get(name, maps.get("all"))) if maps.get(name, maps.get("all")) else FLU_TO_FRD
+                  for name in ("imu", "mag")]
+    except AddressError as exc:
+        raise UsageError(f"--axes: {exc}") from None
+    for name, matrix in zip(("imu", "mag"), chosen):
+        if np.linalg.det(matrix) < 0:
+            raise UsageError(f"--axes: the {name} map {format_axes(matrix)} mirrors the frame; a ROS frame is "
+                             "right-handed, like FRD, so its map is a rotation (x,-y,-z turns FLU into FRD).")
+    return chosen[0], chosen[1]
 
 
 def _refuse_absent(path, topic, msg):
