@@ -103,7 +103,9 @@ def refuse_foreign_options(path, kind, given: dict) -> None:
         if name in GENERAL_OPTIONS:
             continue
         if value is not None and kind not in OPTION_KINDS[name]:
-            what = " and ".join(NAMES[k].split(" ", 1)[1] + "s" for k in OPTION_KINDS[name])
+            kinds = OPTION_KINDS[name]
+            what = "ROS bags" if set(kinds) == {ROSBAG, ROSBAG1} else \
+                ", ".join(NAMES[k].split(" ", 1)[1] + "s" for k in kinds)
             raise UsageError(f"--{name.replace('_', '-')} applies to {what} only, and {path} is "
                              f"{NAMES.get(kind, 'none of these')}; leave it out.")
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from magcal.errors import RecordingError
+from magcal.errors import CalibrationRefused, RecordingError
 
 MIN_RELATIVE_SPREAD = 1e-5
 MIN_READINGS = 20  # fewer readings than this cannot tell a normalising driver from a still one
@@ -37,8 +37,8 @@ def check_field_magnitude(path, mag_uT, metadata: dict, allow: bool, topic: str 
     problem = (f"{topic} has one constant magnitude ({median:.6g} µT on all {len(mag)} readings, spread "
                f"{spread:.1e}): its driver normalises the field, which erases what a calibration fits")
     if not allow:
-        raise RecordingError(path, None, f"{problem}; record the driver's raw (unnormalised) field, or pass "
-                                         "--force to fit it anyway")
+        raise CalibrationRefused(f"{path}: {problem}; record the driver's raw (unnormalised) field, or pass "
+                                 "--force to fit it anyway.")
     metadata["warning"] = f"{problem}; fitted only because of --force"
 
 
@@ -60,9 +60,9 @@ def check_imu_rate(path, fields: dict) -> None:
     step = turn / rate_hz
     if step > MAX_STEP_DEG:
         needed = turn / MAX_STEP_DEG
-        raise RecordingError(path, None, f"has its IMU at {rate_hz:.3g} Hz, too slow to fit: it turns at up to "
+        raise CalibrationRefused(f"{path}: has its IMU at {rate_hz:.3g} Hz, too slow to fit: it turns at up to "
                                          f"{turn:.0f} °/s ({TURN_PERCENTILE}th percentile), which is {step:.0f}° "
                                          f"per sample, and the gyro must be integrated across each turn to within "
                                          f"{MAX_STEP_DEG:g}° a sample: that needs {needed:.0f} Hz or more (for a "
                                          "telemetry log, raise the sensor stream rate, e.g. ArduPilot's "
-                                         "SRn_RAW_SENS, or fit the vehicle's onboard log)")
+                                         "SRn_RAW_SENS, or fit the vehicle's onboard log).")

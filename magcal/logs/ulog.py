@@ -63,6 +63,8 @@ def read_ulog(path, compass: int = 1):
     imu_t, gyro, accel = imu_t[valid], gyro[valid], accel[valid]
 
     source, mag_t, field_ga, device_id, n_compasses, raw = _magnetometer(path, topics, compass)
+    if len(mag_t) == 0:
+        raise RecordingError(path, None, f"has a {source} topic but no magnetometer readings in it")
     order = np.argsort(mag_t, kind="stable")
     mag_t, field_ga = mag_t[order], field_ga[order]
     slot = _slot(final, device_id)
@@ -139,12 +141,14 @@ def _magnetometer(path, topics, compass: int):
         if compass != 1:
             raise RecordingError(path, None, f"logs one magnetometer (in sensor_combined, PX4 1.8 and older), so "
                                              f"no compass {compass}; leave --compass out")
-        stamps = combined["timestamp"].astype(np.int64) + combined["magnetometer_timestamp_relative"].astype(np.int64)
+        relative = combined["magnetometer_timestamp_relative"].astype(np.int64)
+        stamps = combined["timestamp"].astype(np.int64) + relative
         valid = combined["magnetometer_timestamp_relative"] != INVALID_RELATIVE
         field = _vector(combined, "magnetometer_ga")
-        # Each reading repeats on the rows until the next: keep its first row only.
+        # Each reading repeats on the rows until the next: keep its first row only. A new time with a bit-identical
+        # field is the old reading republished (a noisy sensor never repeats all three floats), not a new one.
         stamps, field = stamps[valid], field[valid]
-        first = np.append(True, np.diff(stamps) != 0)
+        first = np.append(True, (np.diff(stamps) != 0) & (np.diff(field, axis=0) != 0).any(axis=1))[:len(stamps)]
         return "sensor_combined", stamps[first], field[first], None, 1, False
     raise RecordingError(path, None, "has no vehicle_magnetometer or sensor_mag topic and no magnetometer in "
                                      f"sensor_combined; it holds {_topic_list(path)}")

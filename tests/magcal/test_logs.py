@@ -202,7 +202,7 @@ def test_log_options_that_do_not_apply_are_refused(turn, run_cli):
     _, paths = turn
     result = run_cli("fit", paths["csv"], "--imu-topic", "/imu")
     assert result.exit_code == 2
-    assert "--imu-topic applies to ROS 2 bags only" in result.stderr
+    assert "--imu-topic applies to ROS bags only" in result.stderr
     with pytest.raises(UsageError, match="--compass applies to ArduPilot DataFlash logs only"):
         read_recording(paths["bag"], compass=2)
 
