@@ -38,7 +38,7 @@ def log_options(command):
         chosen = {"imu_topic": imu_topic, "mag_topic": mag_topic, "axes": axes, "compass": compass,
                   "imu_instance": imu_instance}
         options = {k: v for k, v in chosen.items() if v is not None}
-        if kwargs.get("force"):
+        if kwargs.get("force") or command.__name__ == "convert":  # convert writes what the log holds, warning
             options["allow_constant_field"] = True
         if command.__name__ in ("fit", "compare"):
             options["for_fit"] = True

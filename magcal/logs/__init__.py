@@ -104,8 +104,9 @@ def refuse_foreign_options(path, kind, given: dict) -> None:
             continue
         if value is not None and kind not in OPTION_KINDS[name]:
             kinds = OPTION_KINDS[name]
+            names = [NAMES[k].split(" ", 1)[1] + "s" for k in kinds]
             what = "ROS bags" if set(kinds) == {ROSBAG, ROSBAG1} else \
-                ", ".join(NAMES[k].split(" ", 1)[1] + "s" for k in kinds)
+                " and ".join([", ".join(names[:-1]), names[-1]] if len(names) > 1 else names)
             raise UsageError(f"--{name.replace('_', '-')} applies to {what} only, and {path} is "
                              f"{NAMES.get(kind, 'none of these')}; leave it out.")
 

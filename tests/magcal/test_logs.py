@@ -203,7 +203,7 @@ def test_log_options_that_do_not_apply_are_refused(turn, run_cli):
     result = run_cli("fit", paths["csv"], "--imu-topic", "/imu")
     assert result.exit_code == 2
     assert "--imu-topic applies to ROS bags only" in result.stderr
-    with pytest.raises(UsageError, match="--compass applies to ArduPilot DataFlash logs only"):
+    with pytest.raises(UsageError, match="--compass applies to ArduPilot DataFlash logs, PX4 ULogs and MAVLink"):
         read_recording(paths["bag"], compass=2)
 
 

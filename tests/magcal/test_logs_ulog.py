@@ -26,7 +26,6 @@ def _logged_field_uT(path):
     from pyulog import ULog
 
     data = ULog(str(path), ["sensor_combined"]).get_dataset("sensor_combined").data
-    stamps = data["timestamp"].astype(np.int64) + data["magnetometer_timestamp_relative"].astype(np.int64)
     return np.column_stack([data[f"magnetometer_ga[{i}]"] for i in range(3)]) * 100.0
 
 
