@@ -79,7 +79,7 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
         if not stamps:
             raise RecordingError(path, None, f"has a topic {topic} but no messages on it")
     imu_frame, mag_frame = frames.get(IMU_TYPE, ""), frames.get(MAG_TYPE, "")
-    if imu_frame != mag_frame and axes is None:
+    if imu_frame.lstrip("/") != mag_frame.lstrip("/") and axes is None:  # ROS 1 tf names may lead with "/"
         raise RecordingError(path, None, f"has its magnetometer ({mag_conn.topic}) in frame {mag_frame!r} and its "
                                          f"IMU ({imu_conn.topic}) in frame {imu_frame!r}; magcal does not read tf, "
                                          "so give each frame's map to the body with --axes imu:MAP;mag:MAP "

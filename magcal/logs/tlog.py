@@ -60,6 +60,13 @@ def read_tlog(path, compass: int = 1):
     values = np.array([r[1] for r in rows], dtype=float)
     mag_new = np.array([r[2] for r in rows], dtype=bool)
     ground_us = np.array([r[3] for r in rows], dtype=float)
+    session = _longest_session(ticks)
+    if session.sum() < len(ticks):
+        metadata_sessions = {"boot_sessions": str(len(np.flatnonzero(np.diff(ticks) < -REBOOT_STEP_US)) + 1),
+                             "boot_session_rows_kept": str(int(session.sum()))}
+        ticks, values, mag_new, ground_us = ticks[session], values[session], mag_new[session], ground_us[session]
+    else:
+        metadata_sessions = {}
     offset_us = float(np.median(ground_us - ticks))  # ground station clock minus autopilot clock
     order = np.argsort(ticks, kind="stable")
     ticks, values, mag_new = ticks[order], values[order], mag_new[order]
@@ -71,6 +78,7 @@ def read_tlog(path, compass: int = 1):
                 "system_id": str(system), "compasses": str(_count_compasses(messages, system)),
                 "imus": str(_count_compasses(messages, system))}
     metadata.update(_gps(messages, system))
+    metadata.update(metadata_sessions)
     mag_ticks, field = ticks[mag_new], field[mag_new]
     if autopilot == AUTOPILOT_PX4:
         raw, current = _undo_px4(path, field, mag_ticks, params, param_times, compass)
@@ -81,6 +89,24 @@ def read_tlog(path, compass: int = 1):
                            source=str(path), extra=_extra_streams(messages, system, offset_us))
     fields["current"] = current
     return fields
+
+
+# The autopilot's clock counts from its boot; a jump back by more than this is a reboot (a new session on the same
+# clock), not the jitter of a relayed or re-sent message (a second or so).
+REBOOT_STEP_US = 5_000_000
+
+
+def _longest_session(ticks) -> np.ndarray:
+    """Mask of the rows of the boot session with the most rows (sessions split where the clock jumps back by more
+    than REBOOT_STEP_US): two boots' times overlap, so they cannot be sorted into one."""
+    breaks = np.flatnonzero(np.diff(ticks) < -REBOOT_STEP_US) + 1
+    if not len(breaks):
+        return np.ones(len(ticks), bool)
+    bounds = np.concatenate([[0], breaks, [len(ticks)]])
+    longest = int(np.argmax(np.diff(bounds)))
+    mask = np.zeros(len(ticks), bool)
+    mask[bounds[longest]:bounds[longest + 1]] = True
+    return mask
 
 
 def _read(path: Path) -> list:

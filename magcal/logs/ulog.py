@@ -56,6 +56,11 @@ def read_ulog(path, compass: int = 1):
     if combined is None or len(combined["timestamp"]) == 0:
         raise RecordingError(path, None, f"has no sensor_combined messages (PX4's IMU stream), so no IMU data; "
                                          f"it holds {_topic_list(path)}")
+    missing = [f for f in ("gyro_rad[0]", "accelerometer_m_s2[0]") if f not in combined]
+    if missing:
+        fields = ", ".join(sorted({name.split("[")[0] for name in combined}))
+        raise RecordingError(path, None, f"has a sensor_combined topic without {' or '.join(f[:-3] for f in missing)} "
+                                         f"(a PX4 version magcal does not know); its fields are {fields}")
     imu_t = combined["timestamp"].astype(np.int64)
     gyro = _vector(combined, "gyro_rad")
     accel = _vector(combined, "accelerometer_m_s2")

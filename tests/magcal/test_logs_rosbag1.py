@@ -91,6 +91,9 @@ def test_a_magnetometer_in_another_frame_needs_an_axes_map(tmp_path, turn, run_c
     np.testing.assert_allclose(got.mag[::2], rec.mag[::2], atol=1e-9)
     np.testing.assert_allclose(got.accel, rec.accel, atol=1e-12)
     assert got.metadata["mag_axes"] == "-x,y,-z" and got.metadata["imu_axes"] == "x,-y,-z"
+    same = write_ros1_bag(tmp_path / "slash.bag", rec.t, rec.accel, rec.gyro, mag, frame_id="imu_link",
+                          mag_frame_id="/imu_link")  # a ROS 1 tf name with and without its leading slash
+    assert read_recording(same).has_mag.sum() == np.isfinite(mag[:, 0]).sum()
     with pytest.raises(UsageError, match="mirrors the frame"):
         read_recording(path, axes="mag:x,y,-z")
     with pytest.raises(UsageError, match="--axes"):

@@ -147,3 +147,14 @@ def test_the_shared_vtol_tlog_is_read_and_refused_for_its_4_hz(tmp_path, run_cli
     assert rec.metadata["gps_lat"].startswith("-35.36")
     result = run_cli("fit", SHARED)
     assert result.exit_code == 1 and "too slow to fit" in result.stderr
+
+
+def test_a_reboot_mid_log_keeps_the_longest_boot_session(tmp_path, turn):
+    first = ardupilot_tlog(tmp_path / "a.tlog", turn, PARAMS)
+    short = turn.select(slice(0, 100))
+    second = ardupilot_tlog(tmp_path / "b.tlog", short, PARAMS, boot_us=3_000_000)  # rebooted: time from 3 s
+    path = tmp_path / "both.tlog"
+    path.write_bytes(first.read_bytes() + second.read_bytes())
+    rec = read_recording(path)
+    assert len(rec) == len(turn) and rec.metadata["boot_sessions"] == "2"
+    np.testing.assert_allclose(rec.t, turn.t, atol=1e-6)

@@ -163,3 +163,74 @@ def test_the_whole_shared_sample_converts_with_its_calibration(tmp_path, run_cli
     logged = _logged_field_uT(SHARED)
     raw = direct.mag[direct.has_mag]
     _assert_each_is_logged(direct.current.correct(raw), np.unique(logged, axis=0))
+
+
+class _Topic:
+    def __init__(self, name, data, multi_id=0):
+        self.name, self.data, self.multi_id = name, data, multi_id
+
+
+class _Log:
+    """What pyulog's ULog gives the reader (data_list, parameters, info), for layouts of PX4 versions whose logs
+    pyulog's writer cannot make from the fixture (topics it does not hold): msg/*.msg field names of PX4 1.12+."""
+
+    def __init__(self, topics, params):
+        self.data_list, self.initial_parameters, self.changed_parameters = topics, params, []
+        self.msg_info_dict = {"ver_sw": "test"}
+
+    def get_version_info_str(self):
+        return "v1.14.0"
+
+
+def _new_px4_log(rec, params, n_mags=2):
+    t_us = (1_000_000 + np.round(rec.t * 1e6)).astype(np.uint64)
+    combined = {"timestamp": t_us, "accelerometer_timestamp_relative": np.zeros(len(t_us), np.int32)}
+    for i in range(3):
+        combined[f"gyro_rad[{i}]"], combined[f"accelerometer_m_s2[{i}]"] = rec.gyro[:, i], rec.accel[:, i]
+    topics = [_Topic("sensor_combined", combined)]
+    has = rec.has_mag
+    for instance in range(n_mags):
+        slot = 1 - instance  # instance 0 is calibrated in slot 1 (PX4 sorts slots by priority, not instance)
+        offset, scale, _ = px4_compass.correction_of(params, slot)
+        r = rotation_matrix(int(params[f"CAL_MAG{slot}_ROT"]))
+        sensor = rec.mag[has] @ r  # raw in the sensor frame: body = R · sensor
+        field = px4_compass.apply(sensor * 0.01, offset, scale, r)
+        data = {"timestamp": t_us[has], "timestamp_sample": t_us[has] - 500,
+                "device_id": np.full(has.sum(), params[f"CAL_MAG{slot}_ID"])}
+        data.update({f"magnetometer_ga[{i}]": field[:, i] for i in range(3)})
+        topics.append(_Topic("vehicle_magnetometer", data, instance))
+    return _Log(topics, params)
+
+
+def test_vehicle_magnetometer_of_new_px4_by_device_id_and_rotation(monkeypatch):
+    from magcal.logs import ulog
+    from magcal.simulation import simulated_recording
+
+    rec = simulated_recording(place="A", seed=2, still_s=0.5, turn_s=3.0)
+    params = {"CAL_MAG0_ID": 111, "CAL_MAG0_ROT": 4, "CAL_MAG0_XOFF": 0.1, "CAL_MAG0_YOFF": 0.0, "CAL_MAG0_ZOFF": 0.0,
+              "CAL_MAG1_ID": 222, "CAL_MAG1_ROT": 8, "CAL_MAG1_XOFF": -0.05, "CAL_MAG1_YOFF": 0.2,
+              "CAL_MAG1_ZOFF": -0.1, "CAL_MAG1_XSCALE": 1.1, "CAL_MAG1_YODIAG": 0.02, "SENS_BOARD_ROT": 0}
+    monkeypatch.setattr(ulog, "_open", lambda path, topics: _new_px4_log(rec, params))
+    got = ulog.read_ulog("new.ulg", compass=1)
+    assert got["metadata"]["mag_calibration_slot"] == "1" and got["metadata"]["compasses"] == "2"
+    np.testing.assert_allclose(got["mag"][rec.has_mag], rec.mag[rec.has_mag], atol=1e-9)  # raw, body frame
+    cal = got["current"]
+    r = rotation_matrix(8)
+    offset, scale, _ = px4_compass.correction_of(params, 1)
+    np.testing.assert_allclose(cal.hard_iron, r @ offset * 100)
+    np.testing.assert_allclose(cal.soft_iron, r @ scale @ r.T)
+    second = ulog.read_ulog("new.ulg", compass=2)
+    assert second["metadata"]["mag_calibration_slot"] == "0"
+    np.testing.assert_allclose(second["mag"][rec.has_mag], rec.mag[rec.has_mag], atol=1e-9)
+    with pytest.raises(RecordingError, match="has 2 vehicle_magnetometer instance"):
+        ulog.read_ulog("new.ulg", compass=3)
+
+
+def test_a_sensor_combined_of_unknown_fields_is_named(monkeypatch):
+    from magcal.logs import ulog
+
+    log = _Log([_Topic("sensor_combined", {"timestamp": np.arange(3, dtype=np.uint64), "gyro_rad_s[0]": np.zeros(3)})],
+               {})
+    monkeypatch.setattr(ulog, "_open", lambda path, topics: log)
+    with pytest.raises(RecordingError, match="without gyro_rad or accelerometer_m_s2 .*its fields are gyro_rad_s"):
+        ulog.read_ulog("old.ulg")
