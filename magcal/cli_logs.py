@@ -8,6 +8,7 @@ import json
 
 import click
 
+from magcal.logs.checks import imu_rate_problem
 from magcal.outputs import output_path
 from magcal.recording import read_recording, write_recording
 
@@ -67,15 +68,27 @@ def convert(log, output, as_json, log_options):
     """
     output_path(output, inputs=[log])  # refuse a bad output before reading the log
     rec = read_recording(log, **log_options)
-    if "warning" in rec.metadata:
-        click.echo(f"warning: {rec.metadata['warning']}", err=True)
+    warnings = [rec.metadata["warning"]] if "warning" in rec.metadata else []
+    slow = imu_rate_problem(rec.t, rec.gyro)
+    if slow:
+        warnings.append(f"{log} {slow}; `fit` will refuse it")
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
     write_recording(output, rec, inputs=[log])
+    current = rec.current
     summary = {**{k: v for k, v in rec.metadata.items() if k != "log_file"},
                "log": str(log), "recording": str(output), "rows": len(rec), "mag_readings": int(rec.has_mag.sum()),
-               "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0}
+               "duration_s": round(float(rec.t[-1] - rec.t[0]), 3) if len(rec) else 0.0,
+               "current_calibration": None if current is None else {
+                   "method": current.method, "hard_iron_uT": [round(float(v), 4) for v in current.hard_iron],
+                   "params": (current.device or {}).get("params", {})},
+               "warnings": warnings}
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return
     click.echo(f"wrote {output}: {summary['rows']} rows, {summary['mag_readings']} magnetometer readings, "
                f"{summary['duration_s']:.1f} s (IMU {rec.metadata.get('imu_rate_hz')} Hz, "
                f"magnetometer {rec.metadata.get('mag_rate_hz')} Hz)")
+    if current is not None:
+        click.echo(f"calibration in force per the log: {current.method}, hard iron "
+                   f"{', '.join(f'{v:.2f}' for v in current.hard_iron)} µT")

@@ -31,9 +31,10 @@ UNKNOWN = "unknown"  # neither a log nor text: refused with a sentence saying wh
 NAMES = {DATAFLASH: "an ArduPilot DataFlash log", ULOG: "a PX4 ULog", ROSBAG1: "a ROS 1 bag",
          ROSBAG: "a ROS 2 bag", TLOG: "a MAVLink telemetry log", None: "a recording CSV"}
 
-# DataFlash: every record starts A3 95, and the first is a FMT record (id 0x80) describing FMT itself.
+# DataFlash: every record starts A3 95 (the first is normally the FMT record, id 0x80, describing FMT itself; a log
+# cut at its start is still handed to the DataFlash reader, which says what it finds).
 # ULog: "ULog" then 01 12 35 and a version byte (pyulog's ULog.HEADER_BYTES). ROS 1: the bag format 2.0 line.
-_MAGIC = ((b"\xa3\x95\x80", DATAFLASH), (b"ULog\x01\x125", ULOG), (b"#ROSBAG V2.0", ROSBAG1),
+_MAGIC = ((b"\xa3\x95", DATAFLASH), (b"ULog\x01\x125", ULOG), (b"#ROSBAG V2.0", ROSBAG1),
           (b"\x89MCAP", ROSBAG), (b"SQLite format 3\x00", ROSBAG))
 _HEAD_BYTES = 4096
 

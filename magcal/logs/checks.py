@@ -52,17 +52,26 @@ TURN_PERCENTILE = 95  # "the rates the log turns at": what 95 % of its samples s
 
 def check_imu_rate(path, fields: dict) -> None:
     """Refuse a log whose IMU is sampled too slowly for its own turn rates to be integrated (see MAX_STEP_DEG)."""
-    t, gyro = np.asarray(fields["t"]), np.asarray(fields["gyro"])
+    t = np.asarray(fields["t"])
     if len(t) < 3:
         raise RecordingError(path, None, f"has only {len(t)} IMU sample(s); a calibration needs a turn recorded")
+    problem = imu_rate_problem(t, fields["gyro"])
+    if problem:
+        raise CalibrationRefused(f"{path}: {problem}.")
+
+
+def imu_rate_problem(t, gyro) -> str | None:
+    """Why an IMU at these times is too slow for its own turn rates, or None when it is fast enough."""
+    t, gyro = np.asarray(t), np.asarray(gyro)
+    if len(t) < 2:
+        return None
     rate_hz = 1.0 / float(np.median(np.diff(t)))
     turn = float(np.degrees(np.percentile(np.linalg.norm(gyro, axis=1), TURN_PERCENTILE)))
     step = turn / rate_hz
-    if step > MAX_STEP_DEG:
-        needed = turn / MAX_STEP_DEG
-        raise CalibrationRefused(f"{path}: has its IMU at {rate_hz:.3g} Hz, too slow to fit: it turns at up to "
-                                         f"{turn:.0f} °/s ({TURN_PERCENTILE}th percentile), which is {step:.0f}° "
-                                         f"per sample, and the gyro must be integrated across each turn to within "
-                                         f"{MAX_STEP_DEG:g}° a sample: that needs {needed:.0f} Hz or more (for a "
-                                         "telemetry log, raise the sensor stream rate, e.g. ArduPilot's "
-                                         "SRn_RAW_SENS, or fit the vehicle's onboard log).")
+    if step <= MAX_STEP_DEG:
+        return None
+    return (f"has its IMU at {rate_hz:.3g} Hz, too slow to fit: it turns at up to {turn:.0f} °/s "
+            f"({TURN_PERCENTILE}th percentile), which is {step:.0f}° per sample, and the gyro must be integrated "
+            f"across each turn to within {MAX_STEP_DEG:g}° a sample: that needs {turn / MAX_STEP_DEG:.0f} Hz or more "
+            "(for a telemetry log, raise the sensor stream rate, e.g. ArduPilot's SRn_RAW_SENS, or fit the "
+            "vehicle's onboard log)")

@@ -49,7 +49,7 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
         reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as exc:  # rosbags raises its own errors, YAML and sqlite ones: all mean an unreadable bag
-        raise RecordingError(path, None, f"cannot be read as a ROS bag ({exc})") from None
+        raise RecordingError(path, None, f"cannot be read as a {_version_of(path)} bag ({exc})") from None
     version = "ros2-bag" if reader.is2 else "ros1-bag"
     try:
         imu_conn = _pick(path, reader.connections, IMU_TYPE, imu_topic, "--imu-topic")
@@ -98,6 +98,14 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
     fields = merge_streams(imu_ns, accel, gyro, mag_ns, mag, 1e-9, metadata, source=str(path))
     fields["current"] = None  # a bag carries no calibration of its magnetometer
     return fields
+
+
+def _version_of(path: Path) -> str:
+    if path.is_file():
+        with open(path, "rb") as handle:
+            if handle.read(8) == b"#ROSBAG ":
+                return "ROS 1"
+    return "ROS 2"
 
 
 def _axis_maps(axes: str | None):

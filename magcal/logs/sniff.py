@@ -31,7 +31,6 @@ _SIGNATURES = (
     (b"\xfe\xff", "looks like UTF-16 text; save it as UTF-8"),
     (b"ULog", "looks like a PX4 ULog of a format version magcal does not know"),
     (b"#ROSBAG", "looks like a ROS bag of a version other than 2.0 (ROS 1 bags are V2.0)"),
-    (b"\xa3\x95", "looks like an ArduPilot DataFlash log that does not start with its FMT record (truncated?)"),
 )
 
 

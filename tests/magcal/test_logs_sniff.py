@@ -86,7 +86,6 @@ def _zip(path):
     (lambda p: b"FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n", "exported as text"),
     (lambda p: b":10010000214601360121470136007EFE09D2190140\n:00000001FF\n", "Intel HEX"),
     (lambda p: b'{"board_id": 9, "image": "eJzs..."}', "firmware file"),
-    (lambda p: b"\xa3\x95\x81\x00\x00", "does not start with its FMT record"),
     (lambda p: b"ULog\x01\x12\x36", "PX4 ULog of a format version"),
 ])
 def test_anything_else_is_one_sentence_saying_what_it_looks_like(tmp_path, run_cli, make, phrase):

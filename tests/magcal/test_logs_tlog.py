@@ -104,7 +104,9 @@ def test_a_too_slow_imu_converts_but_is_refused_for_a_fit_by_name(tmp_path, turn
     path = ardupilot_tlog(tmp_path / "slow.tlog", turn, PARAMS, rate_hz=4)
     result = run_cli("convert", path, "-o", tmp_path / "slow.csv", "--json")
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["imu_rate_hz"] == "4"
+    summary = json.loads(result.stdout)
+    assert summary["imu_rate_hz"] == "4" and "`fit` will refuse it" in summary["warnings"][0]
+    assert summary["current_calibration"]["params"]["COMPASS_OFS_X"] == 120.0
     thinned = turn.gyro[::25]  # the rows a 4 Hz stream keeps
     rate = np.degrees(np.percentile(np.linalg.norm(thinned, axis=1), 95))
     with pytest.raises(CalibrationRefused, match=rf"IMU at 4 Hz, too slow to fit: it turns at up to {rate:.0f} °/s "
