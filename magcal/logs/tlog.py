@@ -80,13 +80,13 @@ def read_tlog(path, compass: int = 1):
     metadata.update(_gps(messages, system))
     metadata.update(metadata_sessions)
     mag_ticks, field = ticks[mag_new], field[mag_new]
+    extra = _extra_streams(messages, system, offset_us)
     if autopilot == AUTOPILOT_PX4:
         raw, current = _undo_px4(path, field, mag_ticks, params, param_times, compass)
     else:
-        raw, current = _undo_ardupilot(path, field, mag_ticks, params, param_times, messages, system, compass,
-                                       metadata)
+        raw, current = _undo_ardupilot(path, field, mag_ticks, params, messages, system, compass, metadata, extra)
     fields = merge_streams(ticks, values[:, 0:3], values[:, 3:6], mag_ticks, raw, 1e-6, metadata,
-                           source=str(path), extra=_extra_streams(messages, system, offset_us))
+                           source=str(path), extra=extra)
     fields["current"] = current
     return fields
 
@@ -229,7 +229,27 @@ def _epochs(changes, times):
     return out, values
 
 
-def _undo_ardupilot(path, field_mG, times, changes, _, messages, system, compass, metadata):
+def _motor_offsets(values: dict, compass: int, times, extra: dict, metadata: dict) -> np.ndarray:
+    """The compass-motor compensation ArduPilot added to each reading (AP_Compass_Backend::correct_field:
+    COMPASS_MOT * throttle (0..1) when COMPASS_MOTCT is 1, * battery current (A) when 2; none at zero): rebuilt
+    from the log's VFR_HUD throttle or SYS_STATUS current at each reading, as near as their lower rate allows."""
+    kind = int(values.get("COMPASS_MOTCT", 0))
+    mot = np.array([float(values.get(ardupilot.param_name("MOT", compass, a), 0.0)) for a in "XYZ"])
+    if kind not in (1, 2) or not mot.any():
+        return np.zeros((len(times), 3))
+    name = "throttle" if kind == 1 else "batt_current"
+    if name not in extra:
+        metadata["motor_compensation"] = f"COMPASS_MOTCT={kind} but no {name} in the log: not undone"
+        return np.zeros((len(times), 3))
+    ticks, power = extra[name]
+    order = np.argsort(ticks, kind="stable")
+    ticks, power = np.asarray(ticks)[order], np.asarray(power, float)[order]
+    index = np.clip(np.searchsorted(ticks, times, side="right") - 1, 0, len(ticks) - 1)
+    metadata["motor_compensation"] = f"undone from the log's {name} (COMPASS_MOTCT={kind})"
+    return np.nan_to_num(power[index])[:, None] * mot
+
+
+def _undo_ardupilot(path, field_mG, times, changes, messages, system, compass, metadata, extra):
     """ArduPilot's corrected field -> raw µT, with the COMPASS_* in force (SENSOR_OFFSETS' offsets for compass 1 if
     the log has no PARAM_VALUE rows for them)."""
     epochs, final = _epochs([c for c in changes if c[1].startswith("COMPASS_")], times)
@@ -250,7 +270,8 @@ def _undo_ardupilot(path, field_mG, times, changes, _, messages, system, compass
     raw = np.empty_like(field_mG)
     for rows, values in epochs:
         ofs, matrix, scale = ardupilot.correction_of(values, compass)
-        raw[rows] = ardupilot.undo(field_mG[rows], ofs, matrix, scale)  # motor compensation: not in the tlog
+        motor = _motor_offsets(values, compass, times[rows], extra, metadata)
+        raw[rows] = ardupilot.undo(field_mG[rows], ofs, matrix, scale, motor)
     hard, soft = ardupilot.as_hard_soft(final, compass)
     names = [n for n in final if n.startswith("COMPASS_")]
     device = {"autopilot": "ardupilot", "compass": compass, "params": {n: final[n] for n in sorted(names)}}

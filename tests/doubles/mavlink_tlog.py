@@ -24,6 +24,7 @@ from devices.mavlink import px4_compass
 GRAVITY_MSS = 9.80665
 REAL32, INT8, INT32 = 9, 2, 6  # MAV_PARAM_TYPE
 GROUND_EPOCH_US = 1_765_000_000_000_000
+THROTTLE = 0.4
 
 
 def mavlink(version: int = 2, system: int = 1, component: int = 1):
@@ -73,6 +74,9 @@ def ardupilot_tlog(path, rec, params: dict, *, rate_hz: float | None = None, com
     the ground station's log step back in time at that row (a clock change)."""
     mav = mavlink(version)
     ofs, matrix, scale = ardupilot.correction_of(params, compass)
+    # COMPASS_MOT * throttle (COMPASS_MOTCT 1) at the constant 40 % throttle the VFR_HUD messages report
+    mot = np.array([float(params.get(ardupilot.param_name("MOT", compass, a), 0.0)) for a in "XYZ"])
+    motor = mot * THROTTLE if int(params.get("COMPASS_MOTCT", 0)) == 1 else np.zeros(3)
     step = 1 if rate_hz is None else max(1, int(round(rec.rate_hz / rate_hz)))
     rows = np.arange(0, len(rec), step)
     records = []
@@ -84,7 +88,7 @@ def ardupilot_tlog(path, rec, params: dict, *, rate_hz: float | None = None, com
             ground -= 10_000_000
         if not np.isnan(rec.mag[i, 0]):
             last_mag = rec.mag[i]
-        field = ardupilot.apply(last_mag * ardupilot.MILLIGAUSS_PER_UT, ofs, matrix, scale)
+        field = ardupilot.apply(last_mag * ardupilot.MILLIGAUSS_PER_UT, ofs, matrix, scale, motor)
         acc = np.round(rec.accel[i] * 1000 / GRAVITY_MSS).astype(int)
         gyro = np.round(rec.gyro[i] * 1000).astype(int)
         mag = np.round(field).astype(int)
@@ -100,7 +104,8 @@ def ardupilot_tlog(path, rec, params: dict, *, rate_hz: float | None = None, com
         yaw = float(rec.extra["heading_true"][i]) if "heading_true" in rec.extra else 0.0
         records.append((ground + 100, mav.attitude_encode(t_us // 1000, 0.0, 0.0, np.radians(yaw), 0, 0, 0)
                         .pack(mav)))
-        records.append((ground + 200, mav.vfr_hud_encode(0, 0, int(yaw) % 360, 40, 0, 0).pack(mav)))
+        records.append((ground + 200, mav.vfr_hud_encode(0, 0, int(yaw) % 360, int(THROTTLE * 100), 0, 0)
+                        .pack(mav)))
         if abs(rec.t[i] - params_after_s) < step / rec.rate_hz / 2 + 1e-9:
             records.extend((ground + 300 + k, f) for k, f in enumerate(ardupilot_param_frames(mav, params)))
     write_tlog(path, records)

@@ -160,3 +160,10 @@ def test_a_reboot_mid_log_keeps_the_longest_boot_session(tmp_path, turn):
     rec = read_recording(path)
     assert len(rec) == len(turn) and rec.metadata["boot_sessions"] == "2"
     np.testing.assert_allclose(rec.t, turn.t, atol=1e-6)
+
+
+def test_compass_motor_compensation_is_undone_from_the_logged_throttle(tmp_path, turn):
+    params = {**PARAMS, "COMPASS_MOTCT": 1, "COMPASS_MOT_X": 50.0, "COMPASS_MOT_Y": -20.0, "COMPASS_MOT_Z": 80.0}
+    rec = read_recording(ardupilot_tlog(tmp_path / "mot.tlog", turn, params))
+    assert rec.metadata["motor_compensation"].startswith("undone from the log's throttle")
+    np.testing.assert_allclose(rec.mag[rec.has_mag], turn.mag[rec.has_mag], atol=0.06)
