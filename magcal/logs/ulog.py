@@ -25,6 +25,8 @@ and each change after); the values in force at the end of the log are its `curre
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 from pathlib import Path
 
@@ -96,16 +98,61 @@ def read_ulog(path, compass: int = 1):
     return fields
 
 
+class _Runaway(Exception):
+    """pyulog read far more than the file holds: it is going round in circles (see _BoundedFile)."""
+
+
+class _BoundedFile:
+    """A read-only file for pyulog that stops it once it has read READ_BUDGET times the file's size.
+
+    pyulog (1.x) recovers from a damaged message by seeking back over it and advancing one byte; where the damage
+    is a length running past the end of the file, that seek goes back further than it read, and it loops forever.
+    A sound parse reads each byte about once, so a budget of several times the size is only spent by such a loop;
+    the exception is not one pyulog catches, so it ends the parse."""
+
+    READ_BUDGET = 4
+
+    def __init__(self, path: Path):
+        self._file = open(path, "rb")  # noqa: SIM115 (closed by _open once pyulog is done)
+        self._budget = self.READ_BUDGET * max(path.stat().st_size, 1) + 65536
+        self._read = 0
+
+    def read(self, size=-1):
+        data = self._file.read(size)
+        self._read += len(data) + 1
+        if self._read > self._budget:
+            raise _Runaway()
+        return data
+
+    def seek(self, offset, whence=0):
+        return self._file.seek(offset, whence)
+
+    def tell(self):
+        return self._file.tell()
+
+    def close(self):
+        self._file.close()
+
+
 def _open(path: Path, topics):
     try:
         from pyulog import ULog  # the optional `drones` extra: imported only to read such a log
     except ImportError:
         raise UsageError(f"Reading the PX4 log {path} needs pyulog; install it with "
                          "`pip install 'magcal-board[drones]'`.") from None
+    if not path.exists():
+        raise RecordingError(path, None, "no such file; check the path")
+    handle = _BoundedFile(path)
     try:
-        return ULog(str(path), message_name_filter_list=topics)
+        with contextlib.redirect_stdout(io.StringIO()):  # pyulog prints its warnings
+            return ULog(handle, message_name_filter_list=topics)
+    except _Runaway:
+        raise RecordingError(path, None, "cannot be read as a PX4 ULog: it is damaged (a message runs past the end "
+                                         "of the file)") from None
     except Exception as exc:  # pyulog raises struct, index and its own errors on a damaged file
         raise RecordingError(path, None, f"cannot be read as a PX4 ULog ({type(exc).__name__}: {exc})") from None
+    finally:
+        handle.close()
 
 
 def _topic_list(path: Path) -> str:

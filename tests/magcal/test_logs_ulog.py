@@ -234,3 +234,20 @@ def test_a_sensor_combined_of_unknown_fields_is_named(monkeypatch):
     monkeypatch.setattr(ulog, "_open", lambda path, topics: log)
     with pytest.raises(RecordingError, match="without gyro_rad or accelerometer_m_s2 .*its fields are gyro_rad_s"):
         ulog.read_ulog("old.ulg")
+
+
+def test_a_log_on_which_pyulog_would_loop_forever_is_refused():
+    import threading
+
+    outcome = []
+
+    def read():
+        try:
+            read_recording(REPO / "fixtures" / "logs" / "px4_sample_damaged.ulg")
+        except RecordingError as exc:
+            outcome.append(str(exc))
+
+    worker = threading.Thread(target=read, daemon=True)  # a daemon: a regression fails here instead of hanging
+    worker.start()
+    worker.join(30)
+    assert outcome and "it is damaged" in outcome[0]
