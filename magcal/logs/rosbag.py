@@ -49,7 +49,13 @@ def read_rosbag(path, imu_topic: str | None = None, mag_topic: str | None = None
         reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as exc:  # rosbags raises its own errors, YAML and sqlite ones: all mean an unreadable bag
-        raise RecordingError(path, None, f"cannot be read as a {_version_of(path)} bag ({exc})") from None
+        version = _version_of(path)
+        hint = ""
+        if "index" in str(exc).lower() and version == "ROS 1":
+            hint = "; a recording cut short has no index: `rosbag reindex` it first"
+        elif "end magic" in str(exc).lower():
+            hint = "; an MCAP file cut short lacks its end: `mcap recover` it first"
+        raise RecordingError(path, None, f"cannot be read as a {version} bag ({exc}){hint}") from None
     version = "ros2-bag" if reader.is2 else "ros1-bag"
     try:
         imu_conn = _pick(path, reader.connections, IMU_TYPE, imu_topic, "--imu-topic")

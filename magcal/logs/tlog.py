@@ -109,6 +109,11 @@ def _longest_session(ticks) -> np.ndarray:
     return mask
 
 
+def _plausible_us(value) -> bool:
+    """A time in µs that a clock can hold (a garbled one can be anything up to 2**64, or NaN)."""
+    return 0 <= value < 2 ** 62
+
+
 def _read(path: Path) -> list:
     """Every wanted message, with its ground-station time (µs) as `_timestamp_us`."""
     try:
@@ -127,7 +132,8 @@ def _read(path: Path) -> list:
                 msg = log.recv_match(type=WANTED)
                 if msg is None:
                     break
-                out.append(msg)
+                if _plausible_us(getattr(msg, "_timestamp", 0.0) * 1e6):  # a garbled record time is skipped
+                    out.append(msg)
     except Exception as exc:  # pymavlink raises struct and its own errors on a damaged file
         if not out:
             raise RecordingError(path, None, f"cannot be read as a MAVLink telemetry log ({exc})") from None
@@ -177,9 +183,12 @@ def _imu_rows(path, messages, compass, autopilot, system):
             updated = msg.fields_updated
             values = [msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro,
                       msg.xmag * 1000.0, msg.ymag * 1000.0, msg.zmag * 1000.0]  # gauss -> mG like the others
-            rows.append((int(msg.time_usec), values, bool(updated & MAG_UPDATED) or updated == 0, ground))
+            if _plausible_us(msg.time_usec):
+                rows.append((int(msg.time_usec), values, bool(updated & MAG_UPDATED) or updated == 0, ground))
             continue
         stamp = int(msg.time_usec) if hasattr(msg, "time_usec") else int(msg.time_boot_ms) * 1000
+        if not _plausible_us(stamp):
+            continue
         acc = [msg.xacc * G / 1000.0, msg.yacc * G / 1000.0, msg.zacc * G / 1000.0]
         gyro = [msg.xgyro / 1000.0, msg.ygyro / 1000.0, msg.zgyro / 1000.0]
         rows.append((stamp, acc + gyro + [msg.xmag, msg.ymag, msg.zmag], True, ground))
