@@ -152,6 +152,10 @@ def _pick(path, connections, msgtype: str, topic: str | None, option: str):
                    f"has no topic {topic}")
     elif len(matching) == 1:
         return matching[0][1]
+    elif msgtype == IMU_TYPE and sum("raw" in name for name, _ in matching) == 1:
+        # imu_filter_madgwick and its kind republish the driver's /imu/data_raw as /imu/data with an orientation
+        # added: the same accelerometer and gyro, so the driver's own (raw) topic is the one to take.
+        return next(c for name, c in matching if "raw" in name)
     elif matching:
         names = ", ".join(name for name, _ in matching)
         raise RecordingError(path, None, f"has {len(matching)} {msgtype} topics ({names}); pick one with {option}")

@@ -132,3 +132,12 @@ def test_the_shared_bag_and_its_ros2_conversions_are_identical(tmp_path):
     assert np.median(ros1.accel[:, 2]) == pytest.approx(9.8, abs=0.3)  # upside down: FRD z points up, +g
     for storage in ("sqlite3", "mcap"):
         _same(ros1, read_recording(_convert(SHARED, tmp_path / f"phidgets_{storage}", storage)))
+
+
+def test_of_a_driver_topic_and_a_filter_republishing_it_the_raw_one_is_taken(tmp_path, turn):
+    from tests.doubles.ros2_bag import write_ros2_bag
+
+    rec, mag = turn
+    path = write_ros2_bag(tmp_path / "madgwick", rec.t, rec.accel, rec.gyro, mag, imu_topic="/imu/data_raw",
+                          extra_topics=[("/imu/data", "imu")])
+    assert read_recording(path).metadata["imu_topic"] == "/imu/data_raw"
