@@ -193,6 +193,7 @@ def _fit_one(recording, rec, method, force, bias, explicit, given_field, output,
     field = given_field or gps_field(rec)
     outcome = fit_flight(rec, method=method, current=explicit, force=force, gyro_bias=bias, earth_field=field)
     result = outcome.result
+    result.warnings[:0] = [rec.metadata["warning"]] if "warning" in rec.metadata else []  # a forced log read
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
     cal = outcome.calibration
     if force and result.warnings:

@@ -54,7 +54,7 @@ def test_convert_keeps_the_flown_calibration_and_reading_the_csv_restores_it(run
     out = tmp_path / "flight.csv"
     result = run_cli("convert", tmp_path / "flight.bin", "-o", out, "--json")
     assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)["current_calibration"] == "flown"
+    assert json.loads(result.stdout)["current_calibration"]["method"] == "flown"
     assert f"# {KEY}: " in out.read_text()
     back = read_recording(out)
     assert back.current == rec.current  # every number exact, device parameters included
