@@ -198,12 +198,19 @@ def test_a_damaged_log_is_read_and_says_so(tmp_path, turn):
     assert len(log) >= len(turn[0]) - 2
 
 
-def test_not_a_dataflash_log(tmp_path, run_cli):
+def test_a_log_is_read_by_its_content_not_its_name(tmp_path, run_cli):
+    """A ULog named .bin is read as the ULog it is (and this empty one refused as such), a firmware image named
+    .bin is refused for what it is: the suffix decides nothing (magcal.logs.log_kind)."""
     path = tmp_path / "flight.bin"
     path.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(64))
     result = run_cli("convert", path, "-o", tmp_path / "x.csv")
     assert result.exit_code == 2
-    assert result.stderr.strip().endswith("is not an ArduPilot DataFlash log: it looks like a PX4 ULog (.ulg).")
+    assert "sensor_combined" in result.stderr and "PX4" in result.stderr
+    firmware = tmp_path / "firmware.bin"
+    firmware.write_bytes(b"\x7fELF" + bytes(200))
+    result = run_cli("convert", firmware, "-o", tmp_path / "y.csv")
+    assert result.exit_code == 2
+    assert "ELF" in result.stderr and "Traceback" not in result.output
 
 
 def test_the_real_excerpt(run_cli, tmp_path):
