@@ -287,14 +287,21 @@ def _validate(columns, line_of, source):
         raise RecordingError(
             source, line_of(partial[0]), "has only some of mx,my,mz; leave all three empty or fill all three"
         )
-    dt = np.diff(columns["t"])
+    check_times(columns["t"], source, line_of)
+
+
+def check_times(t, source, line_of=None):
+    """Refuse times that repeat or go back, naming the first such row: its file line through `line_of(row)`, else
+    its row number (a log's rows have no lines). The recording reader and the fit's plausibility checks both use it."""
+    dt = np.diff(t)
     bad = np.flatnonzero(~(dt > 0))
     if bad.size:
-        i = bad[0] + 1
+        i = int(bad[0] + 1)
+        line = line_of(i) if line_of is not None else None
+        where = "" if line is not None else f"row {i + 1}: "
         raise RecordingError(
-            source, line_of(i),
-            f"time does not increase (t = {columns['t'][i]:g} after {columns['t'][i - 1]:g}); "
-            "times must be strictly increasing",
+            source, line,
+            f"{where}time does not increase (t = {t[i]:g} after {t[i - 1]:g}); times must be strictly increasing",
         )
 
 

@@ -8,12 +8,14 @@ import numpy as np
 from magcal.ekf import track_attitude
 from magcal.fit.common import FitData, FitInputError, gyro_orientation
 from magcal.fit.gyro_bias import BiasEstimate, estimate_gyro_bias
+from magcal.plausibility import check_recording
 
 
 def prepare(rec, attitude=None, gyro_bias=None) -> FitData:
     """The magnetometer rows of `rec` with the attitude filter's angles; runs the filter when `attitude` is None,
     with `gyro_bias` (rad/s) or, when that is None too, the bias estimated from the recording
     (`magcal.fit.gyro_bias`: a still period if there is one, else the gyro's agreement with the magnetometer)."""
+    check_recording(rec)  # a recording no real board could make is refused before any fit (magcal.plausibility)
     rows = np.flatnonzero(rec.has_mag)
     if rows.size == 0:
         raise FitInputError(f"{rec.source} has no magnetometer readings; record with the magnetometer switched on.")
