@@ -11,7 +11,11 @@ bound (`firmware_protocol.record`, SPEC.md §9 "Checks"), so that host and board
 - field strength within FIELD_RANGE_UT (ArduPilot's FIELD_RADIUS_MIN/MAX, 150/950 mGauss; the Earth's field at the
   surface is 22-67 µT): room for a mildly disturbed room, not for a field in the wrong unit. A planar (2-D)
   calibration's field is the horizontal component, which goes to zero near the magnetic poles, so only the upper
-  limit applies to it. An unknown field (NaN) passes.
+  limit applies to it. An unknown field (NaN) passes;
+- deviation: each coefficient A..E within ±DEVIATION_MAX_DEG (45°, the board's own rule, SPEC.md §9: a compass
+  needing more than that is not calibrated, it is broken or mounted on steel), and the curve must keep the corrected
+  heading turning with the board: h - deviation(h) increases with h (its slope 1 - deviation'(h) stays above
+  MIN_HEADING_SLOPE), because a curve that folds back maps two directions onto one heading.
 """
 
 from __future__ import annotations
@@ -20,9 +24,13 @@ import math
 
 import numpy as np
 
-from firmware_protocol.record import (FIELD_RANGE_UT, HARD_IRON_MAX_UT, SOFT_IRON_CONDITION_MAX, SOFT_IRON_DIAGONAL,
-                                      SOFT_IRON_OFF_DIAGONAL_MAX, soft_iron_acceptable, soft_iron_condition)
+from firmware_protocol.record import (DEVIATION_MAX_DEG, FIELD_RANGE_UT, HARD_IRON_MAX_UT, SOFT_IRON_CONDITION_MAX,
+                                      SOFT_IRON_DIAGONAL, SOFT_IRON_OFF_DIAGONAL_MAX, soft_iron_acceptable,
+                                      soft_iron_condition)
 from magcal.errors import CalibrationRefused
+
+MIN_HEADING_SLOPE = 0.2  # the corrected heading turns at least a fifth as fast as the board (else nearly folded)
+_H = np.radians(np.arange(0.0, 360.0, 0.5))
 
 def bound_problems(cal) -> list[str]:
     """One phrase per quantity of `cal` (a magcal.calibration.Calibration) outside the bounds; [] when inside."""
@@ -51,6 +59,18 @@ def bound_problems(cal) -> list[str]:
         span = f"0-{FIELD_RANGE_UT[1]:g} µT (horizontal field)" if planar else \
             f"{FIELD_RANGE_UT[0]:g}-{FIELD_RANGE_UT[1]:g} µT"
         problems.append(f"field {field:.4g} µT is outside {span}")
+    problems += _deviation_problems(np.asarray(cal.deviation, dtype=float))
+    return problems
+
+
+def _deviation_problems(coef) -> list[str]:
+    problems = [f"deviation {name} {value:.4g}° is beyond ±{DEVIATION_MAX_DEG:g}°"
+                for name, value in zip("ABCDE", coef) if not abs(value) <= DEVIATION_MAX_DEG]
+    _, b, c, d, e = np.radians(coef)
+    slope = 1.0 - (b * np.cos(_H) - c * np.sin(_H) + 2 * d * np.cos(2 * _H) - 2 * e * np.sin(2 * _H))
+    if not slope.min() >= MIN_HEADING_SLOPE:
+        problems.append(f"the deviation curve folds back (the corrected heading turns at {slope.min():.2g} times the "
+                        f"board's rate somewhere, below {MIN_HEADING_SLOPE:g})")
     return problems
 
 

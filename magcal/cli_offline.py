@@ -24,6 +24,7 @@ from magcal.heading import track_heading
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
 from magcal.recording import read_recording
+from magcal.session.verdict import refuse_poor
 
 FIT_METHODS = METHOD_NAMES
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
@@ -98,6 +99,8 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     rec = read_recording(recording, **log_options)
     result = run_fit(rec, method=method, force=force, gyro_bias=bias, current=current, earth_field=field)
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
+    judged, poor = refuse_poor(result.quality, force=force, source=f"The {result.method} calibration")
+    result.warnings.extend(poor)
     if output:
         result.calibration.save(output, inputs=inputs)
     if headings:
@@ -112,6 +115,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
         "kept_current": bool(result.quality.get("kept_current")),
         "earth_field": field.summary() if field else None,
         "gyro_bias": result.gyro_bias.summary() if result.gyro_bias is not None else None,
+        "verdict": judged.to_dict(),
         "calibration_file": output,
         "headings_file": headings,
     }
@@ -133,6 +137,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
     click.echo(f"deviation A..E: {cal['deviation_deg']} deg; heading mode {cal['heading_mode']}")
     click.echo(f"field: {cal['field_uT']} µT, dip {cal['dip_deg']} deg")
     click.echo(f"quality: {_fmt_quality(result.quality)}")
+    click.echo(f"verdict: {judged.label}: {judged.reason}")
     if result.quality.get("vertical_undetermined"):
         click.echo("note: a level turn cannot tell the vertical hard iron from the vertical field; --earth-field "
                    "STRENGTH,DIP or --location LAT,LON gives it, or tip the board nose up and down and roll it onto "

@@ -36,12 +36,38 @@ def verdict(est_heading_deg, fit_residual_uT=None) -> Verdict:
     if est is None:
         return Verdict("unknown", f"no estimated heading error ({limits})")
     label = "good" if est <= GOOD_DEG else "acceptable" if est <= ACCEPTABLE_DEG else "poor"
-    reason = f"estimated heading error {est:.1f}° RMS ({limits})"
+    reason = f"estimated heading error {_beside_limits(est)}° RMS ({limits})"
     if residual is not None and residual > FIT_RESIDUAL_LIMIT_UT and label == "good":
         label = "acceptable"
         reason += (f"; fit residual {residual:.2f} µT is above {FIT_RESIDUAL_LIMIT_UT:g} µT (ArduPilot's default "
                    "fitness), so the field is not one clean ellipsoid")
     return Verdict(label, reason)
+
+
+def _beside_limits(value: float) -> str:
+    """`value` with one decimal, or more where one would round it onto a limit it is beside (2.04 is not "2.0",
+    which reads as within "good ≤ 2°")."""
+    for digits in range(1, 5):
+        text = f"{value:.{digits}f}"
+        shown = float(text)
+        if all((shown <= limit) == (value <= limit) and (shown != limit or value == limit)
+               for limit in (GOOD_DEG, ACCEPTABLE_DEG)):
+            return text
+    return f"{value:.6g}"
+
+
+def refuse_poor(quality: dict, *, force: bool, source: str = "The calibration") -> tuple[Verdict, list[str]]:
+    """The verdict of a fit's quality figures; a "poor" one is refused (CalibrationRefused, exit 1) as `calibrate`
+    refuses it, unless `force`, which returns it with a warning."""
+    from magcal.errors import CalibrationRefused
+
+    result = verdict(quality.get("est_heading_rms_deg"), quality.get("fit_rms_uT"))
+    if result.label != "poor":
+        return result, []
+    if not force:
+        raise CalibrationRefused(f"{source} is poor: {result.reason}; nothing was saved (turn again away from steel "
+                                 "and magnets, or pass --force to use it anyway).")
+    return result, [f"{source} is poor ({result.reason}); used anyway because of --force."]
 
 
 def _number(value):
