@@ -102,11 +102,18 @@ class Recording:
 # Reading
 
 
+# A recording larger than this is refused before it is read: a calibration takes minutes (100 Hz for an hour is
+# ~35 MB), and the fit holds several copies of every row, so a bigger file would take gigabytes of memory.
+MAX_RECORDING_BYTES = 256 * 1024 * 1024
+_BOM = b"\xef\xbb\xbf"  # what Excel's "CSV UTF-8" puts first
+
+
 def read_recording(path, **log_options) -> Recording:
     """Read and validate a recording file; raise RecordingError naming the line and the problem.
 
     An ArduPilot DataFlash log or a ROS 2 bag (known by suffix, folder or first bytes) is read as a recording by
-    magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it.
+    magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it. A CSV
+    above MAX_RECORDING_BYTES is refused before any of it is read.
     """
     path = Path(path)
     kind = log_kind(path)
@@ -114,6 +121,11 @@ def read_recording(path, **log_options) -> Recording:
         return Recording(**read_log(path, kind, **log_options))
     refuse_foreign_options(path, None, log_options)
     try:
+        size = path.stat().st_size
+        if path.is_file() and size > MAX_RECORDING_BYTES:
+            raise RecordingError(path, None, f"is {size / 1e6:,.0f} MB, and magcal reads recordings up to "
+                                 f"{MAX_RECORDING_BYTES / 1e6:.0f} MB (about 7 hours at 100 Hz); cut the calibration "
+                                 "motion out of it first")
         data = path.read_bytes()
     except FileNotFoundError:
         raise RecordingError(path, None, "no such file; check the path") from None
@@ -128,6 +140,7 @@ def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     """Parse recording CSV text (bytes or str)."""
     if isinstance(data, str):
         data = data.encode("utf-8")
+    data = _utf8_text(data, source)
     if not data.endswith(b"\n"):
         data += b"\n"
     metadata, header, header_line, body_start = _split_header(data, source)
@@ -135,30 +148,87 @@ def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     body = data[body_start:]
     line_of = lambda row: _line_of_row(body, header_line, row)  # noqa: E731  (only computed on an error)
 
-    # Fast path: numpy's C reader over the whole body. It cannot take empty cells, so they become a sentinel
-    # first (a value no sensor or clock produces) that is turned back into NaN after the parse. A non-numeric
-    # cell or a ragged row makes the reader fail; then the slow line-by-line pass names the line.
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # loadtxt warns on a body with no rows; that case is refused below
-            table = np.loadtxt(
-                io.BytesIO(_fill_empty_cells(body)), delimiter=",", comments="#", dtype=np.float64, ndmin=2,
-                encoding=None,  # numbers are ASCII; skipping the decode step saves ~20 % of the parse
-            )
-    except ValueError:
-        table = None
-    if table is not None and table.shape[0] == 0:
+    # Fast path: a C reader over the whole body (pyarrow's, else numpy's); a non-numeric cell or a ragged row makes
+    # it fail, and then the slow line-by-line pass names the line.
+    table = _read_fast(body, names)
+    if table is not None and len(table["t"]) == 0:
         raise RecordingError(source, None, "has a header but no data rows")
-    if table is None or table.shape[1] != len(names):
+    if table is None:
         columns = _parse_slowly(body.decode("utf-8", errors="replace"), names, header_line, source)
     else:
         _refuse_literal_non_finite(table, names, line_of, source)
-        table[table == _EMPTY] = np.nan
-        columns = {name: table[:, i] for i, name in enumerate(names)}
+        columns = {name: _unmask(table[name]) for name in names}
     if len(columns["t"]) == 0:
         raise RecordingError(source, None, "has a header but no data rows")
     _validate(columns, line_of, source)
     return Recording.from_columns(columns, metadata, source)
+
+
+def _utf8_text(data: bytes, source) -> bytes:
+    """The bytes without a UTF-8 BOM; UTF-16 text (a BOM, or NUL bytes in the first line) is refused by name."""
+    if data.startswith(_BOM):
+        return data[len(_BOM):]
+    head = data[:4096]
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\x00" in head.split(b"\n", 1)[0]:
+        raise RecordingError(source, None, "is UTF-16 (or binary), not UTF-8 text; save it as CSV in UTF-8")
+    return data
+
+
+def _read_fast(body: bytes, names):
+    """{name: masked array} from the body, or None when a row is not clean (the slow pass then names it)."""
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pa_csv
+    except ImportError:  # pyarrow is a dependency; numpy's slower reader keeps a stripped-down install working
+        return _read_with_numpy(body, names)
+    # pyarrow's multi-threaded C++ reader parses 1M rows in a fraction of a second where numpy's loadtxt takes
+    # several; comment lines are skipped, any other row it cannot take fails the fast path.
+    def on_bad_row(row):
+        return "skip" if row.text.lstrip().startswith("#") or not row.text.strip() else "error"
+
+    required = {name: pa.float64() for name in names if name in REQUIRED}
+    try:
+        table = pa_csv.read_csv(
+            pa.py_buffer(body),
+            read_options=pa_csv.ReadOptions(column_names=list(names), block_size=1 << 24),
+            parse_options=pa_csv.ParseOptions(invalid_row_handler=on_bad_row),
+            convert_options=pa_csv.ConvertOptions(column_types=required, null_values=[""],
+                                                  strings_can_be_null=True),
+        )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, ValueError):
+        return None if body.strip(b"\r\n\t #") else {name: np.ma.masked_array(np.zeros(0)) for name in names}
+    columns = {}
+    for name in names:
+        column = table.column(name)
+        if pa.types.is_floating(column.type) or pa.types.is_integer(column.type) or pa.types.is_null(column.type):
+            values = column.to_numpy(zero_copy_only=False).astype(np.float64)  # nulls arrive as NaN
+            columns[name] = np.ma.masked_array(values, mask=column.is_null().to_numpy(zero_copy_only=False))
+        else:
+            columns[name] = np.array(column.fill_null("").to_pylist(), dtype=object)
+    return columns
+
+
+def _read_with_numpy(body: bytes, names):
+    """numpy's C reader; it cannot take empty cells, so they become a sentinel first (a value no sensor or clock
+    produces) that marks them after the parse."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt warns on a body with no rows; that case is refused by the caller
+            table = np.loadtxt(io.BytesIO(_fill_empty_cells(body)), delimiter=",", comments="#", dtype=np.float64,
+                               ndmin=2, encoding=None)
+    except ValueError:
+        return None
+    if table.shape[0] and table.shape[1] != len(names):
+        return None
+    return {name: np.ma.masked_equal(table[:, i] if table.shape[0] else np.zeros(0), _EMPTY)
+            for i, name in enumerate(names)}
+
+
+def _unmask(column):
+    """A parsed column as the Recording keeps it: empty cells NaN (numbers), text as it is."""
+    if isinstance(column, np.ma.MaskedArray):
+        return column.filled(np.nan)
+    return column
 
 
 _EMPTY = -9.87654321e300
@@ -182,13 +252,14 @@ def _fill_empty_cells(body: bytes) -> bytes:
 
 
 def _refuse_literal_non_finite(table, names, line_of, source):
-    """A required cell written as nan or inf (rather than left empty) is an error; call before un-sentinelling."""
-    for i, name in enumerate(names):
+    """A required cell written as nan or inf (rather than left empty) is an error; empty cells are masked."""
+    for name in names:
         if name not in REQUIRED:
             continue
-        bad = np.flatnonzero(~np.isfinite(table[:, i]))
+        column = table[name]
+        bad = np.flatnonzero(~np.isfinite(column.data) & ~np.ma.getmaskarray(column))
         if bad.size:
-            cell = "inf" if np.isinf(table[bad[0], i]) else "nan"
+            cell = "inf" if np.isinf(column.data[bad[0]]) else "nan"
             raise RecordingError(source, line_of(bad[0]), f"column {name} is {cell}; required cells must be finite")
 
 
