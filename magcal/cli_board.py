@@ -19,6 +19,7 @@ from devices.capabilities import Capability
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
 from magcal.cli_devices import close_quietly, open_device
+from magcal.cli_paths import OutputPath
 from magcal.confirmation import confirm_write
 from magcal.errors import DEVICE_FAILURES, MagcalError, UsageError
 from magcal.outputs import output_path
@@ -80,7 +81,7 @@ def _report_write(board, result, source, action, as_json):
 
 @click.command("read")
 @click.argument("device")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False), default=None,
               help="Also save the calibration in force as a calibration file (JSON).")
 @click.option("--json", "as_json", is_flag=True, help="Print the board and its calibrations as JSON.")
 def read(device, output, as_json):
@@ -157,7 +158,7 @@ def _same(a, b) -> bool:
               help="Stage and verify only; the board drops it at the next revert or power cycle.")
 @click.option("-y", "--yes", is_flag=True, help="Write without asking for confirmation.")
 @click.option("--force", is_flag=True, help="Write even a calibration outside the physical bounds (with a warning).")
-@click.option("--backup-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--backup-dir", type=OutputPath(file_okay=False), default=None,
               help="Where the backup of the board's previous calibration goes (default: "
                    "magcal/backups in the user data folder, ~/.local/share on Linux).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")

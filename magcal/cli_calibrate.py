@@ -17,6 +17,7 @@ import click
 import numpy as np
 
 from magcal.cli_devices import close_quietly, open_device
+from magcal.cli_paths import OutputPath
 from magcal.confirmation import confirm_write
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import Declined, MagcalError, UsageError
@@ -334,7 +335,7 @@ def _make_out_dir(path: Path) -> None:
               default="auto", show_default=True, help="Fit method; auto picks by cross-validation against the gyro.")
 @click.option("--dry-run", is_flag=True, help="Fit and verify, but write nothing to the board.")
 @click.option("--no-commit", is_flag=True, help="Stage the calibration on the board without making it persistent.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="magcal-sessions", show_default=True,
+@click.option("--out", "out_dir", type=OutputPath(file_okay=False), default="magcal-sessions", show_default=True,
               help="Directory for the session recording, the calibration JSON, the backup and the plot.")
 @click.option("--verify-time", "verify_s", type=click.FloatRange(min=0.5, max=600), default=5.0, show_default=True,
               help="Seconds of streaming with the new calibration at the end.")
@@ -353,11 +354,12 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     with a live coverage ring, fits (auto plus a table of every method), backs up the board's calibration, writes
     the new one, reads it back, commits it and verifies the corrected heading.
 
-    DEVICE is a serial port, hid://, i2c://, sim:// or replay:// address. Against sim:// the simulated user
-    follows the prompts, so the whole session runs by itself.
+    DEVICE is a serial port, hid://, i2c://, mavlink://, sim:// or replay:// address. Against sim:// the simulated
+    user follows the prompts, so the whole session runs by itself.
 
     Exit codes (README "Exit codes"): 0 calibrated, 1 calibration refused after the retries, 2 usage error (or
-    no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 130 interrupted. The session
+    no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 70 a bug in magcal (a crash), 130
+    interrupted, 141 the output pipe was closed. The session
     recording is kept in --out in every case.
     """
     out = sys.stderr if as_json else sys.stdout

@@ -134,7 +134,7 @@ def devices_command(as_json):
 def stream_command(ctx, device, as_json, duration, rate_hz):
     """Show live values from a board.
 
-    DEVICE is a serial port, hid://, i2c://, sim:// or replay:// address.
+    DEVICE is a serial port, hid://, i2c://, mavlink://, sim:// or replay:// address.
 
     Without --json, about ten lines a second are shown; with --json every sample is printed.
     """

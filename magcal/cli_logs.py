@@ -8,6 +8,7 @@ import json
 
 import click
 
+from magcal.cli_paths import OutputPath
 from magcal.outputs import output_path
 from magcal.recording import read_recording, write_recording
 
@@ -38,7 +39,7 @@ def log_options(command):
 
 @click.command("convert")
 @click.argument("log", type=click.Path(exists=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False, writable=True), required=True,
               help="Where to write the recording (CSV).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @log_options

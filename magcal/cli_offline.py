@@ -12,6 +12,7 @@ from magcal.angles import wrap_180
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
+from magcal.cli_paths import OutputPath
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import UsageError
 from magcal.evaluate import format_table
@@ -60,8 +61,8 @@ def _fmt_quality(quality: dict) -> str:
 @click.argument("recording", type=recording_path)
 @click.option("--method", type=click.Choice(FIT_METHODS), default="auto", show_default=True,
               help="Calibration method; auto picks one by cross-validation against the gyro track.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Save the calibration as JSON here.")
-@click.option("--headings", type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=OutputPath(dir_okay=False), help="Save the calibration as JSON here.")
+@click.option("--headings", type=OutputPath(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
 @click.option("--current", "current_path", type=click.Path(dir_okay=False),
               help="The calibration the board holds now (JSON); default identity, as for a raw recording. The fit "
@@ -155,7 +156,7 @@ def fit(recording, method, output, headings, current_path, gyro_bias, earth_fiel
 @click.argument("recording", type=recording_path)
 @click.option("-c", "--calibration", "calibration_path", type=click.Path(dir_okay=False), required=True,
               help="A calibration JSON saved by `magcal fit -o` or `magcal calibrate`.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=OutputPath(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row (default: print a summary only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @log_options
@@ -202,7 +203,7 @@ def heading(recording, calibration_path, output, as_json, log_options):
 @click.argument("calibration_path", type=click.Path(dir_okay=False))
 @click.option("--format", "fmt", type=click.Choice(["ardupilot", "c", "adafruit"]), required=True,
               help="ardupilot: COMPASS_* parameters; c: a header; adafruit: MotionCal/Adafruit sensor_calib.json.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
+@click.option("-o", "--output", type=OutputPath(dir_okay=False), help="Write here instead of standard output.")
 @click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
 @click.option("--compass", type=click.IntRange(1, 3), default=1, show_default=True,
               help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...).")

@@ -8,6 +8,7 @@ import click
 
 from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
+from magcal.cli_paths import OutputPath
 from magcal.fit import METHODS
 from magcal.outputs import output_path
 from magcal.plot import figure_classes, plot_recording
@@ -29,7 +30,7 @@ def _method_list(ctx, param, value):
 @click.argument("recording", type=click.Path())  # a ROS 2 bag is a folder
 @click.option("-c", "--calibration", "calibration_path", type=click.Path(dir_okay=False),
               help="Correct panel (a) with this calibration JSON and add its heading (default: the auto fit's).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False, writable=True), required=True,
               help="Where to write the figure (PNG).")
 @click.option("--methods", multiple=True, callback=_method_list, metavar="NAMES",
               help="Methods to draw, comma-separated (default: conventional,linear,sinusoidal,ellipsoid,joint; "

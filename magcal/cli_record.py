@@ -1,18 +1,23 @@
 """`magcal record DEVICE -o rec.csv`: a board's samples written into a recording CSV as they arrive.
 
-Device failures become magcal.errors.BoardError (exit 3) with the number of rows kept; Ctrl-C stops the
-recording, keeps every row written so far and exits 130.
+Device failures become magcal.errors.BoardError (exit 3) with the number of rows kept; Ctrl-C, SIGTERM (`kill`,
+a service manager stopping it) and SIGHUP (the terminal closed) all stop the recording the same way: every row
+written so far is kept in the named file (never left in a temporary one) and the command exits 130.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
+import threading
 import time
 
 import click
 
 from magcal.cli_devices import close_quietly, open_device, sample_stream
+from magcal.cli_paths import OutputPath
 from magcal.errors import BoardError, OutputError
 from magcal.exit_codes import ExitCode
 from magcal.outputs import output_path
@@ -21,7 +26,7 @@ from magcal.recording import RecordingWriter
 
 @click.command("record")
 @click.argument("device")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False, writable=True), required=True,
               help="The recording to write (CSV, docs/design.md format).")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Stop after this many seconds of samples (default: until Ctrl-C).")
@@ -32,7 +37,11 @@ from magcal.recording import RecordingWriter
 def record_command(ctx, device, output, duration, rate_hz, as_json):
     """Record a board's samples into a CSV recording.
 
-    The file is written incrementally and flushed; Ctrl-C stops and keeps everything written so far.
+    DEVICE is a serial port, hid://, i2c://, mavlink://, sim:// or replay:// address. The file is written
+    incrementally and flushed; Ctrl-C, SIGTERM or SIGHUP stops and keeps everything written so far in the file.
+
+    Exit codes (README "Exit codes"): 0 recorded, 2 usage error or an output that cannot be written (disk full),
+    3 board error, 70 a bug in magcal (a crash), 130 interrupted (rows kept), 141 the output pipe was closed.
     """
     output_path(output)  # a device, FIFO or folder is refused before the board is opened
     board = open_device(device)
@@ -53,19 +62,20 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
     error = None
     progress = _Progress(duration)
     try:
-        for batch in sample_stream(board, duration, rate_hz):
-            for s in batch:
-                if last_t is not None and s.t <= last_t:
-                    skipped += 1  # the recording format needs strictly increasing time
-                    continue
-                try:
-                    writer.write_row(s.t, s.accel, s.gyro, s.mag)
-                except OSError as exc:  # the disk filled up or went away under the recording
-                    raise _WriteFailed() from exc
-                rows += 1
-                last_t = s.t
-                first_t = s.t if first_t is None else first_t
-            progress.update(last_t - first_t if first_t is not None else 0.0, rows, board.dropped_samples)
+        with _signals_stop_recording():
+            for batch in sample_stream(board, duration, rate_hz):
+                for s in batch:
+                    if last_t is not None and s.t <= last_t:
+                        skipped += 1  # the recording format needs strictly increasing time
+                        continue
+                    try:
+                        writer.write_row(s.t, s.accel, s.gyro, s.mag)
+                    except OSError as exc:  # the disk filled up or went away under the recording
+                        raise _WriteFailed() from exc
+                    rows += 1
+                    last_t = s.t
+                    first_t = s.t if first_t is None else first_t
+                progress.update(last_t - first_t if first_t is not None else 0.0, rows, board.dropped_samples)
     except KeyboardInterrupt:
         interrupted = True
     except BoardError as exc:
@@ -100,6 +110,30 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
                    f"{dropped} dropped samples{note}.")
     if interrupted:
         ctx.exit(ExitCode.INTERRUPTED)
+
+
+class _Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP: stop like Ctrl-C, so the rows reach the named file."""
+
+
+@contextlib.contextmanager
+def _signals_stop_recording():
+    """While recording, SIGTERM and SIGHUP raise _Stopped (a KeyboardInterrupt) instead of killing the process, so
+    the file is closed and put in place; the previous handlers come back afterwards."""
+    if threading.current_thread() is not threading.main_thread():  # signal handlers can only be set there
+        yield
+        return
+
+    def stop(signum, _frame):
+        raise _Stopped(signal.Signals(signum).name)
+
+    names = [name for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    previous = {name: signal.signal(getattr(signal, name), stop) for name in names}
+    try:
+        yield
+    finally:
+        for name, handler in previous.items():
+            signal.signal(getattr(signal, name), handler)
 
 
 class _WriteFailed(Exception):

@@ -6,12 +6,13 @@ import json
 
 import click
 
+from magcal.cli_paths import OutputPath
 from magcal.outputs import output_path
 from magcal.simulation import simulate_to_file
 
 
 @click.command()
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False, writable=True), required=True,
               help="Where to write the recording (CSV).")
 @click.option("--place", type=click.Choice(["A", "B", "C"], case_sensitive=False), default="A", show_default=True,
               help="Simulated room: A, B, C with increasing magnetic distortion (after the paper's Table I).")

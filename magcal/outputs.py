@@ -206,6 +206,14 @@ class StreamingOutput:
             raise OutputError(f"Cannot finish {self.given} ({exc.strerror or exc}); the old file there was left "
                               f"as it was, and the new rows are in {self._tmp}.") from None
 
+    def discard(self) -> None:
+        """Stop before anything worth keeping was written: remove the file this object created (the new file, or
+        the temporary one beside an old file, which stays as it was)."""
+        with contextlib.suppress(OSError):
+            self.file.close()
+        with contextlib.suppress(OSError):
+            (self.target if self._tmp is None else self._tmp).unlink()
+
     def abandon(self) -> Path:
         """Stop after a failed write without replacing anything; returns the file that holds the rows so far."""
         with contextlib.suppress(OSError):

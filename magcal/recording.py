@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from magcal.errors import RecordingError
+from magcal.errors import OutputError, RecordingError
 from magcal.logs import log_kind, read_log, refuse_foreign_options
 from magcal.outputs import open_atomic, open_streaming
 
@@ -396,10 +396,16 @@ class RecordingWriter:
         self._file = open_streaming(self.path, inputs=inputs) if file is None else file
         self._last_flush = time.monotonic()
         self.rows_written = 0
-        for key, value in (metadata or {}).items():
-            self._file.write(f"# {key}: {value}\n")
-        self._file.write(",".join(self.columns) + "\n")
-        self.flush()
+        try:
+            for key, value in (metadata or {}).items():
+                self._file.write(f"# {key}: {value}\n")
+            self._file.write(",".join(self.columns) + "\n")
+            self.flush()
+        except OSError as exc:  # a full disk before the first row: nothing recorded, so no file is left behind
+            if self._owns_file:
+                self._file.discard()
+            raise OutputError(f"Cannot write {self.path} ({exc.strerror or exc}); nothing was recorded and nothing "
+                              "there was changed, so free some space or choose another path.") from None
 
     def write_row(self, t, accel, gyro, mag=None, **extra):
         """One row; `mag=None` (or NaN) leaves mx,my,mz empty."""
