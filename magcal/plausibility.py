@@ -3,7 +3,9 @@
 A fit minimises whatever it is given: a still board, a field in gauss or a gyro in degrees per second all give
 numbers, and none of them a calibration. Each check below compares the recording with a fact of physics that holds
 for every board anywhere on the Earth's surface, with a generous margin, and refuses in one sentence
-(ImplausibleRecording, an InputDataError: exit 2) naming the likely cause, when the recording cannot be right:
+naming the likely cause, when the recording cannot be right: ImplausibleRecording (an InputDataError, exit 2) for
+wrong units, times or axes, NoCalibrationMotion (a CalibrationRefused, exit 1) when the board did not turn or the
+magnetometer did not follow it:
 
 - enough readings to fit at all (MIN_MAG_READINGS);
 - time strictly increasing (the recording reader's own check, `magcal.recording.check_times`) and in seconds;
@@ -25,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.axes import format_axes  # the one spelling of an axis map (body = map @ readings)
-from magcal.errors import InputDataError
+from magcal.errors import CalibrationRefused, InputDataError
 from magcal.recording import check_times
 
 MIN_MAG_READINGS = 20  # fewer readings than a 9-parameter ellipsoid plus the held-out evidence can use
@@ -74,7 +76,13 @@ MAX_AXIS_MISFIT = 0.5  # how far A / scale may be from a signed permutation (Fro
 
 
 class ImplausibleRecording(InputDataError):
-    """A recording that no real board, held and turned on the Earth, could have produced."""
+    """A recording that no real board, held and turned on the Earth, could have produced: wrong units, times or
+    axes (exit 2, like any malformed input)."""
+
+
+class NoCalibrationMotion(CalibrationRefused):
+    """A possible recording that holds no calibration: the board did not turn, or the magnetometer did not follow
+    it (exit 1, as `calibrate` refuses a turn that was not made)."""
 
 
 def check_recording(rec) -> None:
@@ -113,10 +121,10 @@ def _check_interval(rec):
 
 def _check_not_stuck(mag, source):
     if not np.any(mag):
-        raise ImplausibleRecording(f"{source}: every magnetometer reading is exactly zero, so the magnetometer is "
+        raise NoCalibrationMotion(f"{source}: every magnetometer reading is exactly zero, so the magnetometer is "
                                    "off or not connected; check its wiring and driver, then record again.")
     if not np.any(np.ptp(mag, axis=0)):
-        raise ImplausibleRecording(f"{source}: every magnetometer reading is the same {_vec(mag[0])}, so the "
+        raise NoCalibrationMotion(f"{source}: every magnetometer reading is the same {_vec(mag[0])}, so the "
                                    "magnetometer is stuck (no new readings); check its driver, then record again.")
 
 
@@ -213,15 +221,15 @@ def _direction_spread_deg(mag) -> float:
 def _check_motion(mag, turned_deg, source):
     field_range = float(np.max(np.percentile(mag, 99, axis=0) - np.percentile(mag, 1, axis=0)))
     if turned_deg < MIN_TURN_DEG and field_range < CLEAR_FIELD_RANGE_UT:
-        raise ImplausibleRecording(
+        raise NoCalibrationMotion(
             f"{source}: the board did not turn (the gyro turned {turned_deg:.0f}° at most, the field moved "
             f"{field_range:.2g} µT); a fit needs at least a full level turn, so record again turning the board.")
     if field_range < MIN_FIELD_RANGE_UT:
-        raise ImplausibleRecording(
+        raise NoCalibrationMotion(
             f"{source}: the gyro turned {turned_deg:.0f}° but the magnetometer moved only {field_range:.2g} µT, so "
             "it does not follow the board (stuck, or on another board); check the magnetometer, then record again.")
     if turned_deg < MIN_TURN_DEG:
-        raise ImplausibleRecording(
+        raise NoCalibrationMotion(
             f"{source}: the field moved {field_range:.3g} µT while the gyro turned only {turned_deg:.0f}°, so the "
             "board did not turn (a magnet or steel moving near a still board, or a gyro that is not recorded); "
             "record again turning the board away from steel.")

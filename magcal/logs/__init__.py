@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from magcal.errors import UsageError
+from magcal.errors import RecordingError, UsageError
 from magcal.logs.dataflash import read_dataflash
 from magcal.logs.rosbag import read_rosbag
 
@@ -45,9 +45,33 @@ def read_log(path, kind: str, imu_topic=None, mag_topic=None, compass=None, imu_
     to this kind of log are a usage error."""
     given = {"imu_topic": imu_topic, "mag_topic": mag_topic, "compass": compass, "imu_instance": imu_instance}
     refuse_foreign_options(path, kind, given)
+    _check_first_bytes(path, kind)
     if kind == DATAFLASH:
         return read_dataflash(path, compass=compass or 1, imu_instance=imu_instance or 1)
     return read_rosbag(path, imu_topic=imu_topic, mag_topic=mag_topic)
+
+
+def _check_first_bytes(path, kind) -> None:
+    """A file named like a log but not one (a firmware image called .bin, a CSV called .mcap) is refused by its
+    first bytes, before a reader scans it: pymavlink would search a whole non-DataFlash file byte by byte for a
+    message header, printing a line for each byte it skips. Every DataFlash log starts with a FMT message (header
+    bytes A3 95, ArduPilot's LogStructure.h HEAD_BYTE1/2); an MCAP file with its magic (\\x89MCAP); a ROS 2 .db3
+    is an SQLite file."""
+    path = Path(path)
+    if path.is_dir():
+        return
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(16)
+    except OSError:
+        return  # the reader says what is wrong with the path
+    expected = [magic for magic, k in _MAGIC if k == kind]
+    if kind == ROSBAG:
+        expected = [magic for magic in expected if (magic == b"\x89MCAP") == (path.suffix.lower() == ".mcap")]
+    if expected and not any(head.startswith(magic) for magic in expected):
+        what = {DATAFLASH: "an ArduPilot DataFlash log", ROSBAG: "a ROS 2 bag"}[kind]
+        raise RecordingError(path, None, f"is named like {what} but does not start like one (its first bytes are "
+                             f"{head[:4].hex(' ') or 'none: it is empty'}); check that it is the log itself")
 
 
 def refuse_foreign_options(path, kind, given: dict) -> None:

@@ -42,7 +42,7 @@ def turn(tmp_path_factory):
 
 
 def _fit_json(run_cli, path):
-    result = run_cli("fit", path, "--json")
+    result = run_cli("fit", path, "--json", "--force")  # place B fits "poor" (5.4°): the formats must agree anyway
     assert result.exit_code == 0, result.output
     return json.loads(result.stdout)
 
