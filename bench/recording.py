@@ -1,4 +1,4 @@
-"""Benchmark: read a 1,000,000-row recording. Targets: under 3 s and under 0.5 GB peak memory.
+"""Benchmark: read a 1,000,000-row recording. Targets: under 1 s (issue 23) and under 0.5 GB peak memory.
 
 Run by hand: `python bench/recording.py [--rows N]`. Each read runs in a fresh subprocess so its peak resident
 memory (ru_maxrss) is its own; the figure includes the interpreter and numpy (~60 MB, printed separately).
@@ -61,7 +61,7 @@ def main():
     seconds = statistics.median(r["seconds"] for r in runs)
     peak = statistics.median(r["peak_mb"] for r in runs)
     times = ", ".join(f"{r['seconds']:.2f}" for r in runs)
-    print(f"read time per run: {times} s (target < 3 s)")
+    print(f"read time per run: {times} s (target < 1 s)")
     print(f"peak memory: {peak:.0f} MB, of which interpreter + imports {runs[0]['baseline_mb']:.0f} MB "
           "(target < 500 MB)")
     print(f"recording_read_1M: {seconds:.2f} s")

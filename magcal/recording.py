@@ -104,7 +104,7 @@ class Recording:
 
 # A recording larger than this is refused before it is read: a calibration takes minutes (100 Hz for an hour is
 # ~35 MB), and the fit holds several copies of every row, so a bigger file would take gigabytes of memory.
-MAX_RECORDING_BYTES = 256 * 1024 * 1024
+MAX_RECORDING_BYTES = 256_000_000
 _BOM = b"\xef\xbb\xbf"  # what Excel's "CSV UTF-8" puts first
 
 
@@ -113,7 +113,8 @@ def read_recording(path, **log_options) -> Recording:
 
     An ArduPilot DataFlash log or a ROS 2 bag (known by suffix, folder or first bytes) is read as a recording by
     magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it. A CSV
-    above MAX_RECORDING_BYTES is refused before any of it is read.
+    above MAX_RECORDING_BYTES is refused before any of it is read; below it, the C reader reads the file itself (a
+    memory map), so the file's bytes are held in memory only when a bad row has to be found and named.
     """
     path = Path(path)
     kind = log_kind(path)
@@ -126,7 +127,13 @@ def read_recording(path, **log_options) -> Recording:
             raise RecordingError(path, None, f"is {size / 1e6:,.0f} MB, and magcal reads recordings up to "
                                  f"{MAX_RECORDING_BYTES / 1e6:.0f} MB (about 7 hours at 100 Hz); cut the calibration "
                                  "motion out of it first")
-        data = path.read_bytes()
+        with open(path, "rb") as handle:
+            head = handle.read(_HEAD_BYTES)
+        if size > len(head):
+            recording = _read_large(path, head)
+            if recording is not None:
+                return recording
+        data = head if size <= len(head) else path.read_bytes()
     except FileNotFoundError:
         raise RecordingError(path, None, "no such file; check the path") from None
     except IsADirectoryError:
@@ -134,6 +141,39 @@ def read_recording(path, **log_options) -> Recording:
     except OSError as exc:
         raise RecordingError(path, None, f"cannot be read ({exc.strerror})") from None
     return parse_recording(data, source=str(path))
+
+
+_HEAD_BYTES = 1 << 20  # a file longer than this is parsed from a memory map; its header must lie in this part
+
+
+def _read_large(path: Path, head: bytes) -> Recording | None:
+    """A file longer than _HEAD_BYTES parsed in place by the fast reader; None when that cannot take it (a bad row,
+    no pyarrow, a header beyond the first _HEAD_BYTES): the caller then parses the bytes and names the bad line."""
+    source = str(path)
+    text = _utf8_text(head, source)
+    skipped = len(head) - len(text)
+    text = text[:text.rfind(b"\n") + 1]
+    if not text:
+        return None
+    try:
+        metadata, header, header_line, body_start = _split_header(text, source)
+    except RecordingError:
+        return None
+    names = _check_header(header, header_line, source)
+    try:
+        import pyarrow as pa
+    except ImportError:
+        return None
+    with pa.memory_map(str(path)) as mapped:
+        mapped.seek(skipped + body_start)
+        table = _read_with_pyarrow(mapped, names)
+    if table is None:
+        return None
+
+    def line_of(row):  # only on an error: the file's bytes are read then
+        return _line_of_row(path.read_bytes()[skipped + body_start:], header_line, row)
+
+    return _recording_from_table(table, names, metadata, line_of, source)
 
 
 def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
@@ -151,15 +191,21 @@ def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     # Fast path: a C reader over the whole body (pyarrow's, else numpy's); a non-numeric cell or a ragged row makes
     # it fail, and then the slow line-by-line pass names the line.
     table = _read_fast(body, names)
-    if table is not None and len(table["t"]) == 0:
-        raise RecordingError(source, None, "has a header but no data rows")
     if table is None:
         columns = _parse_slowly(body.decode("utf-8", errors="replace"), names, header_line, source)
-    else:
-        _refuse_literal_non_finite(table, names, line_of, source)
-        columns = {name: _unmask(table[name]) for name in names}
-    if len(columns["t"]) == 0:
+        if len(columns["t"]) == 0:
+            raise RecordingError(source, None, "has a header but no data rows")
+        _validate(columns, line_of, source)
+        return Recording.from_columns(columns, metadata, source)
+    return _recording_from_table(table, names, metadata, line_of, source)
+
+
+def _recording_from_table(table, names, metadata, line_of, source) -> Recording:
+    if len(table["t"]) == 0:
         raise RecordingError(source, None, "has a header but no data rows")
+    _refuse_literal_non_finite(table, names, line_of, source)
+    columns = {name: _unmask(table[name]) for name in names}
+    del table
     _validate(columns, line_of, source)
     return Recording.from_columns(columns, metadata, source)
 
@@ -175,36 +221,51 @@ def _utf8_text(data: bytes, source) -> bytes:
 
 
 def _read_fast(body: bytes, names):
-    """{name: masked array} from the body, or None when a row is not clean (the slow pass then names it)."""
+    """{name: column} from the body, or None when a row is not clean (the slow pass then names it)."""
     try:
         import pyarrow as pa
-        import pyarrow.csv as pa_csv
     except ImportError:  # pyarrow is a dependency; numpy's slower reader keeps a stripped-down install working
         return _read_with_numpy(body, names)
-    # pyarrow's multi-threaded C++ reader parses 1M rows in a fraction of a second where numpy's loadtxt takes
-    # several; comment lines are skipped, any other row it cannot take fails the fast path.
+    if not body.strip(b"\r\n\t #"):
+        return {name: np.ma.masked_array(np.zeros(0)) for name in names}
+    return _read_with_pyarrow(pa.py_buffer(body), names)
+
+
+def _read_with_pyarrow(source, names):
+    """pyarrow's multi-threaded C++ reader, which parses 1M rows in a fraction of a second where numpy's loadtxt
+    takes several. Comment and blank lines are skipped; any other row it cannot take makes it return None.
+
+    Numbers come back as float arrays with NaN for empty cells and the empty cells' mask beside them (a required
+    cell written as nan must be told from an empty one); text extras as object arrays with "" for empty cells."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
     def on_bad_row(row):
         return "skip" if row.text.lstrip().startswith("#") or not row.text.strip() else "error"
 
     required = {name: pa.float64() for name in names if name in REQUIRED}
     try:
         table = pa_csv.read_csv(
-            pa.py_buffer(body),
+            source,
             read_options=pa_csv.ReadOptions(column_names=list(names), block_size=1 << 24),
             parse_options=pa_csv.ParseOptions(invalid_row_handler=on_bad_row),
             convert_options=pa_csv.ConvertOptions(column_types=required, null_values=[""],
                                                   strings_can_be_null=True),
         )
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, ValueError):
-        return None if body.strip(b"\r\n\t #") else {name: np.ma.masked_array(np.zeros(0)) for name in names}
+        return None
     columns = {}
     for name in names:
         column = table.column(name)
         if pa.types.is_floating(column.type) or pa.types.is_integer(column.type) or pa.types.is_null(column.type):
-            values = column.to_numpy(zero_copy_only=False).astype(np.float64)  # nulls arrive as NaN
-            columns[name] = np.ma.masked_array(values, mask=column.is_null().to_numpy(zero_copy_only=False))
+            values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)  # nulls arrive as NaN
+            if not values.flags.writeable:  # a view of Arrow's buffer; the Recording's arrays are numpy's own
+                values = values.copy()
+            empty = column.is_null().to_numpy(zero_copy_only=False) if column.null_count else False
+            columns[name] = np.ma.masked_array(values, mask=empty)
         else:
             columns[name] = np.array(column.fill_null("").to_pylist(), dtype=object)
+        table = table.drop_columns([name])  # frees each column's Arrow buffers once it is copied out
     return columns
 
 
@@ -227,7 +288,10 @@ def _read_with_numpy(body: bytes, names):
 def _unmask(column):
     """A parsed column as the Recording keeps it: empty cells NaN (numbers), text as it is."""
     if isinstance(column, np.ma.MaskedArray):
-        return column.filled(np.nan)
+        data = column.data
+        if column.mask is not np.ma.nomask and column.mask.any():
+            data[column.mask] = np.nan
+        return data
     return column
 
 

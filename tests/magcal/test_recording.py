@@ -159,3 +159,66 @@ def test_reads_real_broad_excerpt(broad_file):
     assert abs(rec.rate_hz - 95.238) < 0.01
     still = rec.t < 5
     np.testing.assert_allclose(np.linalg.norm(rec.accel[still], axis=1).mean(), 9.81, atol=0.1)
+
+
+def _long_text(rows=30_000, bad_row=None, bad_cell="abc"):
+    lines = ["# place: A", HEADER + ",label"]
+    for i in range(rows):
+        mag = f"{20 + i % 7},-5,40" if i % 2 == 0 else ",,"
+        ay = bad_cell if i == bad_row else "0.2"
+        lines.append(f"{i * 0.01:.2f},0.1,{ay},-9.8,0.01,0.02,0.03,{mag},l{i % 3}")
+    return "\n".join(lines) + "\n"
+
+
+def test_a_long_file_is_read_in_place_like_the_same_text(tmp_path):
+    text = _long_text()
+    assert len(text) > 1 << 20  # longer than the head the reader looks at before it maps the file
+    path = tmp_path / "long.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    from_file, from_text = read_recording(path), parse_recording(text)
+    for name in ("t", "ax", "ay", "mx", "mz"):
+        np.testing.assert_array_equal(from_file.column(name), from_text.column(name))
+    assert from_file.metadata == {"place": "A"} and from_file.extra["label"][:3].tolist() == ["l0", "l1", "l2"]
+    from_file.t[0] = -1.0  # the arrays are numpy's own, writable
+
+
+def test_a_bad_row_deep_in_a_long_file_is_named_by_its_line(tmp_path):
+    path = tmp_path / "long.csv"
+    path.write_text(_long_text(bad_row=25_000))
+    with pytest.raises(RecordingError, match="line 25003: column ay is not a number"):
+        read_recording(path)
+    path.write_text(_long_text(bad_row=25_000, bad_cell="nan"))
+    with pytest.raises(RecordingError, match="line 25003: column ay is nan"):
+        read_recording(path)
+
+
+def test_a_file_beyond_the_size_limit_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    import magcal.recording as recording
+
+    path = tmp_path / "big.csv"
+    path.write_text(_long_text(rows=2000))
+    monkeypatch.setattr(recording, "MAX_RECORDING_BYTES", 1000)
+    monkeypatch.setattr(recording.Path, "read_bytes", lambda self: pytest.fail("the file was read"))
+    with pytest.raises(RecordingError, match="magcal reads recordings up to"):
+        read_recording(path)
+
+
+def test_utf16_and_bom(tmp_path):
+    text = HEADER + "\n" + ROW + "\n"
+    assert refused(text.encode("utf-16")).endswith("is UTF-16 (or binary), not UTF-8 text; save it as CSV in UTF-8")
+    assert len(parse_recording(b"\xef\xbb\xbf" + text.encode())) == 1
+
+
+def test_a_full_disk_before_the_first_row_leaves_no_file(tmp_path, monkeypatch):
+    import errno
+
+    from magcal.errors import OutputError
+    from magcal.outputs import StreamingOutput
+
+    def full(self, text):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(StreamingOutput, "write", full)
+    with pytest.raises(OutputError, match="No space left on device"):
+        RecordingWriter(tmp_path / "rec.csv")
+    assert list(tmp_path.iterdir()) == []
