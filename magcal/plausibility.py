@@ -70,6 +70,7 @@ CLEAR_FIELD_RANGE_UT = 15.0
 # a little; degrees per second give 1/57.3, milliseconds 1/1000, a mirrored magnetometer -1.
 GYRO_RATIO_RANGE = (0.4, 2.5)
 STEP_S = 0.1  # time between the two readings of each pair in the fit
+MAX_PAIRS = 20_000  # evenly spread pairs are plenty for 4 or 18 unknowns, and bound the work on a long recording
 MIN_EXPLAINED = 0.1  # the rotation model must explain this share of the field's change before it is trusted
 MIN_AXIS_SHARE = 0.05  # the least-turned axis's share of the turning for the 3-D fit (else: one axis, k only)
 MAX_AXIS_MISFIT = 0.5  # how far A / scale may be from a signed permutation (Frobenius) to name one
@@ -308,9 +309,10 @@ def rotation_fit(rec, rows) -> RotationFit | None:
     phi = cumulative[rows[lag:]] - cumulative[rows[:-lag]]
     change = mag[lag:] - mag[:-lag]
     mid = 0.5 * (mag[lag:] + mag[:-lag])
-    moving = np.linalg.norm(phi, axis=1) > 1e-6
-    if moving.sum() < 10:
+    moving = np.flatnonzero(np.linalg.norm(phi, axis=1) > 1e-6)
+    if moving.size < 10:
         return None
+    moving = moving[np.unique(np.linspace(0, moving.size - 1, min(moving.size, MAX_PAIRS)).astype(int))]
     phi, change, mid = phi[moving], change[moving], mid[moving]
     target = change.reshape(-1)
     total = float(np.sum(target**2))

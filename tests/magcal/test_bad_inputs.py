@@ -106,6 +106,7 @@ def _csv_bytes(rec: Recording) -> bytes:
     return out.getvalue().encode()
 
 
+@pytest.mark.slow  # 31 files through the CLI: ~3 s on an idle machine
 def test_every_bad_input_is_refused_at_once_in_one_sentence(turn, tumbled, tmp_path):
     failures = []
     for name, (content, suffix, words) in _cases(turn, tumbled).items():

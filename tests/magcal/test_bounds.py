@@ -149,3 +149,18 @@ def test_flash_commits_nothing_out_of_bounds_to_the_c_emulator(run_cli, tmp_path
     with EmulatorProcess(binary, flash=tmp_path / "flash.bin", fast=True) as emu:
         held = json.loads(run_cli("read", emu.port, "--json").stdout)["stored"]
     assert held is None or max(abs(v) for v in held["hard_iron_uT"]) < 180
+
+
+@pytest.mark.parametrize("deviation, phrase", [
+    ([46, 0, 0, 0, 0], "deviation A 46° is beyond ±45°"),
+    ([0, 0, 0, 0, -330243.4], "deviation E -3.302e+05° is beyond ±45°"),   # the still recording
+    ([0, 40, 40, 0, 0], "the deviation curve folds back"),               # each term inside, the sum is not
+])
+def test_deviation_is_bounded(deviation, phrase):
+    problems = bound_problems(cal_a(deviation=deviation))
+    assert any(phrase in p for p in problems), problems
+
+
+def test_a_real_deviation_passes():
+    # the paper's disturbed place C needs terms of ~10-20°; the curve keeps the heading turning with the board
+    assert bound_problems(cal_a(deviation=[5.0, -18.0, 12.0, 6.0, -4.0])) == []

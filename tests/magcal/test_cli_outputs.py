@@ -152,3 +152,25 @@ def test_a_disk_that_fills_up_during_a_recording_keeps_the_rows_and_the_old_file
     assert out.read_text() == "old"
     kept = Path(message.rsplit(" are in ", 1)[1].rstrip("."))
     assert kept.parent == tmp_path and len(read_recording(kept)) == 10
+
+
+EMPTY_OUTPUTS = {
+    "fit -o": lambda i: ["fit", i / "turn.csv", "-o", ""],
+    "fit --headings": lambda i: ["fit", i / "turn.csv", "--headings", ""],
+    "heading -o": lambda i: ["heading", i / "turn.csv", "-c", i / "fit.json", "-o", ""],
+    "export -o": lambda i: ["export", i / "fit.json", "--format", "c", "-o", ""],
+    "read -o": lambda i: ["read", "sim://", "-o", ""],
+    "flash --backup-dir": lambda i: ["flash", i / "fit.json", "sim://", "--yes", "--backup-dir", ""],
+    "record -o": lambda i: ["record", "sim://", "--duration", "0.2", "-o", ""],
+    "simulate -o": lambda i: ["simulate", "-o", ""],
+    "plot -o": lambda i: ["plot", i / "turn.csv", "-o", ""],
+    "convert -o": lambda i: ["convert", i / "turn.csv", "-o", ""],
+    "calibrate --out": lambda i: ["calibrate", "sim://", "--yes", "--out", ""],
+}
+
+
+@pytest.mark.parametrize("command", EMPTY_OUTPUTS)
+def test_an_empty_output_path_is_refused_not_ignored(command, inputs):
+    result = run(EMPTY_OUTPUTS[command](inputs))
+    assert result.exit_code == 2, result.output
+    assert "an empty path names no file" in result.output
