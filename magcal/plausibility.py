@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.axes import format_axes  # the one spelling of an axis map (body = map @ readings)
+from magcal.ekf import StillLimits
 from magcal.errors import CalibrationRefused, InputDataError
 from magcal.recording import check_times
 
@@ -60,7 +61,9 @@ MIN_FIELD_RANGE_UT = 5.0
 MIN_TURN_DEG = 45.0
 WINDOW_S = 1.0  # the gyro is integrated in windows this long
 TURN_HORIZON_S = 30.0  # the longest stretch one net turn is measured over (a circle takes 15-30 s when calibrating)
-MAX_BIAS_DPS = 2.0  # a quiet window turning slower than this is the gyro's offset, faster is a (slow) turn
+# A quiet window turning slower than this is the gyro's offset, faster is a turn: the still detector's own limit
+# (magcal.ekf.StillLimits.rate_max, 5.7 °/s: above consumer MEMS zero-rate offsets, below a 15-30 °/s turn).
+MAX_BIAS_DPS = math.degrees(StillLimits().rate_max)
 # Between MIN_FIELD_RANGE_UT and CLEAR_FIELD_RANGE_UT the field's motion may be a hand's sway (±3° of a 50 µT field
 # moves it ~5 µT); a field range above CLEAR_FIELD_RANGE_UT without a gyro turn is a disturbance, not motion.
 CLEAR_FIELD_RANGE_UT = 15.0
@@ -185,9 +188,9 @@ def _gyro_turn_deg(t, gyro) -> float:
     """The largest net angle the gyro turned the board through within any TURN_HORIZON_S (degrees).
 
     Net, not summed: a hand holding a board still sways by a degree or two back and forth, which a sum of angles
-    would count as turning. The gyro's offset (a MEMS gyro's reaches a few °/s) is taken from the quietest
-    WINDOW_S window when that reads below MAX_BIAS_DPS (faster is motion, not offset), and the horizon limits what
-    a remaining offset error can add.
+    would count as turning. The gyro's offset (a MEMS gyro's reaches a few °/s) is the median rate of the WINDOW_S
+    windows slower than MAX_BIAS_DPS (faster is motion, not offset), and the horizon limits what a remaining offset
+    error can add.
     """
     from magcal.fit.common import gyro_orientation  # here: magcal.fit imports this module at its front door
 
@@ -198,9 +201,9 @@ def _gyro_turn_deg(t, gyro) -> float:
     full = span > 0.5 * WINDOW_S
     if full.any():
         rates = turn[full] / span[full][:, None]
-        quiet = rates[np.argmin(np.linalg.norm(rates, axis=1))]
-        if np.linalg.norm(quiet) < math.radians(MAX_BIAS_DPS):
-            turn = turn - quiet * span[:, None]
+        slow = rates[np.linalg.norm(rates, axis=1) < math.radians(MAX_BIAS_DPS)]
+        if len(slow):  # the median over the slow windows: a hand's sway averages out, one window's would not
+            turn = turn - np.median(slow, axis=0) * span[:, None]
     orientation = gyro_orientation(np.arange(len(turn) + 1, dtype=float), np.vstack([np.zeros(3), turn]))
     reach = max(1, int(round(TURN_HORIZON_S / WINDOW_S)))
     largest = 0.0
@@ -227,8 +230,9 @@ def _check_motion(mag, turned_deg, source):
             f"{field_range:.2g} µT); a fit needs at least a full level turn, so record again turning the board.")
     if field_range < MIN_FIELD_RANGE_UT:
         raise NoCalibrationMotion(
-            f"{source}: the gyro turned {turned_deg:.0f}° but the magnetometer moved only {field_range:.2g} µT, so "
-            "it does not follow the board (stuck, or on another board); check the magnetometer, then record again.")
+            f"{source}: the gyro turned {turned_deg:.0f}° but the magnetometer moved only {field_range:.2g} µT: it "
+            "does not follow the board (stuck, or on another board), or the board was still and the gyro's offset is "
+            "large; check the magnetometer, then record again turning the board.")
     if turned_deg < MIN_TURN_DEG:
         raise NoCalibrationMotion(
             f"{source}: the field moved {field_range:.3g} µT while the gyro turned only {turned_deg:.0f}°, so the "
