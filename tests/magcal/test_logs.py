@@ -187,7 +187,7 @@ def test_convert_writes_a_recording_with_the_logs_details(turn, run_cli, tmp_pat
 def test_heading_compare_and_plot_read_logs(turn, run_cli, tmp_path):
     rec, paths = turn
     cal = tmp_path / "cal.json"
-    assert run_cli("fit", paths["bag"], "-o", cal).exit_code == 0
+    assert run_cli("fit", paths["bag"], "-o", cal, "--force").exit_code == 0  # place B fits "poor" (5.4°)
     result = run_cli("heading", paths["bin"], "-c", cal, "--json")
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["readings"] == rec.has_mag.sum()
