@@ -24,6 +24,7 @@ from magcal.fit.gyro_bias import parse_gyro_bias
 from magcal.heading import track_heading
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
+from magcal.plausibility import check_recording
 from magcal.recording import read_recording
 from magcal.session.verdict import refuse_poor
 
@@ -171,6 +172,7 @@ def heading(recording, calibration_path, output, as_json, log_options):
         output_path(output, inputs=inputs)
     cal = Calibration.load(calibration_path)
     rec = read_recording(recording, **log_options)
+    check_recording(rec, motion=False)  # units, times and axes (magcal.plausibility); a still board has a heading
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]

@@ -89,8 +89,11 @@ class NoCalibrationMotion(CalibrationRefused):
     it (exit 1, as `calibrate` refuses a turn that was not made)."""
 
 
-def check_recording(rec) -> None:
-    """Refuse `rec` (a magcal.recording.Recording) when it cannot be a real calibration motion (see the module)."""
+def check_recording(rec, motion: bool = True) -> None:
+    """Refuse `rec` (a magcal.recording.Recording) when it cannot be a real calibration motion (see the module).
+
+    motion=False keeps only the checks of units, times and axes, for commands that need no turn (`heading`: a
+    board lying still has a heading too)."""
     source = rec.source
     rows = np.flatnonzero(rec.has_mag)
     if rows.size < MIN_MAG_READINGS:
@@ -100,13 +103,16 @@ def check_recording(rec) -> None:
     check_times(rec.t, source)
     _check_interval(rec)
     mag = rec.mag[rows]
-    _check_not_stuck(mag, source)
+    if motion:
+        _check_not_stuck(mag, source)
     _check_not_normalised(mag, source)
     _check_raw_strength(mag, source)
     _check_accelerometer(rec.accel, source)
     turned_deg = _gyro_turn_deg(rec.t, rec.gyro)
-    _check_motion(mag, turned_deg, source)
-    _check_radius(mag, source)
+    if motion:
+        _check_motion(mag, turned_deg, source)
+    if turned_deg >= MIN_TURN_DEG:
+        _check_radius(mag, source)
     _check_gyro_against_field(rec, rows, turned_deg)
 
 

@@ -185,3 +185,14 @@ def test_refusals_name_the_class_of_problem():
     with pytest.raises(NoCalibrationMotion):
         check_recording(_still(1))
     assert math.isclose(float(np.median(np.diff(rec.t))), 0.01)
+
+
+def test_heading_checks_units_and_axes_but_takes_a_still_board(short_turn_files, tmp_path):
+    turn = read_recording(short_turn_files / "turn.csv")
+    cal = str(short_turn_files / "fit.json")
+    for name, rec, code in (("deg.csv", _with(turn, gyro=np.degrees(turn.gyro)), ExitCode.USAGE),
+                            ("ms.csv", _with(turn, t=turn.t * 1e3), ExitCode.USAGE),
+                            ("still.csv", _still(2), ExitCode.OK)):
+        write_recording(tmp_path / name, rec)
+        run = CliRunner().invoke(cli, ["heading", str(tmp_path / name), "-c", cal])
+        assert run.exit_code == code, (name, run.output)
