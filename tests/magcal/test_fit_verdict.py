@@ -36,7 +36,7 @@ def test_a_poor_calibration_is_refused_unless_forced():
 
 
 @pytest.fixture
-def poor_fit(monkeypatch, sim_recording):
+def poor_fit(monkeypatch):
     """`fit` whose method returns a calibration with an estimated error of 7.2° (the verdict is all under test)."""
     from magcal.fit import fit as real_fit
 
