@@ -11,6 +11,7 @@ import click
 from magcal.errors import UsageError
 from magcal.logs import current_metadata
 from magcal.logs.checks import imu_rate_problem
+from magcal.cli_paths import OutputPath
 from magcal.outputs import output_path
 from magcal.progress import quiet
 from magcal.recording import read_recording, write_recording
@@ -77,7 +78,7 @@ def log_options(command):
 
 @click.command("convert")
 @click.argument("log", type=click.Path(exists=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False, writable=True), required=True,
+@click.option("-o", "--output", type=OutputPath(dir_okay=False, writable=True), required=True,
               help="Where to write the recording (CSV).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @log_options

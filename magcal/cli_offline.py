@@ -13,6 +13,7 @@ from magcal.angles import wrap_180, wrap_360
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration
 from magcal.cli_logs import ALL_COMPASSES, log_options
+from magcal.cli_paths import OutputPath
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import CalibrationRefused, MagcalError, UsageError
 from magcal.evaluate import format_table
@@ -28,7 +29,9 @@ from magcal.logs.log_heading import gps_field, heading_agreement, heading_file_n
 from magcal.logs.reference_yaw import LEVEL_DEG, constant_text
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
+from magcal.plausibility import check_recording
 from magcal.recording import read_recording
+from magcal.session.verdict import refuse_poor
 
 FIT_METHODS = METHOD_NAMES
 recording_path = click.Path(exists=False)  # the reader checks existence (and takes bag folders), with its own message
@@ -72,9 +75,9 @@ def _fmt_quality(quality: dict) -> str:
 @click.argument("recording", type=recording_path)
 @click.option("--method", type=click.Choice(FIT_METHODS), default="auto", show_default=True,
               help="Calibration method; auto picks one by cross-validation against the gyro track.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=OutputPath(dir_okay=False),
               help="Save the calibration as JSON here (a log's other compasses: NAME-compassN.json beside it).")
-@click.option("--headings", type=click.Path(dir_okay=False),
+@click.option("--headings", type=OutputPath(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row: this session's corrected azimuth.")
 @click.option("--current", "current_path", type=click.Path(dir_okay=False),
               help="The calibration the board holds now (JSON); default: a log's own calibration in force, else "
@@ -195,6 +198,14 @@ def _fit_one(recording, rec, method, force, bias, explicit, given_field, output,
     result = outcome.result
     result.warnings[:0] = [rec.metadata["warning"]] if "warning" in rec.metadata else []  # a forced log read
     result.warnings.extend(check_bounds(result.calibration, force=force, source=f"The {result.method} calibration"))
+    if result.quality.get("kept_current"):  # nothing new is shipped: a poor current one is said, not refused
+        judged, _ = refuse_poor(result.quality, force=True, source=f"The current {result.method} calibration")
+        if judged.label == "poor":
+            result.warnings.append(f"the current {result.method} calibration is poor ({judged.reason}) and no fit "
+                                   "is clearly better; turn the vehicle through every heading and fit again")
+    else:
+        judged, poor = refuse_poor(result.quality, force=force, source=f"The {result.method} calibration")
+        result.warnings.extend(poor)
     cal = outcome.calibration
     if force and result.warnings:
         cal.forced = list(result.warnings)
@@ -213,6 +224,7 @@ def _fit_one(recording, rec, method, force, bias, explicit, given_field, output,
         "kept_current": bool(result.quality.get("kept_current")),
         "earth_field": field.summary() if field else None,
         "gyro_bias": result.gyro_bias.summary() if result.gyro_bias is not None else None,
+        "verdict": judged.to_dict(),
         "calibration_file": output,
         "headings_file": headings,
         "log": outcome.report(),
@@ -242,6 +254,7 @@ def _print_fit(report: dict) -> None:
             click.echo(line)
     for line in format_motor(log["motor"]):
         click.echo(line)
+    click.echo(f"verdict: {report['verdict']['label']}: {report['verdict']['reason']}")
     if report["quality"].get("vertical_undetermined"):
         click.echo("note: a level turn cannot tell the vertical hard iron from the vertical field; --earth-field "
                    "STRENGTH,DIP or --location LAT,LON gives it, or tip the board nose up and down and roll it onto "
@@ -262,7 +275,7 @@ def _print_fit(report: dict) -> None:
 @click.argument("recording", type=recording_path)
 @click.option("-c", "--calibration", "calibration_path", type=click.Path(dir_okay=False), required=True,
               help="A calibration JSON saved by `magcal fit -o` or `magcal calibrate`.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=OutputPath(dir_okay=False),
               help="Write t,heading (degrees) for each magnetometer row (default: print a summary only); a log's "
                    "times are in its own clock, and true_heading is added when the declination is known.")
 @click.option("--location", metavar="LAT,LON[,ALT_km]",
@@ -284,6 +297,7 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
     given_field = from_location(location) if location else None
     cal = Calibration.load(calibration_path)
     original = read_recording(recording, **log_options)
+    check_recording(original, motion=False)  # units, times and axes (magcal.plausibility); a still board has a heading
     rec, motor_input = compensated(original, cal)
     track = track_heading(rec, cal)
     rows = rec.has_mag
@@ -335,7 +349,7 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
 @click.option("--format", "fmt", type=click.Choice(list(EXPORT_FORMATS)), required=True,
               help="ardupilot: COMPASS_* parameters; px4: a kept PX4 calibration's CAL_MAG* parameters; c: a header; "
                    "adafruit: MotionCal/Adafruit sensor_calib.json.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of standard output.")
+@click.option("-o", "--output", type=OutputPath(dir_okay=False), help="Write here instead of standard output.")
 @click.option("--force", is_flag=True, help="Export even a calibration outside the physical bounds (with a warning).")
 @click.option("--compass", type=click.IntRange(1, 3), default=None,
               help="ardupilot: which compass the parameters are for (COMPASS_OFS_X, COMPASS_OFS2_X, ...); default: "

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from magcal.errors import RecordingError
+from magcal.errors import OutputError, RecordingError
 from magcal.logs import log_kind, read_log, refuse_foreign_options
 from magcal.logs.current_metadata import from_metadata
 from magcal.outputs import open_atomic, open_streaming
@@ -103,11 +103,19 @@ class Recording:
 # Reading
 
 
+# A recording larger than this is refused before it is read: a calibration takes minutes (100 Hz for an hour is
+# ~35 MB), and the fit holds several copies of every row, so a bigger file would take gigabytes of memory.
+MAX_RECORDING_BYTES = 256_000_000
+_BOM = b"\xef\xbb\xbf"  # what Excel's "CSV UTF-8" puts first
+
+
 def read_recording(path, **log_options) -> Recording:
     """Read and validate a recording file; raise RecordingError naming the line and the problem.
 
     An ArduPilot DataFlash log or a ROS 2 bag (known by suffix, folder or first bytes) is read as a recording by
-    magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it.
+    magcal.logs; `log_options` (imu_topic, mag_topic, compass, imu_instance) choose what to take from it. A CSV
+    above MAX_RECORDING_BYTES is refused before any of it is read; below it, the C reader reads the file itself (a
+    memory map), so the file's bytes are held in memory only when a bad row has to be found and named.
     """
     path = Path(path)
     kind = log_kind(path)
@@ -115,7 +123,18 @@ def read_recording(path, **log_options) -> Recording:
         return Recording(**read_log(path, kind, **log_options))
     refuse_foreign_options(path, None, log_options)
     try:
-        data = path.read_bytes()
+        size = path.stat().st_size
+        if path.is_file() and size > MAX_RECORDING_BYTES:
+            raise RecordingError(path, None, f"is {size / 1e6:,.0f} MB, and magcal reads recordings up to "
+                                 f"{MAX_RECORDING_BYTES / 1e6:.0f} MB (about 7 hours at 100 Hz); cut the calibration "
+                                 "motion out of it first")
+        with open(path, "rb") as handle:
+            head = handle.read(_HEAD_BYTES)
+        if size > len(head):
+            recording = _read_large(path, head)
+            if recording is not None:
+                return recording
+        data = head if size <= len(head) else path.read_bytes()
     except FileNotFoundError:
         raise RecordingError(path, None, "no such file; check the path") from None
     except IsADirectoryError:
@@ -125,10 +144,44 @@ def read_recording(path, **log_options) -> Recording:
     return parse_recording(data, source=str(path))
 
 
+_HEAD_BYTES = 1 << 20  # a file longer than this is parsed from a memory map; its header must lie in this part
+
+
+def _read_large(path: Path, head: bytes) -> Recording | None:
+    """A file longer than _HEAD_BYTES parsed in place by the fast reader; None when that cannot take it (a bad row,
+    no pyarrow, a header beyond the first _HEAD_BYTES): the caller then parses the bytes and names the bad line."""
+    source = str(path)
+    text = _utf8_text(head, source)
+    skipped = len(head) - len(text)
+    text = text[:text.rfind(b"\n") + 1]
+    if not text:
+        return None
+    try:
+        metadata, header, header_line, body_start = _split_header(text, source)
+    except RecordingError:
+        return None
+    names = _check_header(header, header_line, source)
+    try:
+        import pyarrow as pa
+    except ImportError:
+        return None
+    with pa.memory_map(str(path)) as mapped:
+        mapped.seek(skipped + body_start)
+        table = _read_with_pyarrow(mapped, names)
+    if table is None:
+        return None
+
+    def line_of(row):  # only on an error: the file's bytes are read then
+        return _line_of_row(path.read_bytes()[skipped + body_start:], header_line, row)
+
+    return _recording_from_table(table, names, metadata, line_of, source)
+
+
 def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     """Parse recording CSV text (bytes or str)."""
     if isinstance(data, str):
         data = data.encode("utf-8")
+    data = _utf8_text(data, source)
     if not data.endswith(b"\n"):
         data += b"\n"
     metadata, header, header_line, body_start = _split_header(data, source)
@@ -136,32 +189,113 @@ def parse_recording(data: bytes | str, source: str = "<text>") -> Recording:
     body = data[body_start:]
     line_of = lambda row: _line_of_row(body, header_line, row)  # noqa: E731  (only computed on an error)
 
-    # Fast path: numpy's C reader over the whole body. It cannot take empty cells, so they become a sentinel
-    # first (a value no sensor or clock produces) that is turned back into NaN after the parse. A non-numeric
-    # cell or a ragged row makes the reader fail; then the slow line-by-line pass names the line.
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # loadtxt warns on a body with no rows; that case is refused below
-            table = np.loadtxt(
-                io.BytesIO(_fill_empty_cells(body)), delimiter=",", comments="#", dtype=np.float64, ndmin=2,
-                encoding=None,  # numbers are ASCII; skipping the decode step saves ~20 % of the parse
-            )
-    except ValueError:
-        table = None
-    if table is not None and table.shape[0] == 0:
-        raise RecordingError(source, None, "has a header but no data rows")
-    if table is None or table.shape[1] != len(names):
+    # Fast path: a C reader over the whole body (pyarrow's, else numpy's); a non-numeric cell or a ragged row makes
+    # it fail, and then the slow line-by-line pass names the line.
+    table = _read_fast(body, names)
+    if table is None:
         columns = _parse_slowly(body.decode("utf-8", errors="replace"), names, header_line, source)
-    else:
-        _refuse_literal_non_finite(table, names, line_of, source)
-        table[table == _EMPTY] = np.nan
-        columns = {name: table[:, i] for i, name in enumerate(names)}
-    if len(columns["t"]) == 0:
+        if len(columns["t"]) == 0:
+            raise RecordingError(source, None, "has a header but no data rows")
+        _validate(columns, line_of, source)
+        return Recording.from_columns(columns, metadata, source)
+    return _recording_from_table(table, names, metadata, line_of, source)
+
+
+def _recording_from_table(table, names, metadata, line_of, source) -> Recording:
+    if len(table["t"]) == 0:
         raise RecordingError(source, None, "has a header but no data rows")
+    _refuse_literal_non_finite(table, names, line_of, source)
+    columns = {name: _unmask(table[name]) for name in names}
+    del table
     _validate(columns, line_of, source)
     rec = Recording.from_columns(columns, metadata, source)
     rec.current = from_metadata(metadata, source)  # a converted log's calibration in force (magcal convert)
     return rec
+
+
+def _utf8_text(data: bytes, source) -> bytes:
+    """The bytes without a UTF-8 BOM; UTF-16 text (a BOM, or NUL bytes in the first line) is refused by name."""
+    if data.startswith(_BOM):
+        return data[len(_BOM):]
+    head = data[:4096]
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\x00" in head.split(b"\n", 1)[0]:
+        raise RecordingError(source, None, "is UTF-16 (or binary), not UTF-8 text; save it as CSV in UTF-8")
+    return data
+
+
+def _read_fast(body: bytes, names):
+    """{name: column} from the body, or None when a row is not clean (the slow pass then names it)."""
+    try:
+        import pyarrow as pa
+    except ImportError:  # pyarrow is a dependency; numpy's slower reader keeps a stripped-down install working
+        return _read_with_numpy(body, names)
+    if not body.strip(b"\r\n\t #"):
+        return {name: np.ma.masked_array(np.zeros(0)) for name in names}
+    return _read_with_pyarrow(pa.py_buffer(body), names)
+
+
+def _read_with_pyarrow(source, names):
+    """pyarrow's multi-threaded C++ reader, which parses 1M rows in a fraction of a second where numpy's loadtxt
+    takes several. Comment and blank lines are skipped; any other row it cannot take makes it return None.
+
+    Numbers come back as float arrays with NaN for empty cells and the empty cells' mask beside them (a required
+    cell written as nan must be told from an empty one); text extras as object arrays with "" for empty cells."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
+    def on_bad_row(row):
+        return "skip" if row.text.lstrip().startswith("#") or not row.text.strip() else "error"
+
+    required = {name: pa.float64() for name in names if name in REQUIRED}
+    try:
+        table = pa_csv.read_csv(
+            source,
+            read_options=pa_csv.ReadOptions(column_names=list(names), block_size=1 << 24),
+            parse_options=pa_csv.ParseOptions(invalid_row_handler=on_bad_row),
+            convert_options=pa_csv.ConvertOptions(column_types=required, null_values=[""],
+                                                  strings_can_be_null=True),
+        )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, ValueError):
+        return None
+    columns = {}
+    for name in names:
+        column = table.column(name)
+        if pa.types.is_floating(column.type) or pa.types.is_integer(column.type) or pa.types.is_null(column.type):
+            values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)  # nulls arrive as NaN
+            if not values.flags.writeable:  # a view of Arrow's buffer; the Recording's arrays are numpy's own
+                values = values.copy()
+            empty = column.is_null().to_numpy(zero_copy_only=False) if column.null_count else False
+            columns[name] = np.ma.masked_array(values, mask=empty)
+        else:
+            columns[name] = np.array(column.fill_null("").to_pylist(), dtype=object)
+        table = table.drop_columns([name])  # frees each column's Arrow buffers once it is copied out
+    return columns
+
+
+def _read_with_numpy(body: bytes, names):
+    """numpy's C reader; it cannot take empty cells, so they become a sentinel first (a value no sensor or clock
+    produces) that marks them after the parse."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt warns on a body with no rows; that case is refused by the caller
+            table = np.loadtxt(io.BytesIO(_fill_empty_cells(body)), delimiter=",", comments="#", dtype=np.float64,
+                               ndmin=2, encoding=None)
+    except ValueError:
+        return None
+    if table.shape[0] and table.shape[1] != len(names):
+        return None
+    return {name: np.ma.masked_equal(table[:, i] if table.shape[0] else np.zeros(0), _EMPTY)
+            for i, name in enumerate(names)}
+
+
+def _unmask(column):
+    """A parsed column as the Recording keeps it: empty cells NaN (numbers), text as it is."""
+    if isinstance(column, np.ma.MaskedArray):
+        data = column.data
+        if column.mask is not np.ma.nomask and column.mask.any():
+            data[column.mask] = np.nan
+        return data
+    return column
 
 
 _EMPTY = -9.87654321e300
@@ -185,13 +319,14 @@ def _fill_empty_cells(body: bytes) -> bytes:
 
 
 def _refuse_literal_non_finite(table, names, line_of, source):
-    """A required cell written as nan or inf (rather than left empty) is an error; call before un-sentinelling."""
-    for i, name in enumerate(names):
+    """A required cell written as nan or inf (rather than left empty) is an error; empty cells are masked."""
+    for name in names:
         if name not in REQUIRED:
             continue
-        bad = np.flatnonzero(~np.isfinite(table[:, i]))
+        column = table[name]
+        bad = np.flatnonzero(~np.isfinite(column.data) & ~np.ma.getmaskarray(column))
         if bad.size:
-            cell = "inf" if np.isinf(table[bad[0], i]) else "nan"
+            cell = "inf" if np.isinf(column.data[bad[0]]) else "nan"
             raise RecordingError(source, line_of(bad[0]), f"column {name} is {cell}; required cells must be finite")
 
 
@@ -290,14 +425,21 @@ def _validate(columns, line_of, source):
         raise RecordingError(
             source, line_of(partial[0]), "has only some of mx,my,mz; leave all three empty or fill all three"
         )
-    dt = np.diff(columns["t"])
+    check_times(columns["t"], source, line_of)
+
+
+def check_times(t, source, line_of=None):
+    """Refuse times that repeat or go back, naming the first such row: its file line through `line_of(row)`, else
+    its row number (a log's rows have no lines). The recording reader and the fit's plausibility checks both use it."""
+    dt = np.diff(t)
     bad = np.flatnonzero(~(dt > 0))
     if bad.size:
-        i = bad[0] + 1
+        i = int(bad[0] + 1)
+        line = line_of(i) if line_of is not None else None
+        where = "" if line is not None else f"row {i + 1}: "
         raise RecordingError(
-            source, line_of(i),
-            f"time does not increase (t = {columns['t'][i]:g} after {columns['t'][i - 1]:g}); "
-            "times must be strictly increasing",
+            source, line,
+            f"{where}time does not increase (t = {t[i]:g} after {t[i - 1]:g}); times must be strictly increasing",
         )
 
 
@@ -321,10 +463,16 @@ class RecordingWriter:
         self._file = open_streaming(self.path, inputs=inputs) if file is None else file
         self._last_flush = time.monotonic()
         self.rows_written = 0
-        for key, value in (metadata or {}).items():
-            self._file.write(f"# {key}: {value}\n")
-        self._file.write(",".join(self.columns) + "\n")
-        self.flush()
+        try:
+            for key, value in (metadata or {}).items():
+                self._file.write(f"# {key}: {value}\n")
+            self._file.write(",".join(self.columns) + "\n")
+            self.flush()
+        except OSError as exc:  # a full disk before the first row: nothing recorded, so no file is left behind
+            if self._owns_file:
+                self._file.discard()
+            raise OutputError(f"Cannot write {self.path} ({exc.strerror or exc}); nothing was recorded and nothing "
+                              "there was changed, so free some space or choose another path.") from None
 
     def write_row(self, t, accel, gyro, mag=None, **extra):
         """One row; `mag=None` (or NaN) leaves mx,my,mz empty."""
