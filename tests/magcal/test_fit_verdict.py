@@ -38,14 +38,15 @@ def test_a_poor_calibration_is_refused_unless_forced():
 @pytest.fixture
 def poor_fit(monkeypatch):
     """`fit` whose method returns a calibration with an estimated error of 7.2° (the verdict is all under test)."""
-    from magcal.fit import fit as real_fit
+    real_fit = cli_offline.fit_flight
 
     def fit(rec, **options):
-        result = real_fit(rec, method="conventional", force=True)
-        result.quality["est_heading_rms_deg"] = 7.2
-        return result
+        outcome = real_fit(rec, **{**options, "method": "conventional", "force": True})
+        outcome.result.quality["est_heading_rms_deg"] = 7.2
+        outcome.result.quality.pop("kept_current", None)
+        return outcome
 
-    monkeypatch.setattr(cli_offline, "run_fit", fit)
+    monkeypatch.setattr(cli_offline, "fit_flight", fit)
 
 
 def test_fit_exits_1_on_a_poor_calibration_and_saves_nothing(poor_fit, short_turn_files, tmp_path):
