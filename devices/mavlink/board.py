@@ -1,17 +1,23 @@
-"""`mavlink://` boards: an ArduPilot flight controller's IMU and compass, through pymavlink, as ground stations
-talk to it (ArduPilot's MAVLink docs, "Requesting Data From The Autopilot" and "Parameters"; the MAVLink
-common message set):
+"""`mavlink://` boards: a flight controller's IMU and compass through pymavlink, as ground stations talk to it.
+`open_mavlink` names the autopilot from its HEARTBEAT and opens an `ArduPilotBoard` (here) or a `Px4Board`
+(devices.mavlink.px4_board); devices.mavlink.link holds what both do the same way.
 
-- connect: wait for the autopilot's HEARTBEAT (not another ground station's), name the autopilot and vehicle type,
-  refuse an armed vehicle (base_mode's MAV_MODE_FLAG_SAFETY_ARMED), fetch the parameters (PARAM_REQUEST_LIST,
-  missing indices asked again with PARAM_REQUEST_READ);
-- stream: MAV_CMD_SET_MESSAGE_INTERVAL for RAW_IMU (compass 1) or SCALED_IMU2 / SCALED_IMU3 (compasses 2, 3),
-  falling back to REQUEST_DATA_STREAM (MAV_DATA_STREAM_RAW_SENSORS) when the command is not accepted; those carry
-  acceleration in milli-g, angular rate in mrad/s and the field in milligauss, in ArduPilot's body frame (FRD);
-- the field arrives with the vehicle's COMPASS_* calibration applied; it is undone (devices.mavlink.compass) so
-  the samples are raw, as every other board's are;
-- write-back: each value with PARAM_SET, confirmed by the PARAM_VALUE echo; a mismatch or silence after retries
-  puts the previous values back and says so. ArduPilot saves a PARAM_SET at once, so nothing is staged.
+ArduPilot, from its source (libraries/GCS_MAVLink GCS_Common.cpp, libraries/AP_Compass):
+- stream: MAV_CMD_SET_MESSAGE_INTERVAL for the message carrying the compass (RAW_IMU: compass 1 with IMU 0;
+  SCALED_IMU2 / SCALED_IMU3: compass and IMU 2, 3), acceleration in milli-g, rates in mrad/s, field in milligauss,
+  all int16 (the C conversion truncates toward zero), body frame FRD. Interval 0 puts a message back to its
+  stream's default rate when done (set_message_interval: 0 "reset to default", -1 "stop"), which nothing saves.
+  Without that command, REQUEST_DATA_STREAM, which sets SRn_RAW_SENS of the link's port; ArduPlane saves it
+  (persist_streamrates), so the SRn_* values are read before and after, and put back when the stream stops;
+- SCALED_IMUn is sent whenever the vehicle has compass n, with zero acceleration and rates when it has no IMU n
+  (send_scaled_imu): its IMU is used only when live; otherwise the attitude comes from RAW_IMU's IMU 0;
+- the compass value is the 10 Hz average of the backend's readings, repeated in every message
+  (devices.mavlink.cadence takes each value once, at the centre of its window);
+- the field arrives corrected: M · (scale · (raw + OFS)) + COMPASS_MOT × current (COMPASS_MOTCT = 2, the battery
+  current, SYS_STATUS.current_battery in cA, -1 unknown, which ArduPilot then treats as no compensation) or
+  × throttle (MOTCT 1; 0 while disarmed), even while disarmed (AP_Compass_Backend::correct_field). All of it is
+  undone so the samples are raw, and a written calibration keeps the compensation at the turn's current in mind;
+- write-back: each value with PARAM_SET, confirmed by its echo (ArduPilot saves a PARAM_SET at once).
 """
 
 from __future__ import annotations
@@ -22,135 +28,94 @@ from typing import Any
 import numpy as np
 
 from devices.board import Backend, Board, BoardInfo, Capability, Sample
-from devices.errors import AddressError, BoardRejected, DeviceDisconnected, DeviceError, DeviceTimeout
+from devices.errors import AddressError, BoardRejected, DeviceError
 from devices.mavlink import compass as ardupilot
+from devices.mavlink.cadence import CompassCadence
+from devices.mavlink.link import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, SOURCE_COMPONENT, SOURCE_SYSTEM,
+                                  MavlinkLink, wait_heartbeat)
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 GRAVITY = 9.80665
-STREAMS = {1: ("RAW_IMU", 27), 2: ("SCALED_IMU2", 116), 3: ("SCALED_IMU3", 129)}
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_DATA_STREAM_RAW_SENSORS = 1
-MAV_PARAM_TYPE_REAL32 = 9
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_PX4 = 3, 8, 12
-MAV_TYPE_GCS = 6
-MAV_RESULT_ACCEPTED = 0
-SOURCE_SYSTEM, SOURCE_COMPONENT = 255, 190  # a ground station's ids (MAV_COMP_ID_MISSIONPLANNER)
+RAW_IMU, SCALED_IMU2, SCALED_IMU3, SYS_STATUS = 27, 116, 129, 1
+STREAMS = {1: ("RAW_IMU", RAW_IMU), 2: ("SCALED_IMU2", SCALED_IMU2), 3: ("SCALED_IMU3", SCALED_IMU3)}
+MAV_DATA_STREAM_RAW_SENSORS, MAV_DATA_STREAM_EXTENDED_STATUS = 1, 2
+STREAM_RATE_PARAMS = ("RAW_SENS", "EXT_STAT")   # SRn_<stream> of the streams magcal may ask for
 DEFAULT_RATE_HZ = 50.0
+CURRENT_RATE_HZ = 10.0                           # SYS_STATUS while the compass compensates for current
+COMPASS_PERIOD_S = 0.1                           # the 10 Hz task that reads the compass
 
 
-def _float32(value: float) -> float:
-    return float(np.float32(value))
+def untruncate(value: int) -> float:
+    """The mean of the values a C float -> int16 conversion truncates to `value` (toward zero)."""
+    return float(value) + (0.5 if value > 0 else -0.5 if value < 0 else 0.0)
 
 
-def _vehicle_name(heartbeat) -> str:
-    from pymavlink import mavutil
+class ArduPilotBoard(MavlinkLink):
+    """One compass (and the IMU beside it) of an ArduPilot vehicle. Open with `open_mavlink`."""
 
-    entry = mavutil.mavlink.enums["MAV_TYPE"].get(heartbeat.type)
-    kind = entry.name.removeprefix("MAV_TYPE_").replace("_", " ").lower() if entry else f"type {heartbeat.type}"
-    return kind
-
-
-class MavlinkBoard(Board):
-    """One compass (and the IMU reported beside it) of a flight controller. Open with `open_mavlink`."""
-
-    def __init__(self, connection, name: str, compass: int = 1, *, heartbeat_timeout: float = 5.0,
-                 reply_timeout: float = 1.0, retries: int = 3):
+    def __init__(self, connection, name: str, heartbeat, compass: int = 1, *, reply_timeout: float = 1.0,
+                 retries: int = 3):
         if compass not in STREAMS:
             raise AddressError(f"mavlink:// compass must be 1, 2 or 3, not {compass!r}.")
-        self.conn = connection
+        super().__init__(connection, name, heartbeat, reply_timeout=reply_timeout, retries=retries)
         self.compass = compass
-        self.reply_timeout = reply_timeout
-        self.retries = retries
-        self.params: dict[str, float] = {}
-        self._param_count = None
-        self._streaming = False
         self._rate_hz = DEFAULT_RATE_HZ
-        self._t0 = None
-        self._previous: dict | None = None
-        self._closed = False
-        self._seen_index: set[int] = set()
         self.stream_method: str | None = None
-        self.where = name
-        self._connect(name, heartbeat_timeout)
-
-    # --- connect ------------------------------------------------------------------------------------------
-
-    def _connect(self, name, timeout):
-        heartbeat = self._wait_heartbeat(name, timeout)
-        self.system, self.component = heartbeat.get_srcSystem(), heartbeat.get_srcComponent()
-        vehicle = _vehicle_name(heartbeat)
-        if heartbeat.autopilot == MAV_AUTOPILOT_PX4:
-            raise DeviceError(f"{name} runs PX4, whose magnetometer calibration (CAL_MAG*) magcal does not write "
-                              "yet; use an ArduPilot vehicle, or record with QGroundControl's log and fit it.")
-        if heartbeat.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
-            raise DeviceError(f"{name} answers as autopilot type {heartbeat.autopilot}, not ArduPilot; magcal "
-                              "talks to ArduPilot vehicles only.")
-        self._refuse_armed(heartbeat, f"The {vehicle} on {name}")
+        self._requested: list[int] = []
+        self._stream_rates_before: dict[str, float] = {}
+        self._cadence = CompassCadence(COMPASS_PERIOD_S)
+        self._imu_source: str | None = None
+        self._current_A: float | None = None
+        self._currents: list[float] = []
+        self.turn_current_A = 0.0   # the current the calibration <-> parameter conversion assumes
         self._fetch_params()
-        dev_id = int(self.params.get(ardupilot.param_name("DEV_ID", self.compass), 0))
+        self._params_at_connect = dict(self.params)
+        dev_id = int(self.params.get(ardupilot.param_name("DEV_ID", compass), 0))
         self.info = BoardInfo(
-            name=f"ArduPilot {vehicle} (system {self.system}) compass {self.compass}", kind="ardupilot",
-            firmware="ArduPilot", uid=f"sys{self.system}-compass{self.compass}-dev{dev_id:x}",
-            rates_hz={"accel": self._rate_hz, "gyro": self._rate_hz, "mag": self._rate_hz}, can_store=True,
+            name=f"ArduPilot {self.vehicle} (system {self.system}) compass {compass}", kind="ardupilot",
+            firmware="ArduPilot", uid=f"sys{self.system}-compass{compass}-dev{dev_id:x}",
+            rates_hz={"accel": self._rate_hz, "gyro": self._rate_hz, "mag": 1.0 / COMPASS_PERIOD_S}, can_store=True,
             capabilities=(Capability.NO_STAGING, Capability.NO_DEVIATION_TERMS, Capability.SYMMETRIC_SOFT_IRON_ONLY,
                           Capability.KEEPS_IRON_ONLY),
         )
-        self.vehicle = vehicle
+        self._refresh_correction()
+        if self._motor_type == 2:
+            self.turn_current_A = self._one_current_reading()
 
-    def _wait_heartbeat(self, name, timeout):
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self._recv(["HEARTBEAT"], left)
-            if msg is not None and msg.type != MAV_TYPE_GCS and msg.autopilot != MAV_AUTOPILOT_INVALID:
-                return msg
-        raise DeviceTimeout(f"No autopilot HEARTBEAT on {name} within {timeout:g} s; check the port, baud rate "
-                            "or UDP/TCP address, and that the flight controller is powered.")
+    # --- motor compensation ---------------------------------------------------------------------------------
 
-    @staticmethod
-    def _refuse_armed(heartbeat, what):
-        if heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
-            raise DeviceError(f"{what} is armed; disarm it first: magcal neither calibrates nor writes to an armed "
-                              "vehicle.")
+    @property
+    def _motor_type(self) -> int:
+        return int(self.params.get("COMPASS_MOTCT", 0))
 
-    def _recv(self, types, timeout):
+    def _mot(self) -> np.ndarray:
+        return np.array([self.params.get(ardupilot.param_name("MOT", self.compass, a), 0.0) for a in "XYZ"])
+
+    def motor_mG(self, current_A: float | None) -> np.ndarray:
+        """correct_field's motor offset: COMPASS_MOT × current with MOTCT 2 (none when the current is unknown),
+        × throttle with 1, which is 0 while disarmed (and magcal works only on a disarmed vehicle)."""
+        if self._motor_type == 2 and current_A is not None:
+            return self._mot() * current_A
+        return np.zeros(3)
+
+    def _note_current(self, msg) -> None:
+        self._current_A = msg.current_battery / 100.0 if msg.current_battery >= 0 else None
+        if self._current_A is not None:
+            self._currents.append(self._current_A)
+
+    def _one_current_reading(self) -> float:
+        """One SYS_STATUS current (A), asked for and then put back to its default rate; 0 when none comes."""
+        self.set_message_interval(SYS_STATUS, 1e6 / CURRENT_RATE_HZ)
         try:
-            msg = self.conn.recv_match(type=types, blocking=True, timeout=max(timeout, 0.0))
-        except OSError as exc:
-            raise DeviceDisconnected(f"The MAVLink link went away ({exc.strerror or exc}).") from None
-        if msg is not None and msg.get_type() == "HEARTBEAT" and msg.type != MAV_TYPE_GCS and \
-                getattr(self, "info", None) is not None:
-            self._refuse_armed(msg, self.info.name)
-        if msg is not None and msg.get_type() == "PARAM_VALUE":
-            self._note_param(msg)
-        return msg
-
-    def _note_param(self, msg):
-        self.params[msg.param_id] = float(msg.param_value)
-        self._param_count = msg.param_count
-        self._seen_index.add(msg.param_index)
-
-    def _fetch_params(self):
-        self._seen_index = set()
-        self.conn.mav.param_request_list_send(self.system, self.component)
-        for _ in range(self.retries + 1):
-            quiet_until = time.monotonic() + self.reply_timeout
-            while time.monotonic() < quiet_until:
-                if self._recv(["PARAM_VALUE"], quiet_until - time.monotonic()) is not None:
-                    quiet_until = time.monotonic() + self.reply_timeout
-                if self._param_count is not None and len(self._seen_index) >= self._param_count:
-                    return
-            if self._param_count is None:
-                break
-            for index in sorted(set(range(self._param_count)) - self._seen_index):
-                self.conn.mav.param_request_read_send(self.system, self.component, b"", index)
-        if not self.params:
-            raise DeviceTimeout(f"The vehicle on {self.where} sent no "
-                                "parameters; check that the link is two-way (a read-only telemetry port cannot "
-                                "be calibrated).")
-        if self._param_count is not None and len(self._seen_index) < self._param_count:
-            raise DeviceTimeout(f"The vehicle sent {len(self._seen_index)} of its {self._param_count} parameters; "
-                                "the link loses messages, try again or use a faster link.")
+            deadline = time.monotonic() + 3.0 / CURRENT_RATE_HZ + self.reply_timeout
+            while (left := deadline - time.monotonic()) > 0:
+                msg = self._recv(["SYS_STATUS"], left)
+                if msg is not None:
+                    self._note_current(msg)
+                    return self._current_A or 0.0
+            return 0.0
+        finally:
+            self.set_message_interval(SYS_STATUS, 0)
 
     # --- Board: identify and stream -----------------------------------------------------------------------
 
@@ -160,71 +125,132 @@ class MavlinkBoard(Board):
     def _start_stream(self, rate_hz: float | None) -> None:
         self._rate_hz = float(rate_hz or DEFAULT_RATE_HZ)
         self._refresh_correction()
-        name, msg_id = STREAMS[self.compass]
-        if self._command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / self._rate_hz):
+        self._cadence = CompassCadence(COMPASS_PERIOD_S)
+        self._imu_source = "RAW_IMU" if self.compass == 1 else None
+        self._currents = []
+        _, msg_id = STREAMS[self.compass]
+        wanted = [msg_id] + ([RAW_IMU] if self.compass != 1 else [])
+        extra = [SYS_STATUS] if self._motor_type == 2 else []
+        self._requested = []
+        if self.set_message_interval(msg_id, 1e6 / self._rate_hz):
             self.stream_method = "SET_MESSAGE_INTERVAL"
+            self._requested.append(msg_id)
+            for other in wanted[1:] + extra:
+                rate = CURRENT_RATE_HZ if other == SYS_STATUS else self._rate_hz
+                if self.set_message_interval(other, 1e6 / rate):
+                    self._requested.append(other)
         else:
-            self.conn.mav.request_data_stream_send(self.system, self.component, MAV_DATA_STREAM_RAW_SENSORS,
-                                                   int(round(self._rate_hz)), 1)
             self.stream_method = "REQUEST_DATA_STREAM"
+            self._request_data_streams(extra)
         self._streaming = True
+
+    def _request_data_streams(self, extra) -> None:
+        """REQUEST_DATA_STREAM for the raw sensors (and the extended status when the current is needed); the
+        SRn_* it changes are found by reading them before and after, to be put back when the stream stops."""
+        names = self._stream_rate_names()
+        before = {name: self.params[name] for name in names}
+        streams = [(MAV_DATA_STREAM_RAW_SENSORS, self._rate_hz)]
+        if extra:
+            streams.append((MAV_DATA_STREAM_EXTENDED_STATUS, CURRENT_RATE_HZ))
+        for stream, rate in streams:
+            self.conn.mav.request_data_stream_send(self.system, self.component, stream, int(round(rate)), 1)
+        time.sleep(min(0.2, self.reply_timeout))
+        self._stream_rates_before = {}
+        for name in names:
+            if self._read_param(name) != before[name]:
+                self._stream_rates_before[name] = before[name]
+
+    def _stream_rate_names(self) -> list[str]:
+        return sorted(name for name in self.params if name.startswith("SR") and name.split("_", 1)[-1] in
+                      STREAM_RATE_PARAMS and name[2:name.index("_")].isdigit())
 
     def _stop_stream(self) -> None:
         if not self._streaming:
             return
-        name, msg_id = STREAMS[self.compass]
+        self._streaming = False
         if self.stream_method == "SET_MESSAGE_INTERVAL":
-            self._command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)  # -1: stop sending it
+            for msg_id in self._requested:
+                self.set_message_interval(msg_id, 0)   # back to the default rate of its stream (SRn_*)
         else:
-            self.conn.mav.request_data_stream_send(self.system, self.component, MAV_DATA_STREAM_RAW_SENSORS, 0, 0)
+            self._restore_stream_rates()
+        if self._currents:
+            self.turn_current_A = float(np.mean(self._currents))
 
-    def _command(self, command, *params) -> bool:
-        """COMMAND_LONG, waiting for its COMMAND_ACK; True when accepted, False when refused or unanswered."""
-        values = list(params) + [0.0] * (7 - len(params))
-        for confirmation in range(self.retries):
-            self.conn.mav.command_long_send(self.system, self.component, command, confirmation, *values)
-            deadline = time.monotonic() + self.reply_timeout
-            while (left := deadline - time.monotonic()) > 0:
-                msg = self._recv(["COMMAND_ACK"], left)
-                if msg is not None and msg.command == command:
-                    return msg.result == MAV_RESULT_ACCEPTED
-        return False
+    def _restore_stream_rates(self) -> None:
+        """Each changed SRn_<stream> back to its value: REQUEST_DATA_STREAM at that rate (which ArduPlane saves
+        again), then read back, and PARAM_SET where it still differs."""
+        streams = {"RAW_SENS": MAV_DATA_STREAM_RAW_SENSORS, "EXT_STAT": MAV_DATA_STREAM_EXTENDED_STATUS}
+        for name, value in self._stream_rates_before.items():
+            stream = streams[name.split("_", 1)[1]]
+            self.conn.mav.request_data_stream_send(self.system, self.component, stream, int(value),
+                                                   1 if value > 0 else 0)
+        time.sleep(min(0.2, self.reply_timeout))
+        for name, value in self._stream_rates_before.items():
+            if self._read_param(name) != value:
+                self._set_param(name, value)
+        self._stream_rates_before = {}
 
     def _read_samples(self, timeout: float) -> list[Sample]:
         name, _ = STREAMS[self.compass]
-        samples: list[Sample] = []
+        types = list({name, "RAW_IMU", "SYS_STATUS", "HEARTBEAT", "PARAM_VALUE"})
         deadline = time.monotonic() + timeout
+        out: list[Sample] = []
         while True:
-            wait = deadline - time.monotonic() if not samples else 0.0
-            msg = self._recv([name, "HEARTBEAT", "PARAM_VALUE"], wait)
+            out += self._cadence.ready()
+            now = time.monotonic()
+            if out and now >= deadline:
+                return out
+            msg = self._recv(types, 0.0 if out else deadline - now)
             if msg is None:
-                if samples or time.monotonic() >= deadline:
-                    return samples
+                if out or time.monotonic() >= deadline:
+                    return out
                 continue
-            if msg.get_type() == name:
-                samples.append(self._sample(msg))
+            kind = msg.get_type()
+            if kind == "SYS_STATUS":
+                self._note_current(msg)
+            elif kind == name:
+                self._take_compass(msg)
+            elif kind == "RAW_IMU" and self._imu_source == "RAW_IMU":
+                self._take_imu(msg)
 
-    def _sample(self, msg) -> Sample:
-        stamp = msg.time_usec * 1e-6 if hasattr(msg, "time_usec") else msg.time_boot_ms * 1e-3
-        if self._t0 is None:
-            self._t0 = stamp
-        accel = (float(msg.xacc) * GRAVITY / 1000.0, float(msg.yacc) * GRAVITY / 1000.0,
-                 float(msg.zacc) * GRAVITY / 1000.0)
-        gyro = (float(msg.xgyro) / 1000.0, float(msg.ygyro) / 1000.0, float(msg.zgyro) / 1000.0)
-        field = (msg.xmag, msg.ymag, msg.zmag)
-        raw = ardupilot.undo([field], *self._correction)[0] / ardupilot.MILLIGAUSS_PER_UT
-        return Sample(stamp - self._t0, accel, gyro, (float(raw[0]), float(raw[1]), float(raw[2])))
+    def _take_compass(self, msg) -> None:
+        t = _stamp(msg)
+        if self._imu_source is None:  # the first SCALED_IMUn says whether the vehicle has IMU n
+            live = any((msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro))
+            self._imu_source = "SCALED" if live else "RAW_IMU"
+        if self._imu_source != "RAW_IMU" or self.compass == 1:
+            self._take_imu(msg)
+        key = (msg.xmag, msg.ymag, msg.zmag)
+        field = [untruncate(v) for v in key]
+        ofs, matrix, scale = self._correction
+        raw = ardupilot.undo([field], ofs, matrix, scale, self.motor_mG(self._current_A))[0] / \
+            ardupilot.MILLIGAUSS_PER_UT
+        self._cadence.compass(t, tuple(float(v) for v in raw), key=key)
+
+    def _take_imu(self, msg) -> None:
+        accel = tuple(untruncate(v) * GRAVITY / 1000.0 for v in (msg.xacc, msg.yacc, msg.zacc))
+        gyro = tuple(untruncate(v) / 1000.0 for v in (msg.xgyro, msg.ygyro, msg.zgyro))
+        self._cadence.imu(_stamp(msg), accel, gyro)
 
     def _refresh_correction(self):
         self._correction = ardupilot.correction_of(self.params, self.compass)
 
+    def _params_changed(self) -> None:
+        self._refresh_correction()
+
+    @property
+    def clock_origin_s(self) -> float | None:
+        """The vehicle's boot time (s) that sample time 0 stands for in the current stream."""
+        return self._cadence.t0
+
     # --- Board: calibration -------------------------------------------------------------------------------
 
     def _get_calibration(self, which: str) -> CalibrationRecord | None:
-        """What the vehicle holds now (re-read from it): ArduPilot keeps one calibration, so every slot is it."""
+        """What the vehicle holds now (re-read from it) as it applies it at the turn's current: ArduPilot keeps
+        one calibration, so every slot is it."""
         for name in ardupilot.calibration_params(self.compass):
             self._read_param(name)
-        hard, soft = ardupilot.as_hard_soft(self.params, self.compass)
+        hard, soft = ardupilot.as_hard_soft(self.params, self.compass, motor_mG=self.motor_mG(self.turn_current_A))
         # The vehicle keeps no method or date: its calibration reads as "external" (METHOD_IDS).
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(float(v) for v in hard),
                                  soft_iron=tuple(float(v) for v in soft.ravel()))
@@ -235,116 +261,35 @@ class MavlinkBoard(Board):
                                 "calibration cannot be written to it; fit with an ellipsoid or conventional "
                                 "method.", code="OUT_OF_RANGE")
         hard, soft = np.array(record.hard_iron_uT), np.array(record.soft_iron).reshape(3, 3)
-        found = ardupilot.problems(hard, soft, self.params, self.compass)
+        motor = self.motor_mG(self.turn_current_A)
+        found = ardupilot.problems(hard, soft, self.params, self.compass, motor_mG=motor)
         if found:
             raise BoardRejected(f"ArduPilot would refuse this calibration: {'; '.join(found)}.", code="OUT_OF_RANGE")
         values = ardupilot.params_for(hard, soft, self.params.get(ardupilot.param_name("SCALE", self.compass), 0.0),
-                                      self.compass)
+                                      self.compass, motor_mG=motor)
         self.write_params(values)
 
-    def write_params(self, values: dict) -> None:
-        """Set each parameter and confirm its echo; on any failure put back the previous values, then raise."""
-        previous = {name: self.params[name] for name in values if name in self.params}
-        missing = [name for name in values if name not in self.params]
-        if missing:
-            raise BoardRejected(f"The vehicle has no parameter {missing[0]}; is compass {self.compass} "
-                                "configured?", code="OUT_OF_RANGE")
-        self._previous = previous
-        done = []
-        try:
-            for name, value in values.items():
-                self._set_param(name, value)
-                done.append(name)
-        except DeviceError as exc:
-            restored = self._put_back({n: previous[n] for n in [*done, name]})
-            raise DeviceError(f"Writing {name} failed ({str(exc).rstrip('.')}); {restored}.") from None
-        finally:
-            self._refresh_correction()
-
-    def _put_back(self, previous: dict) -> str:
-        failed = []
-        for name, value in previous.items():
-            try:
-                self._set_param(name, value)
-            except DeviceError:
-                failed.append(name)
-        self._refresh_correction()
-        if failed:
-            return (f"putting the previous values back failed for {', '.join(failed)}, so check them with "
-                    "`magcal read`")
-        return "the previous values were put back"
-
-    def _set_param(self, name: str, value: float) -> None:
-        want = _float32(value)
-        last = None
-        for _ in range(self.retries):
-            self.conn.mav.param_set_send(self.system, self.component, name.encode(), want, MAV_PARAM_TYPE_REAL32)
-            echo = self._wait_param(name)
-            if echo is None:
-                continue
-            last = echo
-            if _float32(echo) == want:
-                return
-        if last is None:
-            raise DeviceTimeout(f"no PARAM_VALUE came back for {name} after {self.retries} tries")
-        raise BoardRejected(f"the vehicle echoed {name} = {last:.7g}, not {want:.7g}", code="MISMATCH")
-
-    def _read_param(self, name: str) -> float:
-        for _ in range(self.retries):
-            self.conn.mav.param_request_read_send(self.system, self.component, name.encode(), -1)
-            value = self._wait_param(name)
-            if value is not None:
-                return value
-        raise DeviceTimeout(f"The vehicle did not answer a read of {name} after {self.retries} tries.")
-
-    def _wait_param(self, name: str):
-        deadline = time.monotonic() + self.reply_timeout
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self._recv(["PARAM_VALUE"], left)
-            if msg is not None and msg.param_id == name:
-                return float(msg.param_value)
-        return None
-
-    def commit(self) -> None:
-        """Nothing to do: ArduPilot saves each PARAM_SET to its storage as it takes it."""
-
-    def revert(self) -> None:
-        """Put back the values the last write replaced (a failed read-back asks for this)."""
-        if self._previous:
-            previous, self._previous = self._previous, None
-            for name, value in previous.items():
-                self._set_param(name, value)
-            self._refresh_correction()
-
-    # --- backup and restore of every COMPASS_* parameter ----------------------------------------------------
+    # --- backup and restore -------------------------------------------------------------------------------
 
     def compass_parameters(self) -> dict:
         """Every COMPASS_* parameter the vehicle has, as fetched (and as written since)."""
         return {name: value for name, value in sorted(self.params.items()) if name.startswith("COMPASS_")}
 
     def backup_state(self) -> dict:
-        """What a backup keeps beyond the calibration record: all COMPASS_* parameters."""
-        return {"compass_params": self.compass_parameters()}
+        """What a backup keeps beyond the calibration record: every COMPASS_* parameter, and the stream rates
+        (SRn_RAW_SENS, SRn_EXT_STAT) as they were when magcal connected, since a REQUEST_DATA_STREAM changes them
+        and ArduPlane saves that. `restore` puts back each one that differs."""
+        rates = {name: self._params_at_connect[name] for name in self._stream_rate_names()
+                 if name in self._params_at_connect}
+        return {"compass_params": {**self.compass_parameters(), **rates}}
 
-    def restore_parameters(self, saved: dict) -> list[str]:
-        """Set every saved COMPASS_* parameter that differs now (read-back confirmed); the names it changed."""
-        unknown = [name for name in saved if name not in self.params]
-        if unknown:
-            raise BoardRejected(f"The vehicle has no parameter {unknown[0]}, so this backup is not from it.",
-                                code="OUT_OF_RANGE")
-        changed = {name: float(value) for name, value in saved.items()
-                   if _float32(self.params[name]) != _float32(value)}
-        if changed:
-            self.write_params(changed)
-        return list(changed)
 
-    # --- close ---------------------------------------------------------------------------------------------
+def _stamp(msg) -> float:
+    """The vehicle's boot time of a message (RAW_IMU: µs, SCALED_IMUn: ms), in seconds."""
+    return msg.time_usec * 1e-6 if hasattr(msg, "time_usec") else msg.time_boot_ms * 1e-3
 
-    def _close(self) -> None:
-        try:
-            self.conn.close()
-        except OSError:
-            pass
+
+MavlinkBoard = ArduPilotBoard   # the name the ArduPilot-only driver had
 
 
 def connection_string(target: str) -> str:
@@ -357,8 +302,8 @@ def connection_string(target: str) -> str:
 
 
 def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: float | None = None,
-                 _connection: Any = None) -> MavlinkBoard:
-    """mavlink://LINK[?baud=115200&compass=1|2|3&timeout=S]."""
+                 _connection: Any = None) -> Board:
+    """mavlink://LINK[?baud=115200&compass=1|2|3&timeout=S]: the autopilot named by its HEARTBEAT."""
     try:
         from pymavlink import mavutil
     except ImportError:
@@ -372,17 +317,24 @@ def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: flo
                                                          source_component=SOURCE_COMPONENT, autoreconnect=False)
     except Exception as exc:  # pymavlink raises serial, socket and its own errors alike
         raise DeviceError(f"Cannot open the MAVLink link {device} ({exc}); check the port or address.") from None
+    name = f"mavlink://{device}"
     try:
-        if timeout:
-            return MavlinkBoard(conn, f"mavlink://{device}", compass, heartbeat_timeout=timeout)
-        return MavlinkBoard(conn, f"mavlink://{device}", compass)
+        heartbeat = wait_heartbeat(conn, name, timeout or 5.0)
+        if heartbeat.autopilot == MAV_AUTOPILOT_PX4:
+            from devices.mavlink.px4_board import Px4Board
+
+            return Px4Board(conn, name, heartbeat, compass)
+        if heartbeat.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
+            raise DeviceError(f"{name} answers as autopilot type {heartbeat.autopilot}, neither ArduPilot nor "
+                              "PX4; magcal talks to those two only.")
+        return ArduPilotBoard(conn, name, heartbeat, compass)
     except BaseException:
         conn.close()
         raise
 
 
 class MavlinkBackend(Backend):
-    """mavlink://LINK: an ArduPilot flight controller's compass and IMU."""
+    """mavlink://LINK: an ArduPilot or PX4 flight controller's compass and IMU."""
 
     scheme = "mavlink"
     form = ("mavlink:///dev/ttyACM0?baud=115200, mavlink://udp:0.0.0.0:14550 or mavlink://tcp:HOST:5760 "
