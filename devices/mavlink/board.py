@@ -32,7 +32,7 @@ from devices.errors import AddressError, BoardRejected, DeviceError
 from devices.mavlink import compass as ardupilot
 from devices.mavlink.cadence import CompassCadence
 from devices.mavlink.link import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, SOURCE_COMPONENT, SOURCE_SYSTEM,
-                                  MavlinkLink, wait_heartbeat)
+                                  MavlinkLink, float32, wait_heartbeat)
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 GRAVITY = 9.80665
@@ -67,6 +67,7 @@ class ArduPilotBoard(MavlinkLink):
         self._imu_source: str | None = None
         self._current_A: float | None = None
         self._currents: list[float] = []
+        self._written: tuple[dict, CalibrationRecord] | None = None
         self.turn_current_A = 0.0   # the current the calibration <-> parameter conversion assumes
         self._fetch_params()
         self._params_at_connect = dict(self.params)
@@ -248,8 +249,14 @@ class ArduPilotBoard(MavlinkLink):
     def _get_calibration(self, which: str) -> CalibrationRecord | None:
         """What the vehicle holds now (re-read from it) as it applies it at the turn's current: ArduPilot keeps
         one calibration, so every slot is it."""
-        for name in ardupilot.calibration_params(self.compass):
+        names = ardupilot.calibration_params(self.compass)
+        for name in names:
             self._read_param(name)
+        if self._written is not None and all(self._same(n, self.params[n], v) for n, v in self._written[0].items()):
+            # It holds exactly the binary32 parameters this record was written as. Converting them back would
+            # differ from the record by OFS's rounding, which with a large motor term is more than the hard
+            # iron's own binary32 rounding that a read-back comparison allows.
+            return self._written[1]
         hard, soft = ardupilot.as_hard_soft(self.params, self.compass, motor_mG=self.motor_mG(self.turn_current_A))
         # The vehicle keeps no method or date: its calibration reads as "external" (METHOD_IDS).
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(float(v) for v in hard),
@@ -267,7 +274,9 @@ class ArduPilotBoard(MavlinkLink):
             raise BoardRejected(f"ArduPilot would refuse this calibration: {'; '.join(found)}.", code="OUT_OF_RANGE")
         values = ardupilot.params_for(hard, soft, self.params.get(ardupilot.param_name("SCALE", self.compass), 0.0),
                                       self.compass, motor_mG=motor)
+        self._written = None
         self.write_params(values)
+        self._written = ({name: float32(value) for name, value in values.items()}, record)
 
     # --- backup and restore -------------------------------------------------------------------------------
 

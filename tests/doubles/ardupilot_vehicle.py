@@ -344,37 +344,53 @@ class FakeArduPilotVehicle(VehicleLink):
         target = (now - self._clock_started) * self.speed
         t, accel, gyro, mag = self.source.read_until(target)
         self._board_t = target
-        for i in range(len(t)):
-            self._sensor_sample(float(t[i]), mag[i])
-            for msg_id in STREAM_OF:
-                interval = self.interval(msg_id)
-                if interval is None:
-                    self._next_send.pop(msg_id, None)
-                    continue
-                due = self._next_send.setdefault(msg_id, t[i])
-                if t[i] + 1e-9 >= due:
-                    self._next_send[msg_id] = max(due + interval, t[i])
-                    self._send(msg_id, float(t[i]), accel[i], gyro[i])
+        i = 0
+        while i < len(t):
+            # the rows up to the next 10 Hz compass read share one battery current: accumulate them at once
+            j = int(np.searchsorted(t, self._next_read - 1e-9, side="left"))
+            if j <= i:
+                self._compass_read(float(t[i]))
+                continue
+            j = min(j, len(t))
+            self._accumulate(t[i:j], mag[i:j])
+            for k in range(i, j):
+                self._send_due(float(t[k]), accel[k], gyro[k])
+            i = j
 
-    def _sensor_sample(self, t, mag_uT):
-        """One backend reading per compass (accumulate_sample), then the 10 Hz read when it is due."""
-        if t + 1e-9 >= self._next_read:  # update_batt_compass: battery.read(), then compass.read() drains
-            self._battery_A = self._read_battery()
-            for c, acc in self._accum.items():
-                if acc[2]:
-                    self._field[c] = acc[0] / acc[2]
-                    self.compass_updates[c].append((t, acc[3] / acc[2], acc[1] / acc[2]))
-                self._accum[c] = [np.zeros(3), np.zeros(3), 0, 0.0]
-            self._next_read += 1.0 / COMPASS_READ_HZ
-        if not np.all(np.isfinite(mag_uT)):
+    def _accumulate(self, t, mag_uT):
+        """Backend readings (accumulate_sample): each corrected (correct_field) and summed, for every compass."""
+        ok = np.all(np.isfinite(mag_uT), axis=1)
+        t, mag_uT = t[ok], mag_uT[ok]
+        if not len(t):
             return
         for c, acc in self._accum.items():
             raw = self._raw_uT(c, mag_uT)
-            corrected = vehicle_field(raw[None, :] * 10.0, self.params, self._motor_mG(c), compass=c)[0]
-            acc[0] = acc[0] + corrected
-            acc[1] = acc[1] + raw
-            acc[2] += 1
-            acc[3] += t
+            corrected = vehicle_field(raw * 10.0, self.params, self._motor_mG(c), compass=c)
+            acc[0] = acc[0] + corrected.sum(axis=0)
+            acc[1] = acc[1] + raw.sum(axis=0)
+            acc[2] += len(t)
+            acc[3] += float(t.sum())
+
+    def _compass_read(self, t):
+        """update_batt_compass at 10 Hz: battery.read(), then compass.read() publishes each average."""
+        self._battery_A = self._read_battery()
+        for c, acc in self._accum.items():
+            if acc[2]:
+                self._field[c] = acc[0] / acc[2]
+                self.compass_updates[c].append((t, acc[3] / acc[2], acc[1] / acc[2]))
+            self._accum[c] = [np.zeros(3), np.zeros(3), 0, 0.0]
+        self._next_read += 1.0 / COMPASS_READ_HZ
+
+    def _send_due(self, t, accel, gyro):
+        for msg_id in STREAM_OF:
+            interval = self.interval(msg_id)
+            if interval is None:
+                self._next_send.pop(msg_id, None)
+                continue
+            due = self._next_send.setdefault(msg_id, t)
+            if t + 1e-9 >= due:
+                self._next_send[msg_id] = max(due + interval, t)
+                self._send(msg_id, t, accel, gyro)
 
     def _send(self, msg_id, t, accel, gyro):
         if msg_id == SYS_STATUS:
