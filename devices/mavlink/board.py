@@ -50,25 +50,174 @@ def untruncate(value: int) -> float:
     return float(value) + (0.5 if value > 0 else -0.5 if value < 0 else 0.0)
 
 
-class ArduPilotBoard(MavlinkLink):
-    """One compass (and the IMU beside it) of an ArduPilot vehicle. Open with `open_mavlink`."""
+class StreamingBoard(MavlinkLink):
+    """One compass of a MAVLink vehicle and the IMU beside it, streamed as a subclass names: `MAG_STREAMS` (the
+    message of each compass, which also carries an IMU, zero when the vehicle lacks it), `IMU_STREAM` (the IMU
+    to use then), `CURRENT_STREAM` (the battery current, when `_wants_current`), `_raw_field` (a message's field
+    as raw µT in the body frame) and `_fallback_stream` (when SET_MESSAGE_INTERVAL is refused)."""
+
+    MAG_STREAMS: dict[int, tuple[str, int]] = {}
+    IMU_STREAM: tuple[str, int] = ("", 0)
+    CURRENT_STREAM: tuple[str, int] = ("", 0)
+    COMPASS_PERIOD_S = 0.1
+    AVERAGED = True
 
     def __init__(self, connection, name: str, heartbeat, compass: int = 1, *, reply_timeout: float = 1.0,
                  retries: int = 3):
-        if compass not in STREAMS:
+        if compass not in self.MAG_STREAMS:
             raise AddressError(f"mavlink:// compass must be 1, 2 or 3, not {compass!r}.")
         super().__init__(connection, name, heartbeat, reply_timeout=reply_timeout, retries=retries)
         self.compass = compass
         self._rate_hz = DEFAULT_RATE_HZ
         self.stream_method: str | None = None
         self._requested: list[int] = []
-        self._stream_rates_before: dict[str, float] = {}
-        self._cadence = CompassCadence(COMPASS_PERIOD_S)
+        self._cadence = self._new_cadence()
         self._imu_source: str | None = None
         self._current_A: float | None = None
         self._currents: list[float] = []
         self._written: tuple[dict, CalibrationRecord] | None = None
         self.turn_current_A = 0.0   # the current the calibration <-> parameter conversion assumes
+
+    def _new_cadence(self) -> CompassCadence:
+        return CompassCadence(self.COMPASS_PERIOD_S, averaged=self.AVERAGED)
+
+    # --- hooks ----------------------------------------------------------------------------------------------
+
+    def _wants_current(self) -> bool:
+        return False
+
+    def _current_from(self, msg) -> float | None:
+        """The battery current (A) of a CURRENT_STREAM message, None when unknown (current_battery -1, in cA)."""
+        return msg.current_battery / 100.0 if msg.current_battery >= 0 else None
+
+    def _raw_field(self, msg) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def _fallback_stream(self, extra) -> None:
+        raise DeviceError(f"{self.info.name} refused MAV_CMD_SET_MESSAGE_INTERVAL, so magcal cannot ask it for its "
+                          "compass; update its firmware.")
+
+    def _stop_fallback(self) -> None:
+        """Undo what `_fallback_stream` changed."""
+
+    # --- current ----------------------------------------------------------------------------------------------
+
+    def _note_current(self, msg) -> None:
+        self._current_A = self._current_from(msg)
+        if self._current_A is not None:
+            self._currents.append(self._current_A)
+
+    def _one_current_reading(self) -> float:
+        """One battery current (A), asked for and then put back to its default rate; 0 when none comes."""
+        name, msg_id = self.CURRENT_STREAM
+        self.set_message_interval(msg_id, 1e6 / CURRENT_RATE_HZ)
+        try:
+            deadline = time.monotonic() + 3.0 / CURRENT_RATE_HZ + self.reply_timeout
+            while (left := deadline - time.monotonic()) > 0:
+                msg = self._recv([name], left)
+                if msg is not None:
+                    self._note_current(msg)
+                    if self._current_A is not None:
+                        return self._current_A
+            return 0.0
+        finally:
+            self.set_message_interval(msg_id, 0)
+
+    # --- Board: identify and stream -----------------------------------------------------------------------
+
+    def identify(self) -> BoardInfo:
+        return self.info
+
+    def _start_stream(self, rate_hz: float | None) -> None:
+        self._rate_hz = float(rate_hz or DEFAULT_RATE_HZ)
+        self._params_changed()
+        self._cadence = self._new_cadence()
+        self._imu_source = self.IMU_STREAM[0] if self.compass == 1 else None
+        self._currents = []
+        _, msg_id = self.MAG_STREAMS[self.compass]
+        wanted = [msg_id] + ([self.IMU_STREAM[1]] if self.compass != 1 else [])
+        extra = [self.CURRENT_STREAM[1]] if self._wants_current() else []
+        self._requested = []
+        if self.set_message_interval(msg_id, 1e6 / self._rate_hz):
+            self.stream_method = "SET_MESSAGE_INTERVAL"
+            self._requested.append(msg_id)
+            for other in wanted[1:] + extra:
+                rate = CURRENT_RATE_HZ if other == self.CURRENT_STREAM[1] else self._rate_hz
+                if self.set_message_interval(other, 1e6 / rate):
+                    self._requested.append(other)
+        else:
+            self.stream_method = "REQUEST_DATA_STREAM"
+            self._fallback_stream(extra)
+        self._streaming = True
+
+    def _stop_stream(self) -> None:
+        if not self._streaming:
+            return
+        self._streaming = False
+        if self.stream_method == "SET_MESSAGE_INTERVAL":
+            for msg_id in self._requested:
+                self.set_message_interval(msg_id, 0)   # back to its default rate (0: "reset to default")
+        else:
+            self._stop_fallback()
+        if self._currents:
+            self.turn_current_A = float(np.mean(self._currents))
+
+    def _read_samples(self, timeout: float) -> list[Sample]:
+        name, _ = self.MAG_STREAMS[self.compass]
+        imu, current = self.IMU_STREAM[0], self.CURRENT_STREAM[0]
+        types = list({name, imu, current, "HEARTBEAT", "PARAM_VALUE"})
+        deadline = time.monotonic() + timeout
+        out: list[Sample] = []
+        while True:
+            out += self._cadence.ready()
+            now = time.monotonic()
+            if out and now >= deadline:
+                return out
+            msg = self._recv(types, 0.0 if out else deadline - now)
+            if msg is None:
+                if out or time.monotonic() >= deadline:
+                    return out
+                continue
+            kind = msg.get_type()
+            if kind == current:
+                self._note_current(msg)
+            elif kind == name:
+                self._take_compass(msg)
+            elif kind == imu and self._imu_source == imu:
+                self._take_imu(msg)
+
+    def _take_compass(self, msg) -> None:
+        t = _stamp(msg)
+        if self._imu_source is None:  # the first message says whether the vehicle has an IMU beside this compass
+            live = any((msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro))
+            self._imu_source = "own" if live else self.IMU_STREAM[0]
+        if self._imu_source != self.IMU_STREAM[0] or self.compass == 1:
+            self._take_imu(msg)
+        self._cadence.compass(t, self._raw_field(msg), key=(msg.xmag, msg.ymag, msg.zmag))
+
+    def _take_imu(self, msg) -> None:
+        accel = tuple(untruncate(v) * GRAVITY / 1000.0 for v in (msg.xacc, msg.yacc, msg.zacc))
+        gyro = tuple(untruncate(v) / 1000.0 for v in (msg.xgyro, msg.ygyro, msg.zgyro))
+        self._cadence.imu(_stamp(msg), accel, gyro)
+
+    @property
+    def clock_origin_s(self) -> float | None:
+        """The vehicle's boot time (s) that sample time 0 stands for in the current stream."""
+        return self._cadence.t0
+
+
+class ArduPilotBoard(StreamingBoard):
+    """One compass (and the IMU beside it) of an ArduPilot vehicle. Open with `open_mavlink`."""
+
+    MAG_STREAMS = STREAMS
+    IMU_STREAM = ("RAW_IMU", RAW_IMU)
+    CURRENT_STREAM = ("SYS_STATUS", SYS_STATUS)
+    COMPASS_PERIOD_S = COMPASS_PERIOD_S
+
+    def __init__(self, connection, name: str, heartbeat, compass: int = 1, *, reply_timeout: float = 1.0,
+                 retries: int = 3):
+        super().__init__(connection, name, heartbeat, compass, reply_timeout=reply_timeout, retries=retries)
+        self._stream_rates_before: dict[str, float] = {}
         self._fetch_params()
         self._params_at_connect = dict(self.params)
         dev_id = int(self.params.get(ardupilot.param_name("DEV_ID", compass), 0))
@@ -80,7 +229,7 @@ class ArduPilotBoard(MavlinkLink):
                           Capability.KEEPS_IRON_ONLY),
         )
         self._refresh_correction()
-        if self._motor_type == 2:
+        if self._wants_current():
             self.turn_current_A = self._one_current_reading()
 
     # --- motor compensation ---------------------------------------------------------------------------------
@@ -88,6 +237,9 @@ class ArduPilotBoard(MavlinkLink):
     @property
     def _motor_type(self) -> int:
         return int(self.params.get("COMPASS_MOTCT", 0))
+
+    def _wants_current(self) -> bool:
+        return self._motor_type == 2
 
     def _mot(self) -> np.ndarray:
         return np.array([self.params.get(ardupilot.param_name("MOT", self.compass, a), 0.0) for a in "XYZ"])
@@ -99,53 +251,16 @@ class ArduPilotBoard(MavlinkLink):
             return self._mot() * current_A
         return np.zeros(3)
 
-    def _note_current(self, msg) -> None:
-        self._current_A = msg.current_battery / 100.0 if msg.current_battery >= 0 else None
-        if self._current_A is not None:
-            self._currents.append(self._current_A)
+    def _raw_field(self, msg) -> tuple[float, float, float]:
+        field = [untruncate(v) for v in (msg.xmag, msg.ymag, msg.zmag)]
+        ofs, matrix, scale = self._correction
+        raw = ardupilot.undo([field], ofs, matrix, scale, self.motor_mG(self._current_A))[0] / \
+            ardupilot.MILLIGAUSS_PER_UT
+        return float(raw[0]), float(raw[1]), float(raw[2])
 
-    def _one_current_reading(self) -> float:
-        """One SYS_STATUS current (A), asked for and then put back to its default rate; 0 when none comes."""
-        self.set_message_interval(SYS_STATUS, 1e6 / CURRENT_RATE_HZ)
-        try:
-            deadline = time.monotonic() + 3.0 / CURRENT_RATE_HZ + self.reply_timeout
-            while (left := deadline - time.monotonic()) > 0:
-                msg = self._recv(["SYS_STATUS"], left)
-                if msg is not None:
-                    self._note_current(msg)
-                    return self._current_A or 0.0
-            return 0.0
-        finally:
-            self.set_message_interval(SYS_STATUS, 0)
+    # --- stream fallback ----------------------------------------------------------------------------------
 
-    # --- Board: identify and stream -----------------------------------------------------------------------
-
-    def identify(self) -> BoardInfo:
-        return self.info
-
-    def _start_stream(self, rate_hz: float | None) -> None:
-        self._rate_hz = float(rate_hz or DEFAULT_RATE_HZ)
-        self._refresh_correction()
-        self._cadence = CompassCadence(COMPASS_PERIOD_S)
-        self._imu_source = "RAW_IMU" if self.compass == 1 else None
-        self._currents = []
-        _, msg_id = STREAMS[self.compass]
-        wanted = [msg_id] + ([RAW_IMU] if self.compass != 1 else [])
-        extra = [SYS_STATUS] if self._motor_type == 2 else []
-        self._requested = []
-        if self.set_message_interval(msg_id, 1e6 / self._rate_hz):
-            self.stream_method = "SET_MESSAGE_INTERVAL"
-            self._requested.append(msg_id)
-            for other in wanted[1:] + extra:
-                rate = CURRENT_RATE_HZ if other == SYS_STATUS else self._rate_hz
-                if self.set_message_interval(other, 1e6 / rate):
-                    self._requested.append(other)
-        else:
-            self.stream_method = "REQUEST_DATA_STREAM"
-            self._request_data_streams(extra)
-        self._streaming = True
-
-    def _request_data_streams(self, extra) -> None:
+    def _fallback_stream(self, extra) -> None:
         """REQUEST_DATA_STREAM for the raw sensors (and the extended status when the current is needed); the
         SRn_* it changes are found by reading them before and after, to be put back when the stream stops."""
         names = self._stream_rate_names()
@@ -165,19 +280,7 @@ class ArduPilotBoard(MavlinkLink):
         return sorted(name for name in self.params if name.startswith("SR") and name.split("_", 1)[-1] in
                       STREAM_RATE_PARAMS and name[2:name.index("_")].isdigit())
 
-    def _stop_stream(self) -> None:
-        if not self._streaming:
-            return
-        self._streaming = False
-        if self.stream_method == "SET_MESSAGE_INTERVAL":
-            for msg_id in self._requested:
-                self.set_message_interval(msg_id, 0)   # back to the default rate of its stream (SRn_*)
-        else:
-            self._restore_stream_rates()
-        if self._currents:
-            self.turn_current_A = float(np.mean(self._currents))
-
-    def _restore_stream_rates(self) -> None:
+    def _stop_fallback(self) -> None:
         """Each changed SRn_<stream> back to its value: REQUEST_DATA_STREAM at that rate (which ArduPlane saves
         again), then read back, and PARAM_SET where it still differs."""
         streams = {"RAW_SENS": MAV_DATA_STREAM_RAW_SENSORS, "EXT_STAT": MAV_DATA_STREAM_EXTENDED_STATUS}
@@ -191,58 +294,11 @@ class ArduPilotBoard(MavlinkLink):
                 self._set_param(name, value)
         self._stream_rates_before = {}
 
-    def _read_samples(self, timeout: float) -> list[Sample]:
-        name, _ = STREAMS[self.compass]
-        types = list({name, "RAW_IMU", "SYS_STATUS", "HEARTBEAT", "PARAM_VALUE"})
-        deadline = time.monotonic() + timeout
-        out: list[Sample] = []
-        while True:
-            out += self._cadence.ready()
-            now = time.monotonic()
-            if out and now >= deadline:
-                return out
-            msg = self._recv(types, 0.0 if out else deadline - now)
-            if msg is None:
-                if out or time.monotonic() >= deadline:
-                    return out
-                continue
-            kind = msg.get_type()
-            if kind == "SYS_STATUS":
-                self._note_current(msg)
-            elif kind == name:
-                self._take_compass(msg)
-            elif kind == "RAW_IMU" and self._imu_source == "RAW_IMU":
-                self._take_imu(msg)
-
-    def _take_compass(self, msg) -> None:
-        t = _stamp(msg)
-        if self._imu_source is None:  # the first SCALED_IMUn says whether the vehicle has IMU n
-            live = any((msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro))
-            self._imu_source = "SCALED" if live else "RAW_IMU"
-        if self._imu_source != "RAW_IMU" or self.compass == 1:
-            self._take_imu(msg)
-        key = (msg.xmag, msg.ymag, msg.zmag)
-        field = [untruncate(v) for v in key]
-        ofs, matrix, scale = self._correction
-        raw = ardupilot.undo([field], ofs, matrix, scale, self.motor_mG(self._current_A))[0] / \
-            ardupilot.MILLIGAUSS_PER_UT
-        self._cadence.compass(t, tuple(float(v) for v in raw), key=key)
-
-    def _take_imu(self, msg) -> None:
-        accel = tuple(untruncate(v) * GRAVITY / 1000.0 for v in (msg.xacc, msg.yacc, msg.zacc))
-        gyro = tuple(untruncate(v) / 1000.0 for v in (msg.xgyro, msg.ygyro, msg.zgyro))
-        self._cadence.imu(_stamp(msg), accel, gyro)
-
     def _refresh_correction(self):
         self._correction = ardupilot.correction_of(self.params, self.compass)
 
     def _params_changed(self) -> None:
         self._refresh_correction()
-
-    @property
-    def clock_origin_s(self) -> float | None:
-        """The vehicle's boot time (s) that sample time 0 stands for in the current stream."""
-        return self._cadence.t0
 
     # --- Board: calibration -------------------------------------------------------------------------------
 
