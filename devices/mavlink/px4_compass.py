@@ -63,18 +63,22 @@ def undo(field: Any, offset: Any, scale: Any, rotation: Any = None, power: Any =
     return raw - np.asarray(power, float).reshape(-1, 1) * np.asarray(comp, float)
 
 
-def as_hard_soft(params: dict[str, Any], slot: int = 0, rotation: Any = None) -> tuple[np.ndarray, np.ndarray]:
+def as_hard_soft(params: dict[str, Any], slot: int = 0, rotation: Any = None,
+                 power: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The calibration in magcal's body-frame form, corrected = soft @ (raw_body − hard) (µT), where raw_body is
-    the driver's reading turned into the body frame by R: hard = R · OFF, soft = R · S · Rᵀ."""
-    offset, scale, _ = correction_of(params, slot)
+    the driver's reading turned into the body frame by R: hard = R · (OFF − power · COMP), soft = R · S · Rᵀ
+    (`power`: the compensation's input, e.g. the battery current in kA, during the turn; 0 without one)."""
+    offset, scale, comp = correction_of(params, slot)
     r = np.eye(3) if rotation is None else np.asarray(rotation, float)
-    return r @ offset / GAUSS_PER_UT, r @ scale @ r.T
+    return r @ (offset - power * comp) / GAUSS_PER_UT, r @ scale @ r.T
 
 
-def params_for(hard_uT: Any, soft: Any, slot: int = 0, rotation: Any = None) -> dict[str, float]:
-    """The OFF/SCALE/ODIAG values that make PX4 apply magcal's (hard, soft); `soft` must be symmetric."""
+def params_for(hard_uT: Any, soft: Any, slot: int = 0, rotation: Any = None, power: float = 0.0,
+               comp: Any = (0.0, 0.0, 0.0)) -> dict[str, float]:
+    """The OFF/SCALE/ODIAG values that make PX4 apply magcal's (hard, soft) at `power` with the slot's COMP
+    (OFF = Rᵀ · hard + power · COMP); `soft` must be symmetric."""
     r = np.eye(3) if rotation is None else np.asarray(rotation, float)
-    offset = r.T @ np.asarray(hard_uT, float) * GAUSS_PER_UT
+    offset = r.T @ np.asarray(hard_uT, float) * GAUSS_PER_UT + power * np.asarray(comp, float)
     s = r.T @ np.asarray(soft, float).reshape(3, 3) @ r
     values = {param_name(slot, "OFF", a): float(v) for a, v in zip("XYZ", offset)}
     values.update({param_name(slot, "SCALE", a): float(s[i, i]) for i, a in enumerate("XYZ")})
