@@ -159,8 +159,17 @@ class StreamingBoard(MavlinkLink):
                 self.set_message_interval(msg_id, 0)   # back to its default rate (0: "reset to default")
         else:
             self._stop_fallback()
+        self._drain_stream()
         if self._currents:
             self.turn_current_A = float(np.mean(self._currents))
+
+    def _drain_stream(self, quiet_s: float = 0.25, most_s: float = 5.0) -> None:
+        """Read past what the stream left queued (a slow link can hold seconds of it), so the replies to what
+        comes next are not buried behind it: until none of its messages came for quiet_s."""
+        names = list({self.MAG_STREAMS[self.compass][0], self.IMU_STREAM[0], self.CURRENT_STREAM[0]})
+        end = time.monotonic() + most_s
+        while time.monotonic() < end and self._recv(names, quiet_s) is not None:
+            pass
 
     def _read_samples(self, timeout: float) -> list[Sample]:
         name, _ = self.MAG_STREAMS[self.compass]

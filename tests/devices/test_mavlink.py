@@ -71,7 +71,7 @@ def _check_imu(vehicle, samples, origin, msg_id):
     assert imu[0].accel[2] == pytest.approx(-9.8, abs=0.3)  # level: z down
 
 
-def _check_compass_cadence(vehicle, samples, origin, compass, message_interval):
+def _check_compass_cadence(vehicle, samples, origin, compass, message_interval, atol=0.12):
     """ArduPilot's compass is a 10 Hz average that every message repeats (AP_Compass_Backend::drain_accumulated_
     samples from the 10 Hz task): the board gives each update once, as the raw field (calibration and motor
     compensation undone) within the milligauss rounding, stamped at the centre of its averaging window within
@@ -85,7 +85,7 @@ def _check_compass_cadence(vehicle, samples, origin, compass, message_interval):
     for s in mags:
         i = int(np.argmin(np.abs(centres - origin - s.t)))
         assert abs(centres[i] - origin - s.t) <= 0.5 * message_interval + 0.012, (centres[i] - origin, s.t)
-        assert np.allclose(s.mag, updates[i][2], atol=0.12), (s.mag, updates[i][2])
+        assert np.allclose(s.mag, updates[i][2], atol=atol), (s.mag, updates[i][2])
     gaps = np.diff([s.t for s in mags])
     assert np.median(gaps) == pytest.approx(0.1, abs=0.011)  # 10 Hz, whatever the stream rate
 
@@ -161,7 +161,9 @@ def test_motor_compensation_is_undone_and_kept_in_the_written_offsets():
             origin = board.clock_origin_s
             board.stop_stream()
             assert board.turn_current_A == pytest.approx(2.5, abs=0.05)
-            _check_compass_cadence(vehicle, samples, origin, compass=1, message_interval=0.02)
+            # the current the driver undoes with is the last SYS_STATUS's, not quite the one of the 10 Hz value's
+            # own battery read (the fake's reads scatter by 0.02 A): 45 mG/A x 0.06 A more
+            _check_compass_cadence(vehicle, samples, origin, compass=1, message_interval=0.02, atol=0.12 + 0.27)
             board.set_calibration(CalibrationRecord(hard_iron_uT=(-12.5, 3.25, 40.0), soft_iron=SOFT))
             held = board.get_calibration("active")
         ofs = np.array([vehicle.params[f"COMPASS_OFS_{a}"] for a in "XYZ"])
