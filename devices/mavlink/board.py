@@ -30,6 +30,7 @@ import numpy as np
 from devices.board import Backend, Board, BoardInfo, Capability, Sample
 from devices.errors import AddressError, BoardRejected, DeviceError
 from devices.mavlink import compass as ardupilot
+from devices.mavlink import orientation, rotations
 from devices.mavlink.cadence import CompassCadence
 from devices.mavlink.link import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, SOURCE_COMPONENT, SOURCE_SYSTEM,
                                   MavlinkLink, float32, wait_heartbeat)
@@ -77,6 +78,7 @@ class StreamingBoard(MavlinkLink):
         self._currents: list[float] = []
         self._written: tuple[dict, CalibrationRecord] | None = None
         self.turn_current_A = 0.0   # the current the calibration <-> parameter conversion assumes
+        self._streamed: list[Sample] = []   # the compass readings of the last stream, for orientation_check
 
     def _new_cadence(self) -> CompassCadence:
         return CompassCadence(self.COMPASS_PERIOD_S, averaged=self.AVERAGED)
@@ -134,6 +136,7 @@ class StreamingBoard(MavlinkLink):
         self._cadence = self._new_cadence()
         self._imu_source = self.IMU_STREAM[0] if self.compass == 1 else None
         self._currents = []
+        self._streamed = []
         _, msg_id = self.MAG_STREAMS[self.compass]
         wanted = [msg_id] + ([self.IMU_STREAM[1]] if self.compass != 1 else [])
         extra = [self.CURRENT_STREAM[1]] if self._wants_current() else []
@@ -178,7 +181,9 @@ class StreamingBoard(MavlinkLink):
         deadline = time.monotonic() + timeout
         out: list[Sample] = []
         while True:
-            out += self._cadence.ready()
+            ready = self._cadence.ready()
+            self._streamed += [s for s in ready if s.mag is not None]
+            out += ready
             now = time.monotonic()
             if out and now >= deadline:
                 return out
@@ -208,6 +213,28 @@ class StreamingBoard(MavlinkLink):
         accel = tuple(untruncate(v) * GRAVITY / 1000.0 for v in (msg.xacc, msg.yacc, msg.zacc))
         gyro = tuple(untruncate(v) / 1000.0 for v in (msg.xgyro, msg.ygyro, msg.zgyro))
         self._cadence.imu(_stamp(msg), accel, gyro)
+
+    # --- the compass's mounting -------------------------------------------------------------------------------
+
+    def orientation_parameter(self) -> tuple[str, int, tuple] | None:
+        """(parameter, value, rotation table) of the mounting the vehicle applies to this compass, None when the
+        compass follows the board (an internal one) so no compass parameter would change it."""
+        return None
+
+    def orientation_check(self) -> str | None:
+        """One sentence on whether the last stream's field turned as the compass's rotation parameter says (the
+        field's rotation against the gyro's, devices.mavlink.orientation), or None when it cannot tell."""
+        known = self.orientation_parameter()
+        if known is None or len(self._streamed) < 50:
+            return None
+        name, value, table = known
+        rows = self._streamed
+        try:
+            found = orientation.detect([s.t for s in rows], [s.gyro for s in rows], [s.mag for s in rows],
+                                       current=value, table=table)
+        except (ValueError, IndexError):
+            return None
+        return found.sentence(name)
 
     @property
     def clock_origin_s(self) -> float | None:
@@ -259,6 +286,14 @@ class ArduPilotBoard(StreamingBoard):
         if self._motor_type == 2 and current_A is not None:
             return self._mot() * current_A
         return np.zeros(3)
+
+    def orientation_parameter(self) -> tuple[str, int, tuple] | None:
+        """COMPASS_ORIENTn applies to an external compass only; an internal one follows AHRS_ORIENTATION, as the
+        IMU does (AP_Compass_Backend::rotate_field)."""
+        if not int(self.params.get(ardupilot.param_name("EXTERNAL", self.compass), 0)):
+            return None
+        name = ardupilot.param_name("ORIENT", self.compass)
+        return name, int(self.params.get(name, 0)), rotations.ARDUPILOT_ROTATIONS
 
     def _raw_field(self, msg) -> tuple[float, float, float]:
         field = [untruncate(v) for v in (msg.xmag, msg.ymag, msg.zmag)]
@@ -407,13 +442,22 @@ def open_mavlink(target: str, baud: int = 115200, compass: int = 1, timeout: flo
         raise
 
 
+def compass_option(text: str) -> int:
+    """?compass=N; "all" (every compass in one turn, as ArduPilot's onboard calibration does) is refused in one
+    sentence: a guided session fits and writes one compass."""
+    if text.strip().lower() == "all":
+        raise AddressError("mavlink:// compass=all (every compass in one turn) is not supported yet: a session "
+                           "fits and writes one compass; calibrate each with compass=1, 2 or 3, one turn each.")
+    return int(text)
+
+
 class MavlinkBackend(Backend):
     """mavlink://LINK: an ArduPilot or PX4 flight controller's compass and IMU."""
 
     scheme = "mavlink"
     form = ("mavlink:///dev/ttyACM0?baud=115200, mavlink://udp:0.0.0.0:14550 or mavlink://tcp:HOST:5760 "
             "[?compass=1|2|3]")
-    options = {"baud": int, "compass": int, "timeout": float}
+    options = {"baud": int, "compass": compass_option, "timeout": float}
 
     @classmethod
     def open(cls, target: str, **options: Any) -> Board:

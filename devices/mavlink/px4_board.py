@@ -29,7 +29,7 @@ from devices.board import BoardInfo, Capability
 from devices.errors import BoardRejected, DeviceError
 from devices.mavlink import px4_compass as px4
 from devices.mavlink.board import DEFAULT_RATE_HZ, StreamingBoard, untruncate
-from devices.mavlink.rotations import px4_rotation
+from devices.mavlink.rotations import PX4_ROTATIONS, px4_rotation
 from devices.mavlink.link import float32
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
@@ -91,6 +91,12 @@ class Px4Board(StreamingBoard):
         except ValueError:
             raise DeviceError(f"{self.info.name} has rotation {value}, which PX4's table has not; magcal cannot "
                               "turn its field into the body frame.") from None
+
+    def orientation_parameter(self) -> tuple[str, int, tuple] | None:
+        """CAL_MAGn_ROT for an external compass; an internal one (-1) follows SENS_BOARD_ROT with the IMU."""
+        name = px4.param_name(self.slot, "ROT")
+        value = int(self.params.get(name, -1))
+        return None if value < 0 else (name, value, PX4_ROTATIONS)
 
     @property
     def _comp_type(self) -> int:

@@ -3,6 +3,11 @@
 PX4: src/lib/conversion/rotation.h, `enum Rotation` and `rot_lookup` (roll, pitch, yaw in degrees), turned into a
 matrix by get_rot_matrix as the matrix library's Dcm of those Euler angles (ZYX: Rz(yaw) · Ry(pitch) · Rx(roll)).
 Used for CAL_MAGn_ROT and SENS_BOARD_ROT.
+
+ArduPilot: libraries/AP_Math/rotations.h, `enum Rotation` (COMPASS_ORIENT, AHRS_ORIENTATION), the same sensor-to-
+body sense (Vector3::rotate). Its values 0..40 are PX4's (38 is exactly roll 90, pitch 68.8, yaw 293.3 there); from
+41 they differ (ArduPilot: PITCH_7, ROLL_45, ROLL_315; PX4: ROLL_270_YAW_180, ...). COMPASS_AUTO_ROT searches up to
+ROTATION_ROLL_90_PITCH_315 (40, ROTATION_MAX_AUTO_ROTATION).
 """
 
 from __future__ import annotations
@@ -36,3 +41,15 @@ def px4_rotation(value: int) -> np.ndarray:
     if not 0 <= int(value) < len(PX4_ROTATIONS):
         raise ValueError(f"PX4 has no rotation {value}")
     return euler_matrix(*PX4_ROTATIONS[int(value)])
+
+
+ARDUPILOT_ROTATIONS: tuple[tuple[float, float, float], ...] = (
+    *PX4_ROTATIONS[:38], (90, 68.8, 293.3), *PX4_ROTATIONS[39:41], (0, 7, 0), (45, 0, 0), (315, 0, 0),
+)
+
+
+def ardupilot_rotation(value: int) -> np.ndarray:
+    """ArduPilot's rotation matrix for an enum value (COMPASS_ORIENT); ValueError when it has none."""
+    if not 0 <= int(value) < len(ARDUPILOT_ROTATIONS):
+        raise ValueError(f"ArduPilot has no rotation {value}")
+    return euler_matrix(*ARDUPILOT_ROTATIONS[int(value)])

@@ -296,6 +296,10 @@ class GuidedSession:
                 self._emit(event)
         self.board.stop_stream()
         self._writer.flush()
+        check = getattr(self.board, "orientation_check", None)   # a vehicle's compass mounting, seen over the turn
+        said = check() if check is not None else None
+        if said and "mounted differently" in said:
+            self._emit(Warning("fit", "orientation", said))
         if machine.failure is not None:
             self.result.exit_code, self.result.message = machine.failure.exit_code, machine.failure.message
             return None

@@ -273,3 +273,30 @@ def test_calibrations_beyond_ardupilots_limits_are_refused(record, problem):
 def test_no_heartbeat_is_one_sentence():
     with pytest.raises(DeviceError, match=r"No autopilot HEARTBEAT on mavlink://udp:127.0.0.1:\d+ within 0.5 s"):
         open_board("mavlink://udp:127.0.0.1:14999?timeout=0.5")
+
+
+def test_every_compass_in_one_turn_is_refused_in_one_sentence(run_cli, tmp_path):
+    with FakeArduPilotVehicle(link="udp") as vehicle:
+        result = run_cli("calibrate", f"mavlink://{vehicle.address}?compass=all", "--yes", "--out", tmp_path)
+        assert result.exit_code == 2
+        assert "compass=all (every compass in one turn) is not supported yet" in result.stderr
+        assert vehicle.param_sets == []
+
+
+@pytest.mark.parametrize("mounted, orient, says", [
+    (8, 0, "set COMPASS_ORIENT to 8"),      # an external compass upside down, COMPASS_ORIENT still 0
+    (2, 0, "set COMPASS_ORIENT to 2"),      # turned 90° in yaw
+    (2, 2, "turns as COMPASS_ORIENT = 2 says"),
+])
+def test_the_compass_mounting_is_checked_against_the_gyro(mounted, orient, says):
+    """COMPASS_AUTO_ROT's check (CompassCalibrator::calculate_orientation): the field's rotation over the turn
+    against the gyro's names the COMPASS_ORIENT that fixes a wrong one."""
+    params = default_params()
+    params.update({"COMPASS_EXTERNAL": 1.0, "COMPASS_ORIENT": float(orient)})
+    with FakeArduPilotVehicle(link="udp", speed=12, params=params, compass_mount={1: mounted},
+                              script="still:2,turn:360:15,still:1") as vehicle:
+        with open_board(f"mavlink://{vehicle.address}") as board:
+            board.start_stream()
+            _stream(board, 2.6)
+            board.stop_stream()
+            assert says in board.orientation_check()

@@ -12,6 +12,8 @@ It behaves as ArduPilot does for what magcal uses, each fact from ArduPilot's so
   in the 10 Hz scheduler task): the backend corrects each sensor reading (correct_field) and accumulates it at the
   sensor rate; every 100 ms the frontend's field becomes the average of what accumulated since the last read. The
   battery is read just before (update_batt_compass), so the current of the motor compensation is the 10 Hz one;
+- rotate_field: the sensor's reading is turned by COMPASS_ORIENTn when the compass is external (by the board's
+  AHRS_ORIENTATION otherwise, as the IMU is; this fake's board is level, AHRS_ORIENTATION 0);
 - correct_field: field = M · (scale · (raw + OFS)) + motor, motor = COMPASS_MOT × current with COMPASS_MOTCT = 2
   (AP_COMPASS_MOT_COMP_CURRENT), × throttle with 1 (0 here: disarmed); applied whether armed or not;
 - RAW_IMU (GCS_MAVLINK::send_raw_imu) carries IMU 0 and compass.get_field(0), SCALED_IMU2/3 (send_scaled_imu)
@@ -39,6 +41,7 @@ import time
 import numpy as np
 
 from devices.mavlink import compass as ardupilot
+from devices.mavlink.rotations import ardupilot_rotation
 from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
 from devices.simulated.simulate import BoardSimulator
 from tests.doubles.ardupilot_log import vehicle_field
@@ -172,7 +175,7 @@ class FakeArduPilotVehicle(VehicleLink):
                  script: str = "still:5,turn:360:15", message_interval: bool = True, lose_param_sets=(),
                  corrupt_param: str | None = None, system: int = 1, autopilot: int = 3, imus: int = 3,
                  compasses: int = 2, current_A: float = 0.0, plane: bool = False, channel: int = 1,
-                 compass_offsets_uT: dict | None = None):
+                 compass_offsets_uT: dict | None = None, compass_mount: dict | None = None):
         from pymavlink.dialects.v20 import ardupilotmega as mavlink  # optional extra: only these tests need it
 
         self.mavlink = mavlink
@@ -188,6 +191,7 @@ class FakeArduPilotVehicle(VehicleLink):
         self.imus, self.compasses = int(imus), int(compasses)
         self.current_A, self.plane, self.channel = float(current_A), bool(plane), int(channel)
         self.compass_offsets_uT = {int(k): np.asarray(v, float) for k, v in (compass_offsets_uT or {}).items()}
+        self.compass_mount = {int(k): int(v) for k, v in (compass_mount or {}).items()}
         self.param_sets = []                       # (name, value) of every PARAM_SET received
         self.commands = []
         self.data_stream_requests = []             # (stream id, rate, start_stop) of every REQUEST_DATA_STREAM
@@ -336,7 +340,16 @@ class FakeArduPilotVehicle(VehicleLink):
         return np.zeros(3)
 
     def _raw_uT(self, compass, mag_uT) -> np.ndarray:
-        return np.asarray(mag_uT, float) + self.compass_offsets_uT.get(compass, 0.0)
+        """The backend's reading after rotate_field: the sensor's own (the body field turned by how the compass is
+        really mounted, `compass_mount`, v_sensor = Rᵀ v_body) turned by COMPASS_ORIENTn for an external compass
+        (AP_Compass_Backend::rotate_field), plus its own hard iron."""
+        body = np.asarray(mag_uT, float)
+        if compass in self.compass_mount:
+            sensor = body @ ardupilot_rotation(self.compass_mount[compass])   # rows: (Rᵀ v)ᵀ = vᵀ R
+            orient = int(self.params.get(ardupilot.param_name("ORIENT", compass), 0))
+            external = int(self.params.get(ardupilot.param_name("EXTERNAL", compass), 0))
+            body = sensor @ ardupilot_rotation(orient).T if external else sensor
+        return body + self.compass_offsets_uT.get(compass, 0.0)
 
     def _stream(self, now):
         if self._clock_started is None:

@@ -117,6 +117,19 @@ def test_the_backup_restores_the_starting_parameters_exactly(calibrated, run_cli
     assert json.loads(shown.stdout)["parameters"]["COMPASS_OFS_X"] == start["COMPASS_OFS_X"]
 
 
+def test_a_compass_mounted_at_yaw_90_is_reported_with_the_compass_orient_that_fixes_it(tmp_path, run_cli):
+    """An external compass turned 90° in yaw while COMPASS_ORIENT says 0: the session's warnings say to set 2."""
+    params = default_params()
+    params.update({"COMPASS_EXTERNAL": 1.0})
+    with FakeArduPilotVehicle(link="pty", speed=16, params=params, compass_mount={1: 2}, place="A",
+                              script="still:6,turn:360:15") as vehicle:
+        result = run_cli("calibrate", f"mavlink://{vehicle.address}", "--yes", "--dry-run", "--json",
+                         "--earth-field", "48,62", "--out", tmp_path)
+    assert result.exit_code in (0, 1), result.output
+    warnings = json.loads(result.stdout)["warnings"]
+    assert [w for w in warnings if w["kind"] == "orientation" and "set COMPASS_ORIENT to 2" in w["text"]], warnings
+
+
 def test_an_armed_vehicle_is_refused_with_exit_3_and_nothing_written(tmp_path, run_cli):
     with FakeArduPilotVehicle(link="pty", armed=True) as vehicle:
         result = run_cli("calibrate", f"mavlink://{vehicle.address}", "--yes", "--out", tmp_path)
