@@ -1,5 +1,10 @@
-"""Flight controllers over MAVLink (ArduPilot first), through pymavlink.
+"""Flight controllers over MAVLink (ArduPilot and PX4), through pymavlink.
 
-- `compass`: how ArduPilot applies its COMPASS_* calibration, its parameter names and its limits.
-- `board`: the `mavlink://` board driver (devices.registry opens it).
+- `link`: what both autopilots share: HEARTBEAT, the parameter protocol (C-cast and bytewise), commands, the armed
+  check before writing, verified writes and their undo;
+- `board`: the `mavlink://` backend, the stream of a compass and its IMU (`StreamingBoard`) and ArduPilot's board;
+- `px4_board`: PX4's board;
+- `cadence`: each compass value once, at its own time, out of messages that repeat it;
+- `compass`, `px4_compass`: how each autopilot applies its calibration, its parameter names and limits;
+- `rotations`, `orientation`: the autopilots' rotation tables, and the compass's mounting seen from a turn.
 """

@@ -45,7 +45,8 @@ def _heading_error(hard, soft, rec, offset_uT=(0.0, 0.0, 0.0)):
     return rms_error(heading[turn], rec.extra["heading_true"][rows][turn])
 
 
-@pytest.fixture(scope="module", params=list(CASES))
+@pytest.fixture(scope="module", params=[name if name == "compass1" else pytest.param(name, marks=pytest.mark.slow)
+                                        for name in CASES])
 def calibrated(request, tmp_path_factory):
     """One whole `magcal calibrate mavlink://PTY --yes`, the vehicle, what it held before and the case."""
     from click.testing import CliRunner
@@ -117,6 +118,7 @@ def test_the_backup_restores_the_starting_parameters_exactly(calibrated, run_cli
     assert json.loads(shown.stdout)["parameters"]["COMPASS_OFS_X"] == start["COMPASS_OFS_X"]
 
 
+@pytest.mark.slow
 def test_a_compass_mounted_at_yaw_90_is_reported_with_the_compass_orient_that_fixes_it(tmp_path, run_cli):
     """An external compass turned 90° in yaw while COMPASS_ORIENT says 0: the session's warnings say to set 2."""
     params = default_params()
