@@ -28,51 +28,56 @@ def _heading_error(hard, soft, rec):
     return rms_error(heading[turn], rec.extra["heading_true"][rows][turn])
 
 
-@pytest.fixture(scope="module")
-def calibrated(tmp_path_factory):
+@pytest.fixture(scope="module", params=[1, pytest.param(2, marks=pytest.mark.slow)])
+def calibrated(request, tmp_path_factory):
+    """Compass 1 (external, CAL_MAG0_ROT 2), or compass 2 (internal, ROT -1) of a one-IMU vehicle, whose
+    SCALED_IMU2 carries zero acceleration and rates."""
     from click.testing import CliRunner
 
     from magcal.cli import cli
 
+    compass = request.param
     out = tmp_path_factory.mktemp("session")
-    vehicle = FakePx4Vehicle(link="pty", place=PLACE, seed=SEED, speed=12, script="still:6,turn:360:15",
-                             params=default_params(external_rot=2))
+    vehicle = FakePx4Vehicle(link="pty", place=PLACE, seed=SEED, speed=12 if compass == 1 else 8,
+                             script="still:6,turn:360:15", params=default_params(external_rot=2),
+                             imus=1 if compass == 2 else 2)
     start = dict(vehicle.params)
-    before = vehicle.calibration(0)
-    result = CliRunner().invoke(cli, ["calibrate", f"mavlink://{vehicle.address}", "--yes", "--json",
-                                      "--earth-field", "48,62", "--out", str(out)])
-    yield vehicle, start, before, result
+    before = vehicle.calibration(compass - 1)
+    result = CliRunner().invoke(cli, ["calibrate", f"mavlink://{vehicle.address}?compass={compass}", "--yes",
+                                      "--json", "--earth-field", "48,62", "--out", str(out)])
+    yield vehicle, start, before, result, compass
     vehicle.close()
 
 
 def test_calibrate_writes_cal_mag_parameters_as_good_as_the_oracle_allows(calibrated):
-    vehicle, start, before_cal, result = calibrated
+    vehicle, start, before_cal, result, compass = calibrated
+    slot = compass - 1
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["write"]["written"] and report["write"]["verified"]
     changed = {name for name in start if vehicle.params[name] != start[name]}
-    assert changed and changed <= set(px4.calibration_params(0)) - {f"CAL_MAG0_{a}COMP" for a in "XYZ"}
+    assert changed and changed <= set(px4.calibration_params(slot)) - {f"CAL_MAG{slot}_{a}COMP" for a in "XYZ"}
     rec = simulated_recording(place=PLACE, seed=SEED, rate_hz=50)
     turn = turn_mask(rec)
     oracle = rms_error(oracle_heading(rec)[turn], rec.extra["heading_true"][rec.has_mag][turn])
     before = _heading_error(*before_cal, rec)
-    after = _heading_error(*vehicle.calibration(0), rec)
-    print(f"PX4: heading error over the turn {after:.2f} deg with the written parameters, {before:.2f} before, "
-          f"oracle {oracle:.2f}")
+    after = _heading_error(*vehicle.calibration(slot), rec)
+    print(f"PX4 compass {compass}: heading error over the turn {after:.2f} deg with the written parameters, "
+          f"{before:.2f} before, oracle {oracle:.2f}")
     assert after <= 1.3 * oracle + 0.5, (after, oracle, before)
     assert after < before
     # PX4's own limits: S positive definite (symmetric by construction)
-    s = px4.correction_of(vehicle.plain_params(), 0)[1]
+    s = px4.correction_of(vehicle.plain_params(), slot)[1]
     assert np.all(np.linalg.eigvalsh(s) > 0)
 
 
 def test_the_backup_restores_every_cal_mag_parameter_exactly(calibrated, run_cli):
-    vehicle, start, _, result = calibrated
+    vehicle, start, _, result, compass = calibrated
     assert result.exit_code == 0, result.output
     backup = json.loads(result.stdout)["write"]["backup"]
     saved = json.loads(open(backup, encoding="utf-8").read())["device"]["compass_params"]
     assert saved == {name: v for name, (_, v) in start.items() if name.startswith("CAL_MAG")}
-    restored = run_cli("restore", backup, f"mavlink://{vehicle.address}", "--yes")
+    restored = run_cli("restore", backup, f"mavlink://{vehicle.address}?compass={compass}", "--yes")
     assert restored.exit_code == 0, restored.output
     assert vehicle.params == start
     vehicle.reboot()
