@@ -29,12 +29,13 @@ from devices.board import BoardInfo, Capability
 from devices.errors import BoardRejected, DeviceError
 from devices.mavlink import px4_compass as px4
 from devices.mavlink.board import DEFAULT_RATE_HZ, StreamingBoard, untruncate
-from devices.mavlink.rotations import PX4_ROTATIONS, px4_rotation
+from devices.mavlink.rotations import PX4_ROTATIONS, euler_matrix, px4_rotation
 from devices.mavlink.link import float32
 from firmware_protocol.record import METHOD_IDS, CalibrationRecord
 
 SCALED_IMU, SCALED_IMU2, SCALED_IMU3, BATTERY_STATUS, AUTOPILOT_VERSION = 26, 116, 129, 147, 148
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+ROTATION_CUSTOM = 100   # CAL_MAGn_ROT "Custom Euler Angle": CAL_MAGn_ROLL, _PITCH, _YAW in degrees (PX4's docs)
 MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST = 16, 131072
 
 
@@ -82,10 +83,13 @@ class Px4Board(StreamingBoard):
     # --- the correction PX4 applies ---------------------------------------------------------------------------
 
     def rotation(self) -> np.ndarray:
-        """CAL_MAGn_ROT's matrix for an external compass; SENS_BOARD_ROT's for an internal one (ROT -1)."""
+        """CAL_MAGn_ROT's matrix for an external compass (100: its custom Euler angles); SENS_BOARD_ROT's for an
+        internal one (ROT -1)."""
         value = int(self.params.get(px4.param_name(self.slot, "ROT"), -1))
         if value < 0:
             value = int(self.params.get("SENS_BOARD_ROT", 0))
+        elif value == ROTATION_CUSTOM and px4.param_name(self.slot, "ROLL") in self.params:
+            return euler_matrix(*(float(self.params[px4.param_name(self.slot, n)]) for n in ("ROLL", "PITCH", "YAW")))
         try:
             return px4_rotation(value)
         except ValueError:

@@ -131,3 +131,14 @@ def test_an_armed_px4_vehicle_is_refused_and_one_armed_later_gets_nothing_writte
             with pytest.raises(DeviceError, match="is armed"):
                 board.set_calibration(CalibrationRecord(hard_iron_uT=(1, 2, 3), soft_iron=SOFT))
         assert vehicle.param_sets == []
+
+
+def test_a_custom_euler_rotation_is_read_from_roll_pitch_yaw():
+    """CAL_MAGn_ROT 100 ("Custom Euler Angle") takes CAL_MAGn_ROLL, _PITCH and _YAW (degrees)."""
+    from devices.mavlink.rotations import euler_matrix
+
+    params = default_params(external_rot=100)
+    params.update({"CAL_MAG0_ROLL": (9, 10.0), "CAL_MAG0_PITCH": (9, -5.0), "CAL_MAG0_YAW": (9, 30.0)})
+    with FakePx4Vehicle(link="udp", params=params) as vehicle:
+        with open_board(f"mavlink://{vehicle.address}") as board:
+            assert np.allclose(board.rotation(), euler_matrix(10.0, -5.0, 30.0))

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from devices.mavlink import px4_compass as px4
-from devices.mavlink.rotations import px4_rotation
+from devices.mavlink.rotations import euler_matrix, px4_rotation
 from devices.simulated.board import SimulatedSource, VirtualHand, parse_script
 from devices.simulated.simulate import BoardSimulator
 from tests.doubles.ardupilot_vehicle import VehicleLink
@@ -187,7 +187,10 @@ class FakePx4Vehicle(VehicleLink):
         return self.params[name][1]
 
     def rotation(self, slot) -> np.ndarray:
+        """CAL_MAGn_ROT's matrix; SENS_BOARD_ROT's when -1 (internal); 100: CAL_MAGn_ROLL/PITCH/YAW in degrees."""
         rot = int(self.value(px4.param_name(slot, "ROT")))
+        if rot == 100:
+            return euler_matrix(*(self.value(px4.param_name(slot, n)) for n in ("ROLL", "PITCH", "YAW")))
         return px4_rotation(int(self.value("SENS_BOARD_ROT")) if rot < 0 else rot)
 
     def _stream(self, now):
