@@ -7,7 +7,7 @@ MAVLink docs' "Parameter Protocol" and "Command Protocol").
   with PARAM_REQUEST_READ);
 - parameter values travel in PARAM_VALUE's float field: ArduPilot casts integers to float (C cast), PX4 copies
   the integer's bytes into it (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); `decode_value`/`encode_value` do
-  each, chosen by the subclass's `bytewise`;
+  each, chosen by the subclass's `bytewise` (written here: pymavlink has no helper for the bytewise encoding);
 - write: before the first PARAM_SET a fresh HEARTBEAT must say disarmed (neither autopilot refuses a PARAM_SET
   while armed: ArduPilot's GCS_Param handle_param_set has no such check), then each value is set and confirmed by
   its PARAM_VALUE echo; a mismatch or silence after retries puts the previous values back and says so.
