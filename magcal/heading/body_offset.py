@@ -18,7 +18,8 @@ class OffsetRun:
     offset_uT: tuple[float, float, float]
 
 
-def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_alarm, prior_uT):
+def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_alarm, prior_uT,
+                 field_tolerance=None, field_uT=None):
     """The body-fixed offset o(t) (µT, (N, 3)) the readings show (0 where they show none), and its runs.
 
     The model: the recording falls into runs; within a run the field is fixed in the gyro frame (F) and the
@@ -37,6 +38,14 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
       turns hardly determine is not taken, and the estimate (the posterior mean) shrinks towards the
       calibration in the directions the turns leave open.
     - An offset stronger than the run's field is not taken: the readings then show no usable field.
+    - With `field_tolerance` (a fraction, the filter's same-field tolerance): an offset whose removal moves the
+      run's field strength further from the local strength by more than that fraction is not taken. The local
+      strength is `field_uT` (the calibration's saved field) when known, else the median strength of the
+      readings. The run's field is the Earth's, and taking out a real offset leaves it at the Earth's strength;
+      an offset that breaks the strength is the turns' poorly determined direction (near level, body z is the
+      field's vertical, which the run's own field absorbs as well) fitted to errors that follow the tilt. On the
+      real flight log171 (docs/heading.md) the search took 7-9 µT along body z in three runs, which moved the
+      field from the recording's 62.8 µT to 54-56 µT.
     """
     offsets = np.zeros((len(t), 3))
     rows = np.flatnonzero(valid & np.isfinite(m_b).all(axis=1))
@@ -47,6 +56,11 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
     slots, block_of_row = np.unique(slot, return_inverse=True)
     n_blocks = len(slots)
     sums = _prefix_sums(block_of_row, n_blocks, m_b[rows], R_g[rows])
+    strength = None
+    if field_tolerance is not None:
+        known = field_uT is not None and np.isfinite(field_uT) and field_uT > 0
+        local = float(field_uT) if known else float(np.median(np.linalg.norm(m_b[rows], axis=1)))
+        strength = (local, field_tolerance * local)
     max_len = max(1, int(round(max_run_s / block_s)))
     new_run, evidence = chi2.ppf(1.0 - false_alarm, 4), 2.0 * np.log(1.0 / false_alarm)
     best = np.full(n_blocks + 1, np.inf)  # best[j]: the cost of the best partition of blocks [0, j)
@@ -56,7 +70,7 @@ def body_offsets(t, m_b, valid, R_g, block_s, max_run_s, correlation_s, false_al
     for j in range(1, n_blocks + 1):
         # runs [i, j) that span at most max_run_s
         first = np.arange(int(np.searchsorted(slots, slots[j - 1] - max_len + 1)), j)
-        cost, run_offsets = _run_costs(sums, first, j, block_s, correlation_s, prior_uT, evidence)
+        cost, run_offsets = _run_costs(sums, first, j, block_s, correlation_s, prior_uT, evidence, strength)
         total = best[first] + cost + new_run
         k = int(np.argmin(total))
         best[j], start[j], chosen[j] = total[k], first[k], run_offsets[k]
@@ -91,9 +105,10 @@ def _prefix_sums(block, n_blocks, y, R_g):
     return tuple(np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(x, axis=0)]) for x in (normal, rhs, yy, count))
 
 
-def _run_costs(sums, first, end, block_s, correlation_s, prior_uT, evidence):
+def _run_costs(sums, first, end, block_s, correlation_s, prior_uT, evidence, strength=None):
     """For the runs [first_k, end): the cost (-2 log-likelihood in independent readings, less the offset's
-    evidence beyond `evidence` where one is taken) and the offset taken (None where none is)."""
+    evidence beyond `evidence` where one is taken) and the offset taken (None where none is). `strength`
+    (local µT, tolerance µT), if given, refuses an offset that moves the run's field strength away from it."""
     normal_p, rhs_p, yy_p, count_p = sums
     normal, rhs = normal_p[end] - normal_p[first], rhs_p[end] - rhs_p[first]
     yy, count = yy_p[end] - yy_p[first], count_p[end] - count_p[first]
@@ -118,6 +133,12 @@ def _run_costs(sums, first, end, block_s, correlation_s, prior_uT, evidence):
     two_log_bf = np.einsum("ki,ki->k", score, offset) - np.linalg.slogdet(np.eye(3) + prior_uT**2 * info)[1]
     gain = two_log_bf - evidence
     take = (k >= 10) & (gain > 0) & (np.linalg.norm(offset, axis=1) < np.linalg.norm(field, axis=1))
+    if strength is not None:
+        local, tolerance = strength
+        field_with = field - np.einsum("kij,kj->ki", nn[:, :3, 3:], offset) / k[:, None]
+        worse = (np.abs(np.linalg.norm(field_with, axis=1) - local)
+                 - np.abs(np.linalg.norm(field, axis=1) - local))
+        take &= worse <= tolerance
     cost[idx] = np.where(take, cost[idx] - gain, cost[idx])
     for i, use, o in zip(idx, take, offset):
         if use:

@@ -119,7 +119,8 @@ class Fusion:
         s, runs = self.s, []
         if s.find_body_offset and self.learns_field:  # every pass: the offsets depend on the gyro frame
             offsets, runs = body_offsets(self.t, m_b, usable, R_g, s.offset_block_s, s.offset_max_run_s,
-                                         s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT)
+                                         s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT,
+                                         s.field_tolerance, self.cal.field_uT)
             m_b = m_b - offsets
         m_g = np.einsum("nij,nj->ni", R_g, m_b)
         magnitude = np.linalg.norm(m_g, axis=1)

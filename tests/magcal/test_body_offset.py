@@ -42,10 +42,23 @@ def readings(t, R_g, offset=(0.0, 0.0, 0.0), disturbance=(0.0, 0.0, 0.0), during
     return m_b + np.random.default_rng(seed).normal(0.0, 0.5, m_b.shape)
 
 
-def find(t, R_g, m_b):
+def flying(seed=0):
+    """Times and body -> gyro rotations of a vehicle in flight: near level (roll and pitch swing by ±10°) while it
+    yaws at random."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
+    rate = np.interp(t, np.arange(int(DURATION_S) + 2), rng.normal(0.0, 0.5, int(DURATION_S) + 2))  # rad/s
+    yaw = np.cumsum(rate) / RATE_HZ
+    roll = np.radians(10.0) * np.sin(2 * np.pi * t / 7.0)
+    pitch = np.radians(10.0) * np.sin(2 * np.pi * t / 11.0 + 1.0)
+    return t, Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll])).as_matrix()
+
+
+def find(t, R_g, m_b, strength_check=True, field_uT=None):
     s = HeadingSettings()
     return body_offsets(t, m_b, np.ones(len(t), bool), R_g, s.offset_block_s, s.offset_max_run_s,
-                        s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT)
+                        s.error_correlation_s, s.offset_false_alarm, s.offset_prior_uT,
+                        s.field_tolerance if strength_check else None, field_uT)
 
 
 def test_an_offset_that_appears_mid_recording_is_found_where_it_is():
@@ -76,6 +89,34 @@ def test_a_board_still_or_turning_about_one_axis_shows_no_offset_along_it():
     inside = (t > 21.0) & (t < 49.0)
     assert np.abs(offsets[inside, 0] - 4.0).max() < 0.3  # measured 0.03
     assert np.abs(offsets[inside, 2]).max() < 0.5  # the axis turned about: left to the calibration
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_near_level_vehicle_scale_error_on_body_z_is_not_taken_for_an_offset(seed):
+    """Near level, body z is the field's vertical: a z offset changes the run's field mostly where the run's own
+    field absorbs it, and what is left follows the tilt. A residual scale error on body z (COMPASS_DIA_Z off by
+    15 %) follows the tilt the same way, and without the strength check is taken as a 6 µT offset along z
+    (measured 6.1-6.3 µT), moving the field 6 µT off its strength; log171 showed that (docs/heading.md)."""
+    t, R_g = flying(seed)
+    m_b = np.einsum("nji,nj->ni", R_g, np.broadcast_to(FIELD_G, (len(t), 3))) * [1.0, 1.0, 1.15]
+    m_b = m_b + np.random.default_rng(seed + 10).normal(0.0, 0.3, m_b.shape)
+    (run,) = find(t, R_g, m_b, strength_check=False)[1]
+    assert run.offset_uT[2] > 4.0  # the mechanism the check is there for
+    assert find(t, R_g, m_b)[1] == []
+
+
+def test_an_offset_that_restores_the_known_field_strength_is_still_taken():
+    """A real offset through the whole flight: taking it out leaves the run's field at the Earth's strength,
+    which the calibration knows, so the strength check takes exactly what the search takes without it. (With the
+    strength unknown, the readings' median stands in for it; the hand-turned tests above run that way.)"""
+    t, R_g = flying()
+    m_b = readings(t, R_g, offset=(4.0, -3.0, 5.0), during=(0.0, DURATION_S))
+    field_uT = float(np.linalg.norm(FIELD_G))
+    offsets, runs = find(t, R_g, m_b, field_uT=field_uT)
+    assert runs == find(t, R_g, m_b, strength_check=False)[1]
+    taken = np.any(offsets != 0.0, axis=1)
+    assert taken.mean() > 0.8  # measured 0.93 (the partition leaves one 5 s stretch without)
+    assert np.abs(offsets[taken, :2] - [4.0, -3.0]).max() < 0.3  # measured within 0.13
 
 
 def test_the_magnet_on_the_broad_board_is_found_and_taken_out():
