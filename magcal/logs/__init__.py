@@ -4,8 +4,9 @@ They sit beside magcal/recording.py, whose `read_recording` hands a path here wh
 rather than a recording CSV. The kind is told by content, never by file name (a renamed or suffix-less log is
 common: ground stations number them, people mail them as .dat): the first few kilobytes are enough for every
 format, so recognising a file costs the same for 1 kB and 1 GB. Each format is read with the library its
-ecosystem keeps (pymavlink for DataFlash and MAVLink telemetry logs, pyulog for PX4 ULog, rosbags for ROS 1 and
-ROS 2 bags).
+ecosystem keeps (pymavlink for MAVLink telemetry logs, pyulog for PX4 ULog, rosbags for ROS 1 and
+ROS 2 bags), except DataFlash: its FMT records describe every message, and a numpy walk over them
+(magcal/logs/dataflash_format.py) reads it 30-50 times faster than pymavlink's DFReader, which it is tested against.
 """
 
 from __future__ import annotations
