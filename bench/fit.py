@@ -1,12 +1,22 @@
-"""Benchmark: fit time of each method for 1k, 10k, 100k and 1M magnetometer readings, and peak memory of a
-full 1M-row fit. Targets: ellipsoid under 100 ms at 100k readings; the 1M-row fit under 1.5 GB.
+"""Benchmark: how long `magcal fit` takes, beside a plain closed-form ellipsoid fit on the same readings.
 
-Run by hand: `python bench/fit.py [--runs 3] [--skip-1m-for joint,auto]`. The readings are simulated turns
-(place B, one continuous recording of the size with as many turns as fit), with the attitude track computed
-beforehand, so the times are the fits alone. BLAS runs single-threaded (set before numpy loads): on a shared
-machine threaded BLAS only adds contention for these tall, thin matrices. Each memory figure comes from a fresh
-subprocess (ru_maxrss) that loads a simulated 1M-row recording (saved as .npz by the parent) and runs
-`fit(rec, method)` on it, EKF included. "about linear" allows up to 1.5x per reading from 100k to 1M (caches).
+Targets (issue 23): `magcal fit` (auto) under 1 s wall for a 10,000-row recording, start-up included; the fit
+proper (every method fitted, cross-validated and chosen on prepared readings) under 0.3 s; about linear growth
+to 1M rows, under 5 s in all.
+
+For each size (1k, 10k, 100k, 1M rows; simulated level turns at place B, 100 Hz, as many turns as fit) it prints
+the medians over --runs of:
+- `magcal fit REC --json` as a user runs it, in a fresh process (start-up, reading the CSV, the attitude filter
+  and the fit), wall clock;
+- the parts in process: preparing the fit input (`magcal.fit.preparation.fit_input`: the gyro-bias estimate, the
+  attitude filter, the gyro's orientation) and the fit proper (`fit_input_session`, auto);
+- the plain closed-form ellipsoid (`magcal.fit.ellipsoid.fit_quadric`, one eigen-decomposition: the algebraic
+  fit MotionCal's and most tools' first step is) on the same magnetometer readings;
+- each method's fit alone (`--methods`).
+`--recording PATH` (repeatable) adds recordings of your own, e.g. a 3-D motion. BLAS runs single-threaded (set
+before numpy loads): on a shared machine threaded BLAS only adds contention for these small matrices.
+
+Run by hand: `python bench/fit.py [--runs 3] [--sizes 1000,10000,100000,1000000] [--recording PATH]`.
 """
 
 import os
@@ -15,105 +25,100 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
-
-import numpy as np  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from devices.simulated import simulate  # noqa: E402
-from magcal.fit import DATA_FITS, auto  # noqa: E402
-from magcal.fit.preparation import prepare  # noqa: E402
-from magcal.methods import AUTO, PAPER_ORDER  # noqa: E402
-from magcal.recording import Recording  # noqa: E402
+from magcal.fit import DATA_FITS  # noqa: E402
+from magcal.fit.ellipsoid import fit_quadric  # noqa: E402
+from magcal.fit.preparation import fit_input  # noqa: E402
+from magcal.fit.session_fit import fit_input_session  # noqa: E402
+from magcal.recording import Recording, read_recording, write_recording  # noqa: E402
 
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
-METHODS = (*PAPER_ORDER, AUTO.name)
-
-MEMORY_CHILD = r"""
-import os
-os.environ["OPENBLAS_NUM_THREADS"] = "1"
-import json, resource, sys, time
-import numpy as np
-from magcal.fit import fit
-from magcal.recording import Recording
-with np.load(sys.argv[2]) as saved:
-    rec = Recording.from_columns({k: saved[k] for k in saved.files}, {})
-start = time.perf_counter()
-result = fit(rec, sys.argv[1], force=True)
-print(json.dumps({"seconds": time.perf_counter() - start, "method": result.method,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
-"""
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def big_recording(n_rows: int):
+def big_recording(n_rows: int) -> Recording:
     """One continuous simulated recording at place B of about n_rows rows (100 Hz): 3 s still, as many full turns
     as fit at about 15°/s (at least one, faster for the small sizes), 3 s still."""
     turns = max(1, round(n_rows / 2400))
     sim = simulate("B", seed=1, turns=turns, turn_s=max(n_rows / 100.0 - 6.0, 2.0))
-    return Recording.from_columns(sim.columns, sim.metadata)
+    return Recording.from_columns(sim.columns, sim.metadata, source=f"<place B, {n_rows} rows>")
 
 
-def fit_data(n: int):
-    """FitData of the first n magnetometer readings of `big_recording(n)` (attitude tracked beforehand)."""
-    data = prepare(big_recording(n + 1))
-    return data.subset(np.arange(min(n, len(data))))
-
-
-def time_fit(method: str, data, runs: int) -> float:
-    fn = auto.fit_from_data if method == "auto" else DATA_FITS[method]
+def median_time(fn, runs: int) -> float:
     times = []
     for _ in range(runs):
         start = time.perf_counter()
-        fn(data, force=True)
+        fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def cli_seconds(path: Path, runs: int) -> float:
+    """Wall time of `python -m magcal fit PATH --json` in a fresh process (this checkout first on the path)."""
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+
+    def once():
+        subprocess.run([sys.executable, "-m", "magcal", "fit", str(path), "--json"], env=env, check=False,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    return median_time(once, runs)
+
+
+def bench(label: str, rec: Recording, path: Path, runs: int, methods) -> dict:
+    inp = fit_input(rec)
+    out = {
+        "rows": len(rec),
+        "cli": cli_seconds(path, runs),
+        "prepare": median_time(lambda: fit_input(rec), runs),
+        "fit": median_time(lambda: fit_input_session(inp), runs),
+        "quadric": median_time(lambda: fit_quadric(inp.data.mag), runs),
+    }
+    out.update({m: median_time(lambda m=m: DATA_FITS[m](inp.data, force=True), runs) for m in methods})
+    chosen = fit_input_session(inp).chosen
+    print(f"{label:>28} {len(rec):>9,} rows: magcal fit {out['cli']:6.2f} s wall | prepare {out['prepare']:6.3f} s"
+          f" | fit proper {out['fit']:6.3f} s ({chosen.method if chosen else 'refused'}) | plain closed-form "
+          f"ellipsoid {1000 * out['quadric']:7.2f} ms"
+          + "".join(f" | {m} {1000 * out[m]:.0f} ms" for m in methods), flush=True)
+    return out
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
-    parser.add_argument("--skip-1m-for", default="", help="comma-separated methods not timed at 1M readings")
-    parser.add_argument("--no-memory", action="store_true")
+    parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
+    parser.add_argument("--methods", default="", help="comma-separated methods to time alone as well")
+    parser.add_argument("--recording", action="append", default=[], help="a recording of your own to time too")
     args = parser.parse_args()
-    skip_1m = {m for m in args.skip_1m_for.split(",") if m}
     warnings.simplefilter("ignore")
-
+    methods = [m for m in args.methods.split(",") if m]
+    print(f"medians of {args.runs} run(s); times in seconds unless marked")
     results = {}
-    for n in SIZES:
-        data = fit_data(n)
-        for method in METHODS:
-            if n == 1_000_000 and method in skip_1m:
-                print(f"{method:>12} {n:>9,} readings: skipped (--skip-1m-for)")
-                continue
-            runs = 1 if n == 1_000_000 else args.runs
-            seconds = time_fit(method, data, runs)
-            results[(method, n)] = seconds
-            print(f"{method:>12} {n:>9,} readings: {1000 * seconds:10.1f} ms (median of {runs})", flush=True)
-
-    print("growth from 100k to 1M readings (10x more data; 10x = linear):")
-    for method in METHODS:
-        if (method, 1_000_000) in results:
-            ratio = results[(method, 1_000_000)] / results[(method, 100_000)]
-            verdict = "linear or better" if ratio <= 11 else "about linear" if ratio <= 15 else "WORSE than linear"
-            print(f"{method:>12}: x{ratio:.1f} ({verdict})")
-
-    if not args.no_memory:
-        rec = big_recording(1_000_000)
-        with tempfile.TemporaryDirectory() as tmp:
-            path = os.path.join(tmp, "rec.npz")
-            np.savez(path, **{name: rec.column(name) for name in rec.column_names})
-            for method in ("ellipsoid", "joint", "auto"):
-                out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, method, path], capture_output=True,
-                                     text=True, check=True)
-                info = json.loads(out.stdout.strip().splitlines()[-1])
-                print(f"full fit of a {len(rec):,}-row recording ({method} -> {info['method']}): "
-                      f"{info['seconds']:.1f} s incl. the EKF, peak {info['peak_mb']:.0f} MB")
-    print(f"fit_ellipsoid_100k: {1000 * results[('ellipsoid', 100_000)]:.1f} ms")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (int(s) for s in args.sizes.split(",") if s):
+            rec = big_recording(n)
+            path = Path(tmp) / f"rec_{n}.csv"
+            write_recording(path, rec)
+            results[n] = bench("simulated level turns", rec, path, 1 if n >= 1_000_000 else args.runs, methods)
+    for path in args.recording:
+        bench(Path(path).parent.name or Path(path).name, read_recording(path), Path(path), args.runs, methods)
+    sizes = sorted(results)
+    for small, big in zip(sizes, sizes[1:]):
+        for part in ("cli", "prepare", "fit"):
+            ratio = results[big][part] / max(results[small][part], 1e-9)
+            print(f"growth {small:,} -> {big:,} rows ({big / small:.0f}x): {part} x{ratio:.1f}")
+    if 10_000 in results:
+        r = results[10_000]
+        print(f"targets at 10,000 rows: magcal fit {r['cli']:.2f} s (< 1 s), fit proper {r['fit']:.3f} s (< 0.3 s)")
+    if 1_000_000 in results:
+        print(f"target at 1M rows: magcal fit {results[1_000_000]['cli']:.1f} s (< 5 s)")
 
 
 if __name__ == "__main__":

@@ -16,11 +16,9 @@ from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import UsageError
 from magcal.evaluate import format_table
 from magcal.evaluate import evaluate as run_evaluation
-from magcal.exports import export as make_export
 from magcal.fit import fit as run_fit
 from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
-from magcal.heading import track_heading
 from magcal.methods import METHOD_NAMES
 from magcal.outputs import open_atomic, output_path, write_text
 from magcal.recording import read_recording
@@ -165,6 +163,8 @@ def heading(recording, calibration_path, output, as_json, log_options):
         output_path(output, inputs=inputs)
     cal = Calibration.load(calibration_path)
     rec = read_recording(recording, **log_options)
+    from magcal.heading import track_heading  # here, not at the top: it loads scipy, which `fit` does without
+
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
@@ -208,6 +208,8 @@ def export(calibration_path, fmt, output, force, compass):
     cal = Calibration.load(calibration_path)
     for warning in check_bounds(cal, force=force, source=str(calibration_path)):
         click.echo(f"warning: {warning}", err=True)
+    from magcal.exports import export as make_export  # here: it loads scipy.linalg, which `fit` does without
+
     text = make_export(cal, fmt, compass=compass)
     if output:
         write_text(output, text, inputs=[calibration_path])

@@ -19,11 +19,10 @@ import math
 import numpy as np
 
 from magcal.calibration import Calibration
-from magcal.ekf import track_attitude
 from magcal.fit.common import heading_2d, heading_tilt
 from magcal.fit.comparison import moving_rows, rms_error
-from magcal.fit.preparation import prepare
-from magcal.fit.session_fit import SessionFit, fit_session
+from magcal.fit.preparation import fit_input
+from magcal.fit.session_fit import SessionFit, fit_input_session
 from magcal.methods import AUTO, PAPER_ORDER
 from magcal.recording import Recording, read_recording
 from magcal.simulation import simulated_recording
@@ -78,8 +77,9 @@ def _saved_and_loaded(cal: Calibration) -> Calibration:
 def evaluate_one(place: str, seed: int, methods=METHOD_ROWS, cross_session: bool = True) -> dict:
     """Errors (deg) of every method for one simulated turn, plus refusals and auto's pick."""
     rec = simulated(place, seed)
-    data = prepare(rec, track_attitude(rec.t, rec.accel, rec.gyro))
-    session = fit_session(data, every_method=True)
+    inp = fit_input(rec)  # the one front door, as `fit` and the session
+    data = inp.data
+    session = fit_input_session(inp, every_method=True)
     truth = rec.extra["heading_true"][rec.has_mag]
     turn = turn_mask(rec)
     out = {"errors": {}, "cross": {}, "refused": {}, "auto_pick": None}
@@ -88,7 +88,7 @@ def evaluate_one(place: str, seed: int, methods=METHOD_ROWS, cross_session: bool
     if cross_session:
         start = float(rec.metadata["start_heading_deg"]) + CROSS_HEADING_STEP_DEG
         other = simulated(place, seed + CROSS_SEED_OFFSET, start_heading_deg=start % 360.0)
-        other_track = track_attitude(other.t, other.accel, other.gyro)
+        other_track = fit_input(other).track
         rows = other.has_mag
         other_truth, other_turn = other.extra["heading_true"][rows], turn_mask(other)
     for name in methods:
@@ -191,14 +191,14 @@ def evaluate_recording(rec: Recording, methods=METHOD_ROWS) -> dict:
     """Same-session RMS heading error of each method on one recording with `heading_true` (NaN where refused)."""
     if "heading_true" not in rec.extra:
         raise ValueError(f"{rec.source} has no heading_true column to score against.")
-    track = track_attitude(rec.t, rec.accel, rec.gyro)
-    data = prepare(rec, track)
+    inp = fit_input(rec)
+    rec, track, data = inp.recording, inp.track, inp.data
     use = moving_rows(rec, track)
     truth = rec.extra["heading_true"][rec.has_mag][use]
     out = {"source": rec.source, "rows_scored": int(use.sum()), "errors": {}, "gated": {}, "auto_pick": None}
     # The raw heading with the filter's tilt: what the recording gives with no calibration at all.
     out["errors"]["none (tilt-compensated)"] = rms_error(heading_tilt(data.mag, data.roll, data.pitch)[use], truth)
-    session = fit_session(data, every_method=True)
+    session = fit_input_session(inp, every_method=True)
     for name in methods:
         if name == AUTO.name:
             result = session.chosen

@@ -8,6 +8,7 @@ left alone.
 
 import contextlib
 import os
+import sys
 
 from threadpoolctl import threadpool_limits
 
@@ -26,13 +27,16 @@ def single_threaded_blas():
     """BLAS and OpenMP run one thread inside the block (or the decorated function), as before outside it.
 
     threadpoolctl can limit only the libraries already loaded, and scipy's wheels bring a BLAS of their own besides
-    numpy's, so both are loaded first.
+    numpy's, so numpy is loaded first, and scipy's BLAS too when scipy is in use already. The fits themselves do not
+    import scipy (magcal.fit.lsq says why), and loading it here would cost `magcal fit` half a second.
     """
     if user_chose_threads():
         yield
         return
     import numpy  # noqa: F401
-    import scipy.linalg  # noqa: F401
+
+    if "scipy" in sys.modules:
+        import scipy.linalg  # noqa: F401
 
     with threadpool_limits(limits=1):
         yield

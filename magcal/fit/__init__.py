@@ -24,9 +24,9 @@ from __future__ import annotations
 from magcal.errors import UsageError
 from magcal.fit import auto
 from magcal.fit.common import FitData, FitInputError, FitResult
-from magcal.fit.preparation import prepare
+from magcal.fit.preparation import FitInput, fit_input, prepare
 from magcal.fit.registry import DATA_FITS, RECORDING_FITS
-from magcal.fit.session_fit import SessionFit, fit_session
+from magcal.fit.session_fit import SessionFit, fit_input_session, fit_session
 from magcal.methods import AUTO, METHOD_NAMES
 from magcal.threads import single_threaded_blas
 
@@ -53,17 +53,19 @@ def fit(rec, method: str = "auto", attitude=None, force: bool = False, gyro_bias
     when clearly better on the recording's own evidence (`magcal.fit.session_fit`); otherwise the result is
     `current`, with method "identity" or "current" and a reason saying so. force=True takes the fitted calibration
     anyway. `earth_field` (magcal.earth_field.EarthField) gives a level turn its vertical hard iron;
-    deviation=False drops the deviation curve (for a board that cannot store one).
+    deviation=False drops the deviation curve (for a board that cannot store one). A `magcal calibrate` session
+    recording is fitted on the rows and parts its session fitted (`magcal.fit.preparation`).
     """
     check_method(method)
-    data = prepare(rec, attitude, gyro_bias)
-    result = fit_session(data, method, force=force, current=current, earth_field=earth_field,
-                         deviation=deviation).result()
+    inp = fit_input(rec, attitude, gyro_bias)
+    data = inp.data
+    result = fit_input_session(inp, method, force=force, current=current, earth_field=earth_field,
+                               deviation=deviation).result()
     if data.gyro_bias is not None:
         result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))
     result.gyro_bias = data.gyro_bias
     return result
 
 
-__all__ = ["DATA_FITS", "FitData", "FitInputError", "FitResult", "METHODS", "SessionFit", "UnknownMethodError",
-           "check_method", "fit", "fit_session", "prepare"]
+__all__ = ["DATA_FITS", "FitData", "FitInput", "FitInputError", "FitResult", "METHODS", "SessionFit",
+           "UnknownMethodError", "check_method", "fit", "fit_input", "fit_input_session", "fit_session", "prepare"]

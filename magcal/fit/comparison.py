@@ -7,11 +7,9 @@ import numpy as np
 
 from magcal.angles import wrap_180
 from magcal.calibration import Calibration
-from magcal.ekf import track_attitude
-from magcal.fit.preparation import prepare
-from magcal.fit.gyro_bias import estimate_gyro_bias
 from magcal.fit.judge import keep_current
-from magcal.fit.session_fit import fit_session
+from magcal.fit.preparation import fit_input
+from magcal.fit.session_fit import fit_input_session
 from magcal.recording import Recording
 
 
@@ -33,12 +31,10 @@ def compare_methods(rec: Recording, gyro_bias=None, current=None) -> dict:
     current calibration on the same evidence, auto's pick, and the true RMS heading error over the moving rows
     when the recording has `heading_true`. A method refused by a gate is reported with the reason, and its numbers
     come from a forced fit."""
-    bias = estimate_gyro_bias(rec, gyro_bias)
-    track = track_attitude(rec.t, rec.accel, rec.gyro, gyro_bias=bias.bias)
-    data = prepare(rec, track)
-    data.gyro_bias = bias
+    inp = fit_input(rec, gyro_bias=gyro_bias)  # the one front door: one bias estimate, one attitude track
+    rec, track, data, bias = inp.recording, inp.track, inp.data, inp.data.gyro_bias
     current = current if current is not None else Calibration.identity()
-    session = fit_session(data, current=current, every_method=True)
+    session = fit_input_session(inp, current=current, every_method=True)
     truth = rec.extra.get("heading_true")
     use = moving_rows(rec, track) if truth is not None else None
 

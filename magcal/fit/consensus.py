@@ -89,15 +89,22 @@ def _ransac(data: FitData, rot: np.ndarray, soft: np.ndarray, threshold: float) 
     def agreeing(x):
         return np.linalg.norm(u - design @ x, axis=1) < threshold
 
-    best_score, best = -1.0, None
-    for trio in combinations(range(n_arcs), 3):
-        rows = np.concatenate([members[a] for a in trio])
-        if len(rows) < 6:
-            continue
-        x = solve(rows)
-        score = float(np.sum(data.weight[agreeing(x)]))
-        if score > best_score:
-            best_score, best = score, x
+    # Every trio's least squares at once, from each arc's normal equations (sums over its readings): 220 small
+    # solves batched instead of 220 calls over the readings, the same solutions (pinv is lstsq's minimum norm).
+    weighted = design * sw[:, None, None]
+    normal = np.einsum("kri,krj->kij", weighted, weighted)
+    rhs = np.einsum("kri,kr->ki", weighted, u * sw[:, None])
+    arc_normal = np.array([normal[m].sum(axis=0) for m in members])
+    arc_rhs = np.array([rhs[m].sum(axis=0) for m in members])
+    trios = [trio for trio in combinations(range(n_arcs), 3) if sum(len(members[a]) for a in trio) >= 6]
+    best = None
+    if trios:
+        index = np.array(trios)
+        solutions = np.einsum("tij,tj->ti", np.linalg.pinv(arc_normal[index].sum(axis=1)),
+                              arc_rhs[index].sum(axis=1))
+        off = np.linalg.norm(u[:, :, None] - design @ solutions.T, axis=1)  # (n, trios)
+        scores = data.weight @ (off < threshold)
+        best = solutions[int(np.argmax(scores))]
     if best is None:
         return None
     agree = agreeing(best)

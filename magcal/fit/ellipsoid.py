@@ -3,9 +3,11 @@
 Step 1, algebraic: the readings lie on a quadric x^T A x + 2 b^T x + c = 0; its ten coefficients are the smallest
 singular direction of the design matrix (on centred, scaled readings, for conditioning). Its centre is the hard
 iron and the square root of its normalised A is the soft iron.
-Step 2, geometric: Levenberg-Marquardt on the sphere residual |S (m - h)| - 1 over at most REFINE_READINGS evenly
-spaced readings (more adds run time, not accuracy), with the analytic Jacobian. S is then scaled to unit
-determinant, so the radius R is the field strength in the sensor's own mean gain.
+Step 2, geometric: Levenberg-Marquardt on the sphere residual |S (m - h)| - 1 over the reading budget (one or two
+readings per equal-area cell of directions, `magcal.fit.budget`; more adds run time, not accuracy), with the
+analytic Jacobian, started from the better of step 1 and a closed-form sphere (`closed_form_seed`). Readings off
+the fitted surface by more than the stated outlier rule (`outlier_mask`) are then dropped and step 2 run again.
+S is then scaled to unit determinant, so the radius R is the field strength in the sensor's own mean gain.
 
 The heading is tilt-compensated with the attitude filter's roll and pitch. The fit needs readings spread over
 the sphere: a flat turn leaves the vertical hard iron and the dip undetermined, and the gate says so. Forced past
@@ -15,18 +17,23 @@ that gate, it falls back to what a flat turn does determine, the horizontal elli
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
+from magcal.fit import budget
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, calibration_heading, field_spread,
                                heading_rms_vs_gyro, horizontal, make_calibration, spread_ratio)
 from magcal.fit.conventional import circle_matrix, fit_ellipse
+from magcal.fit.lsq import levenberg_marquardt
 from magcal.fit.quality import Gates, matrix_bound_problems, sphere_coverage
 from magcal.threads import single_threaded_blas
 
-REFINE_READINGS = 4000
 NOISE_REL = 0.01  # expected residual relative to the radius (0.5 µT in 50 µT); scales the data against the priors
 PRIOR_HARD_UT = 50.0
 PRIOR_SOFT = 0.2
+OUTLIER_SIGMAS = 4.0  # a Gaussian reading lies this far out once in 16,000
+ELLIPSOID_PER_CELL = 16  # readings kept per direction cell (magcal.fit.budget): the fit has nine unknowns and is
+#   cheap, and a noisy or disturbed sensor's calibration settles only over more readings of each direction
+MIN_BUDGET = 30  # readings in distinct direction cells: an ellipsoid has nine unknowns
+OUTLIER_FLOOR = 0.02  # of the field (1 µT in 50): noise-free simulated readings must not lose their edges
 
 
 class QuadricFitError(ValueError):
@@ -101,7 +108,7 @@ def refine(mag: np.ndarray, weight: np.ndarray, hard: np.ndarray,
         return jac
 
     start = np.concatenate([hard, soft[iu]])
-    solution = least_squares(residual, start, jac=jacobian, method="lm", x_scale="jac")
+    solution = levenberg_marquardt(residual, jacobian, start)
     h, s = unpack(solution.x)
     data_resid = solution.fun[:len(mag)] * NOISE_REL / np.sqrt(weight)
     return h, s, float(np.sqrt(np.mean(data_resid**2)))
@@ -118,16 +125,77 @@ def flat_turn_fit(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.n
     return hard, soft / float(np.mean(np.linalg.norm((mag - hard) @ soft.T, axis=1)))
 
 
+def sphere_fit(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form sphere (ArduPilot's first LM stage fits the same four unknowns): |m|^2 = 2 m.c + (R^2 - |c|^2)
+    is linear in the centre c and k = R^2 - |c|^2. Returns (c, I / R)."""
+    design = np.column_stack([2.0 * mag, np.ones(len(mag))])
+    sol = np.linalg.lstsq(design, np.sum(mag**2, axis=1), rcond=None)[0]
+    centre = sol[:3]
+    radius_sq = float(sol[3] + centre @ centre)
+    if not radius_sq > 0:
+        raise QuadricFitError("no sphere fits the readings")
+    return centre, np.eye(3) / np.sqrt(radius_sq)
+
+
+def _misfit(mag: np.ndarray, hard: np.ndarray, soft: np.ndarray) -> float:
+    """Median relative distance of the readings from the surface |S (m - h)| = 1."""
+    return float(np.median(np.abs(np.linalg.norm((mag - hard) @ soft.T, axis=1) - 1.0)))
+
+
+def closed_form_seed(mag: np.ndarray, weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The better of the algebraic ellipsoid and the sphere, by the median distance of the readings from each
+    surface: the algebraic fit is biased, sometimes wildly, by readings off the ellipsoid (a fast hand, a
+    disturbance); the sphere has no soft iron but no such failure."""
+    seeds = []
+    for fit in (lambda: fit_quadric(mag, weight), lambda: sphere_fit(mag)):
+        try:
+            seeds.append(fit())
+        except (QuadricFitError, np.linalg.LinAlgError, ValueError):
+            continue
+    if not seeds:
+        raise QuadricFitError("neither an ellipsoid nor a sphere fits the readings")
+    return min(seeds, key=lambda seed: _misfit(mag, *seed))
+
+
+def outlier_mask(mag: np.ndarray, hard: np.ndarray, soft: np.ndarray) -> np.ndarray:
+    """True for readings to keep. The stated rule: a reading whose corrected field strength is more than
+    OUTLIER_SIGMAS robust standard deviations (1.4826 MAD) and more than OUTLIER_FLOOR of the field away from the
+    median is a glitch or a magnet passing, not the board's own distortion (MotionCal drops the reading farthest
+    from the average field strength for the same reason, choose_discard_magcal)."""
+    norm = np.linalg.norm((mag - hard) @ soft.T, axis=1)
+    median = float(np.median(norm))
+    deviation = np.abs(norm - median)
+    sigma = 1.4826 * float(np.median(deviation))
+    return deviation <= max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR * median)
+
+
+def robust_ellipsoid(mag: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(hard iron, S, figures): the closed-form seed, refined on the reading budget (`magcal.fit.budget`: one or
+    two readings per equal-area cell of directions around the seed's centre); then the outlier rule over every
+    reading, and the refinement again on the budget of the readings kept."""
+    hard, soft = closed_form_seed(mag, weight)
+    keep = np.ones(len(mag), dtype=bool)
+    for _ in range(2):
+        rows = np.flatnonzero(keep)
+        pick = rows[budget.sphere_budget(mag[rows], hard, ELLIPSOID_PER_CELL)]
+        if len(pick) < MIN_BUDGET:
+            raise QuadricFitError(f"the field was seen from only {len(pick)} distinct directions ({MIN_BUDGET} "
+                                  "needed for an ellipsoid's nine unknowns)")
+        hard, soft, _ = refine(mag[pick], weight[pick], hard, soft)
+        keep = outlier_mask(mag, hard, soft)
+    figures = {"budget_readings": float(len(pick)), "outliers_rejected": float(np.sum(~keep))}
+    return hard, soft, figures
+
+
 def magnetometer_only_fit(mag: np.ndarray, weight: np.ndarray, refined: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(hard iron, S) from the magnetometer alone, as a start for fits that also use the gyro: the ellipsoid
-    (refined by REFINE_READINGS evenly spaced readings when `refined`), or on a flat turn the horizontal ellipse.
+    (`robust_ellipsoid` when `refined`, else the closed-form seed), or on a flat turn the horizontal ellipse.
     Raises QuadricFitError or ValueError when the readings determine neither."""
     if spread_ratio(mag) < MIN_SPREAD_RATIO:
         return flat_turn_fit(mag, weight)
-    hard, soft = fit_quadric(mag, weight)
-    if refined:
-        pick = evenly_spaced(len(mag), REFINE_READINGS)
-        hard, soft, _ = refine(mag[pick], weight[pick], hard, soft)
+    if not refined:
+        return closed_form_seed(mag, weight)
+    hard, soft, _ = robust_ellipsoid(mag, weight)
     return hard, soft
 
 
@@ -149,10 +217,9 @@ def fit_from_data(data: FitData, force: bool = False) -> FitResult:
         if flat:  # only reached when forced past the flat-turn gate
             hard, soft = flat_turn_fit(data.mag, data.weight)
         else:
-            hard, soft = fit_quadric(data.mag, data.weight)
-            pick = evenly_spaced(len(data), REFINE_READINGS)
-            hard, soft, _ = refine(data.mag[pick], data.weight[pick], hard, soft)
-    except (QuadricFitError, ValueError) as exc:
+            hard, soft, figures = robust_ellipsoid(data.mag, data.weight)
+            quality.update(figures)
+    except (QuadricFitError, ValueError, np.linalg.LinAlgError) as exc:
         gates.impossible(str(exc))
     det = np.linalg.det(soft)
     if not det > 0:
@@ -163,6 +230,9 @@ def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     corrected = (data.mag - hard) @ soft.T
     quality["field_spread"] = gates.field_steady(field_spread(corrected))
     quality["fit_rms_uT"] = float(np.sqrt(np.mean((np.linalg.norm(corrected, axis=1) - radius) ** 2)))
+    if not flat:
+        quality.update(gates.directions(data, corrected))
+        quality.update(gates.residual(quality["fit_rms_uT"], quality["field_spread"], radius))
     dip = _mean_dip_deg(corrected, data)
     cal = make_calibration(hard, soft, np.zeros(5), "tilt", radius, dip, "ellipsoid", {})
     heading = calibration_heading(cal, data)

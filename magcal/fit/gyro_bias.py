@@ -44,6 +44,8 @@ class BiasEstimate:
     bias: np.ndarray  # (3,) rad/s
     source: str  # "still", "consistency", "given" or "zero"
     detail: str  # one phrase for the user
+    gravity: float | None = None  # m/s^2 measured on the still samples (the attitude filter uses it), when still
+    still: np.ndarray | None = None  # (N,) bool: the still samples, when found
 
     def summary(self) -> dict:
         return {"gyro_bias_dps": [round(float(np.degrees(b)), 4) for b in self.bias], "gyro_bias_source": self.source,
@@ -73,7 +75,7 @@ def estimate_gyro_bias(rec, given=None) -> BiasEstimate:
         return BiasEstimate(given, "zero" if not given.any() else "given", "as given")
     try:
         found = estimate_still_bias(rec.t, rec.gyro, rec.accel)
-        return BiasEstimate(found.bias, "still", f"from {found.n_still} still samples")
+        return BiasEstimate(found.bias, "still", f"from {found.n_still} still samples", found.gravity, found.still)
     except NoStillPeriodError:
         pass
     rows = np.flatnonzero(rec.has_mag)

@@ -27,23 +27,26 @@ deviation curve A..E, fitted to the corrected heading minus the model heading ps
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
-
-from magcal.fit.common import (FitData, FitResult, apply_deviation, attitude_matrices, evenly_spaced, field_spread,
-                               fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration)
+from magcal.fit import budget
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, apply_deviation, attitude_matrices,
+                               field_spread, fit_deviation, heading_rms_vs_gyro, heading_tilt,
+                               make_calibration, spread_ratio)
 from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
+from magcal.fit.coverage import MIN_REGIONS, field_directions, gaps
+from magcal.fit.lsq import levenberg_marquardt
 from magcal.fit.quality import Gates, matrix_bound_problems
 from magcal.threads import single_threaded_blas
 
-JOINT_READINGS = 2500  # readings used by the iterative fit; the deviation curve uses all of them
-CONSENSUS_READINGS = 2500
+CONSENSUS_PER_BIN = 8  # the consensus sees the turn's reading budget (budget.yaw_budget) with this many per bin
 NOISE_UT = 0.5  # expected per-axis reading noise; residuals are in units of it
 ROBUST_SCALE = 1.0  # the Cauchy loss stops trusting a residual beyond about this many noise units
+GRADUATED_SCALES = (None, 3.0 * ROBUST_SCALE, ROBUST_SCALE)  # plain least squares, then Cauchy ever narrower
 PRIOR_GAIN = 1e-4
 PRIOR_FOURIER_UT = 5.0
 PRIOR_SOFT = 0.3
+HELD_SOFT = 1e-4  # the soft iron's sigma when the motion does not determine it: held at identity
 PRIOR_KAPPA = 0.02  # when the gyro scale is estimated (estimate_gyro_scale=True)
 FIXED_KAPPA = 1e-6  # otherwise: held at the gyro's own scale
 MAX_KAPPA = 0.1
@@ -79,10 +82,11 @@ def fourier_basis(psi: np.ndarray) -> np.ndarray:
 class JointModel:
     """The model above over one set of readings; `params` is the flat vector of unknowns."""
 
-    def __init__(self, data: FitData, kappa_sigma: float = FIXED_KAPPA):
+    def __init__(self, data: FitData, kappa_sigma: float = FIXED_KAPPA, soft_sigma: float = PRIOR_SOFT):
         self.data = data
         self.sw = np.sqrt(data.weight)
         self.kappa_sigma = kappa_sigma
+        self.soft_sigma = soft_sigma
 
     @staticmethod
     def unpack(p):
@@ -107,12 +111,16 @@ class JointModel:
         psi = self.heading(p)
         return body_field(psi, self.data.pitch, self.data.roll, self.nav_field(p, psi)) @ m + h  # M symmetric
 
+    def _body_from_nav(self, psi) -> np.ndarray:
+        """R(psi, pitch, roll)^T for each reading (n, 3, 3), built once per Jacobian for its four rotations."""
+        return attitude_matrices(psi, self.data.pitch, self.data.roll).transpose(0, 2, 1)
+
     def residual(self, p) -> np.ndarray:
         data_rows = ((self.predict(p) - self.data.mag) * self.sw[:, None]).ravel() / NOISE_UT
         m_upper = p[3:9]
         prior = np.concatenate([
             [(m_upper[:3].sum() / 3.0 - 1.0) / PRIOR_GAIN],  # overall gain: trace(M) = 3
-            (m_upper - [1, 1, 1, 0, 0, 0]) / PRIOR_SOFT,
+            (m_upper - [1, 1, 1, 0, 0, 0]) / self.soft_sigma,
             [p[12] / self.kappa_sigma],
             p[_N_BASE:] / PRIOR_FOURIER_UT,
         ])
@@ -131,9 +139,10 @@ class JointModel:
             c, s_ = fourier[:, 2 * k - 2], fourier[:, 2 * k - 1]
             d_nav += k * (np.outer(-np.sin(k * psi), c) + np.outer(np.cos(k * psi), s_))
         turn = np.column_stack([nav[:, 1], -nav[:, 0], np.zeros(n)]) + d_nav
-        body = body_field(psi, d.pitch, d.roll, nav)
-        unit = [body_field(psi, d.pitch, d.roll, np.tile(e, (n, 1))) @ m for e in np.eye(3)]
-        d_psi = body_field(psi, d.pitch, d.roll, turn) @ m
+        rt = self._body_from_nav(psi)
+        body = np.einsum("kij,kj->ki", rt, nav)
+        unit = [rt[:, :, i] @ m for i in range(3)]  # R^T e_i, through M
+        d_psi = np.einsum("kij,kj->ki", rt, turn) @ m
         n_par = len(p)
         jac = np.zeros((n, 3, n_par))
         jac[:, :, :3] = np.eye(3)
@@ -151,7 +160,7 @@ class JointModel:
         jac *= (self.sw / NOISE_UT)[:, None, None]
         prior = np.zeros((1 + 6 + 1 + n_par - _N_BASE, n_par))
         prior[0, 3:6] = 1.0 / (3.0 * PRIOR_GAIN)
-        prior[1:7, 3:9] = np.eye(6) / PRIOR_SOFT
+        prior[1:7, 3:9] = np.eye(6) / self.soft_sigma
         prior[7, 12] = 1.0 / self.kappa_sigma
         prior[8:, _N_BASE:] = np.eye(n_par - _N_BASE) / PRIOR_FOURIER_UT
         return np.vstack([jac.reshape(3 * n, n_par), prior])
@@ -161,7 +170,7 @@ def start_params(data: FitData) -> np.ndarray:
     """Start from the ellipsoid fit (flat-turn version on a flat turn) and the nav-frame mean of its field."""
     try:
         hard, soft = magnetometer_only_fit(data.mag, data.weight)
-    except (QuadricFitError, ValueError):
+    except (QuadricFitError, ValueError, np.linalg.LinAlgError):
         hard = np.median(data.mag, axis=0)
         soft = np.eye(3) / float(np.median(np.linalg.norm(data.mag - hard, axis=1)))
     m = np.linalg.inv(soft)
@@ -175,14 +184,35 @@ def start_params(data: FitData) -> np.ndarray:
                            np.zeros(3 * 2 * N_HARMONICS)])
 
 
-def solve(data: FitData, estimate_gyro_scale: bool = False) -> np.ndarray:
-    """The fitted unknowns for these readings (at most JOINT_READINGS of them, evenly spaced)."""
-    sub = data.subset(evenly_spaced(len(data), JOINT_READINGS))
-    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA)
-    # soft-L1 first (nearly convex, finds the basin), then Cauchy (ignores strongly disturbed stretches).
-    solution = least_squares(model.residual, start_params(sub), jac=model.jacobian, loss="cauchy",
-                             f_scale=ROBUST_SCALE, x_scale="jac", method="trf")
-    return solution.x
+def solve(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False) -> np.ndarray:
+    """The fitted unknowns for these readings, from the reading budget (`magcal.fit.budget`: yaw bins on a level
+    turn, equal-area cells of directions under 3-D motion, each kept reading spread in time) and started from the
+    closed-form magnetometer-only fit on it. Cauchy loss (strongly disturbed stretches of the turn stop pulling).
+    hold_soft: the soft iron is held at identity (the motion does not determine it)."""
+    sub = data.subset(budget.choose(data, flat=spread_ratio(data.mag) < MIN_SPREAD_RATIO))
+    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA, HELD_SOFT if hold_soft else PRIOR_SOFT)
+    start = start_params(sub)
+    if hold_soft:
+        start[3:9] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    # Graduated non-convexity: the Cauchy cost has several minima on a disturbed turn, and which one a solver
+    # falls into depends on its path; plain least squares first (convex near the start), then the loss's scale
+    # stepped down to ROBUST_SCALE, follows the minimum that the readings as a whole support.
+    p = start
+    for scale in GRADUATED_SCALES:
+        p = levenberg_marquardt(model.residual, model.jacobian, p, n_data=3 * len(sub), cauchy_scale=scale).x
+    return p
+
+
+def direction_gaps(data: FitData):
+    """The MotionCal gaps (`magcal.fit.coverage`) of readings spread in 3-D, around the closed-form
+    magnetometer-only fit; None for readings in one plane (judged by their turn's coverage instead)."""
+    if spread_ratio(data.mag) < MIN_SPREAD_RATIO:
+        return None
+    try:
+        hard, soft = magnetometer_only_fit(data.mag, data.weight, refined=False)
+    except (QuadricFitError, ValueError, np.linalg.LinAlgError):
+        hard, soft = budget.bounding_centre(data.mag), np.eye(3)
+    return gaps(field_directions(data, (data.mag - hard) @ soft.T))
 
 
 @single_threaded_blas()
@@ -192,7 +222,19 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     gates = Gates("joint", force)
     quality = {"n_mag": gates.readings(len(data))}
     quality.update(gates.motion(data))
-    p = solve(data, estimate_gyro_scale)
+    # 3-D readings with too few directions for the soft iron (MotionCal's gate) determine the hard iron still,
+    # with the gyro's rotations: fit that, with the soft iron held, and say so (what the motion supports).
+    found = direction_gaps(data)
+    uncovered = found is not None and not found.passes and flat_turn_readings(data) is None
+    if found is not None:
+        quality.update(direction_regions_empty=found.empty_share, direction_gap_error=found.gap_error)
+        if found.occupied < MIN_REGIONS:
+            gates.impossible(f"the board barely turned: the field was seen from {found.occupied} of MotionCal's 100 "
+                             f"direction regions (at least {MIN_REGIONS} needed to tell the board's iron from the "
+                             "field)")
+        if uncovered:
+            quality["soft_iron_held"] = 1.0
+    p = solve(data, estimate_gyro_scale, hold_soft=uncovered)
     level = flat_turn_readings(data)  # None under 3-D motion: no consensus, no closure, no deviation curve
     agreeing = consensus_step(data, p) if level is not None else None
     drift = turn_drift(data, p) if level is not None else None
@@ -254,7 +296,7 @@ def flat_turn_readings(data: FitData) -> np.ndarray | None:
 def consensus_step(data: FitData, p: np.ndarray):
     """Replace the hard iron, soft iron, start heading and field of `p` by the turn's consensus
     (magcal/fit/consensus.py); returns the Consensus, or None (p unchanged) when the turn has none."""
-    sub = data.subset(evenly_spaced(len(data), CONSENSUS_READINGS))
+    sub = data.subset(budget.yaw_budget(data.yaw, per_cell=CONSENSUS_PER_BIN))
     sub.yaw = sub.yaw * (1.0 + p[12])  # the model's heading runs (1 + kappa) times the filter's yaw
     found = find_consensus(sub)
     if found is None:

@@ -11,6 +11,7 @@ import numpy as np
 from magcal.angles import wrap_360
 from magcal.errors import CalibrationRefused
 from magcal.fit.common import DIRECTION_CELLS, MIN_SPREAD_RATIO, direction_cell, spread_ratio
+from magcal.fit.coverage import field_directions, gaps
 
 MIN_READINGS = 100  # the paper samples the turn every degree (360 readings); 100 still gives a reading per 4°
 MIN_COVERAGE_DEG = 330.0
@@ -18,6 +19,11 @@ MAX_GAP_DEG = 30.0
 MAX_TILT_2D_DEG = 10.0  # 95th percentile; at a dip of 60-70° an uncompensated 10° tilt moves the heading ~20°
 MAX_FIELD_SPREAD = 0.35  # std/mean of the corrected field magnitude; the simulator's place C (the paper's worst
 #   place, which its methods still calibrate) reaches 0.28; a magnet swept past the board goes far beyond
+# The limits of a magnetometer-only 3-D fit, whose residual is all the evidence it has (the gyro-aided fits are
+# judged by the gyro, magcal.fit.judge): the field's best tools refuse above these.
+MAX_FIT_RMS_UT = 1.6  # ArduPilot CompassCalibrator: fitness (mean squared residual) at most COMPASS_CAL_FIT^2,
+#   default 16 mGauss = 1.6 µT
+MAX_MAGNITUDE_VARIANCE = 0.045  # MotionCal: Send Cal while the magnitude variance (std / mean of |corrected|) < 4.5 %
 
 
 FORCED_PREFIX = "forced past a quality gate: "
@@ -81,6 +87,34 @@ class Gates:
         if figures["spread_ratio"] < MIN_SPREAD_RATIO:
             figures["coverage_deg"], figures["max_gap_deg"] = self.coverage(data.yaw)
         return figures
+
+    def directions(self, data, corrected: np.ndarray, level_turn: bool = False) -> dict:
+        """A 3-D fit needs the field seen from most directions (`magcal.fit.coverage`: MotionCal's 100 regions,
+        at most 15 % empty). `level_turn`: the readings are also a level turn (mostly level), which determines
+        the level-turn calibration; it then passes on the turn's coverage instead."""
+        found = gaps(field_directions(data, corrected))
+        figures = {"direction_regions_empty": found.empty_share, "direction_gap_error": found.gap_error}
+        if found.passes:
+            return figures
+        if level_turn:
+            figures["coverage_deg"], figures["max_gap_deg"] = self.coverage(data.yaw)
+            return figures
+        self.refuse_if(True, f"the motion showed the field from too few directions for a 3-D calibration: "
+                             f"{found.describe()}; tip the board nose up and down and roll it onto each side "
+                             "(or turn it one full level circle for a level-turn calibration).")
+        return figures
+
+    def residual(self, fit_rms_uT: float, spread: float, field_uT: float) -> dict:
+        """A magnetometer-only fit's residual, in µT and in % of the field, against ArduPilot's fitness limit and
+        MotionCal's magnitude variance limit (MAX_FIT_RMS_UT, MAX_MAGNITUDE_VARIANCE)."""
+        self.refuse_if(
+            not (fit_rms_uT <= MAX_FIT_RMS_UT and spread <= MAX_MAGNITUDE_VARIANCE),
+            f"the corrected field is not one steady field: the fit's residual is {fit_rms_uT:.2f} µT "
+            f"({100 * fit_rms_uT / max(field_uT, 1e-9):.1f} % of {field_uT:.1f} µT; ArduPilot refuses above "
+            f"{MAX_FIT_RMS_UT} µT) and its strength varies by {100 * spread:.1f} % (MotionCal refuses above "
+            f"{100 * MAX_MAGNITUDE_VARIANCE:.1f} %); move away from steel and magnets, turn slowly, and record again.",
+        )
+        return {"fit_rms_pct_of_field": 100 * fit_rms_uT / max(field_uT, 1e-9)}
 
     def tilt_2d(self, roll_rad: np.ndarray, pitch_rad: np.ndarray) -> float:
         """95th percentile of the tilt (deg); a 2-D method assumes the board stays level."""

@@ -30,7 +30,7 @@ from magcal.fit.common import FitData, FitResult, calibration_heading
 from magcal.fit.judge import Judge, Scored, clearly_better, is_flat_turn, keep_current, report_evidence
 from magcal.fit.quality import NoCalibration, unforced_reason
 from magcal.fit.registry import DATA_FITS
-from magcal.fit.vertical import vertical_from_dip
+from magcal.fit.vertical import vertical_from_dip, vertical_from_tilted_circle
 from magcal.methods import AUTO, FITTED_NAMES
 from magcal.threads import single_threaded_blas
 
@@ -124,6 +124,30 @@ def fit_session(data: FitData, method: str = AUTO.name, *, candidates=None, ever
     return session
 
 
+def fit_input_session(inp, method: str = AUTO.name, **options) -> SessionFit:
+    """`fit_session` on a `magcal.fit.preparation.FitInput`, then the tilted circle's vertical given to the chosen
+    calibration when the input has one: the one way `fit`, `calibrate`, `compare` and `evaluate` fit a recording."""
+    session = fit_session(inp.data, method, **options)
+    result = session.chosen
+    if result is not None and inp.tilted is not None and not result.quality.get("kept_current"):
+        vertical_from_tilted(result, inp.data, inp.tilted)
+    return session
+
+
+def vertical_from_tilted(result: FitResult, level: FitData, tilted) -> None:
+    """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
+    part's FitData, `tilted` the tilted circle's Recording."""
+    better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])
+    if better is None:
+        result.quality["vertical_undetermined"] = 1.0
+        return
+    result.quality.pop("vertical_undetermined", None)
+    result.quality["vertical_from_tilted_circle"] = 1.0
+    better.quality = dict(result.quality)
+    result.calibration = better
+    result.heading = calibration_heading(better, level)
+
+
 def board_fit_functions(data: FitData, earth_field, deviation: bool) -> dict:
     """Every method's fit function, shaped by what the board stores and what is known of the Earth's field."""
     fits = dict(DATA_FITS)
@@ -176,10 +200,16 @@ def _choose(session: SessionFit, names: list, named: bool, force: bool, level_tu
     scores = {name: session.score(name) for name in fitted}
     scores = {name: s for name, s in scores.items() if s is not None and np.isfinite(s.rms)}
     not_used = f"; refused by the gates: {', '.join(refused)}" if refused else ""
-    if not scores:
-        result = _own_copy(fitted[next(iter(fitted))])
-        result.reason = f"{result.method}: no held-out data to compare methods on{not_used}"
-        return result
+    if not scores:  # no candidate could be fitted on both halves: none can be shown better than the current one
+        first = next(iter(fitted))
+        if force or named:
+            result = _own_copy(fitted[first])
+            result.reason = f"{result.method}: no held-out data to compare methods on{not_used}"
+            return result
+        return keep_current(session.current, session.data,
+                            f"no method could be fitted on both halves of the recording, so none can be shown "
+                            f"better than the current {session.current.method} calibration; kept the current one "
+                            f"(--force takes {first}){not_used}")
     ranked = sorted(scores, key=lambda n: scores[n].rms)
     best = ranked[0]
     base = session.current_score()

@@ -3,7 +3,8 @@
     mx = x_off + kx cos(phi + a1),    my = y_off - ky sin(phi + a2)
 
 with phi the gyro's rotation angle. The model is fitted by least squares (scipy's least_squares, started from the
-exact solution of its linear form on all readings, which it then polishes on at most POLISH_READINGS of them). The
+exact solution of its linear form on all readings, which it then polishes on the turn's reading budget,
+`magcal.fit.budget.yaw_budget`). The
 heading offset is the circular mean of a1 and a2; what is left of each phase, with kx and ky, is a 2x2 matrix K that
 maps (cos psi, sin psi) to the centred field, so H diag(1, -1) K^-1 maps the centred (mx, my) back to (H cos psi,
 -H sin psi): a hard iron (x_off, y_off, 0) and a general 2x2 soft-iron block. The session heading is that
@@ -13,17 +14,16 @@ correction applied to the session's own readings.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
-
 from magcal.angles import wrap_180, wrap_360
-from magcal.fit.common import (FitData, FitResult, calibration_heading, evenly_spaced, field_spread,
-                               heading_rms_vs_gyro, make_calibration)
+from magcal.fit.budget import yaw_budget
+from magcal.fit.common import (FitData, FitResult, calibration_heading, field_spread, heading_rms_vs_gyro,
+                               make_calibration)
+from magcal.fit.lsq import levenberg_marquardt
 from magcal.fit.quality import Gates
 from magcal.threads import single_threaded_blas
 
 MAX_AMPLITUDE_RATIO = 3.0
 MAX_PHASE_SPLIT_DEG = 45.0
-POLISH_READINGS = 20000
 
 
 def model(params: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,13 +46,26 @@ def fit_from_data(data: FitData, force: bool = False) -> FitResult:
     mx, my, phi, sw = data.mag[:, 0], data.mag[:, 1], data.yaw, np.sqrt(data.weight)
 
     start = linear_start(mx, my, phi, sw)
-    pick = evenly_spaced(len(data), POLISH_READINGS)  # the polish only refines the exact linear solution
+    pick = yaw_budget(phi)  # the polish only refines the exact linear solution: the turn's budget is enough
+    phi_p, mx_p, my_p, sw_p = phi[pick], mx[pick], my[pick], sw[pick]
 
     def residual(params):
-        px, py = model(params, phi[pick])
-        return np.concatenate([(px - mx[pick]) * sw[pick], (py - my[pick]) * sw[pick]])
+        px, py = model(params, phi_p)
+        return np.concatenate([(px - mx_p) * sw_p, (py - my_p) * sw_p])
 
-    solution = least_squares(residual, start, method="lm")
+    def jacobian(params):
+        _, _, kx, ky, a1, a2 = params
+        jac = np.zeros((2 * len(phi_p), 6))
+        n = len(phi_p)
+        jac[:n, 0] = 1.0
+        jac[:n, 2] = np.cos(phi_p + a1)
+        jac[:n, 4] = -kx * np.sin(phi_p + a1)
+        jac[n:, 1] = 1.0
+        jac[n:, 3] = -np.sin(phi_p + a2)
+        jac[n:, 5] = -ky * np.cos(phi_p + a2)
+        return jac * np.concatenate([sw_p, sw_p])[:, None]
+
+    solution = levenberg_marquardt(residual, jacobian, start)
     x_off, y_off, kx, ky, a1, a2 = solution.x
     if kx < 0:
         kx, a1 = -kx, a1 + np.pi

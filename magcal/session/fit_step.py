@@ -5,14 +5,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from magcal.ekf import AttitudeTrack, track_attitude
+from magcal.ekf import AttitudeTrack
 from magcal.errors import CalibrationRefused
-from magcal.fit.common import FitResult, calibration_heading
-from magcal.fit.preparation import prepare
-from magcal.fit.session_fit import SessionFit, fit_session
-from magcal.fit.vertical import vertical_from_tilted_circle
+from magcal.fit.common import FitResult
+from magcal.fit.preparation import fit_input
+from magcal.fit.session_fit import SessionFit, fit_input_session
 from magcal.recording import Recording
 
 
@@ -40,30 +37,9 @@ class FittedPart:
 def fit_attempt(rec: Recording, level_end: int | None, method: str, *, candidates, current, earth_field,
                 deviation: bool) -> FittedPart:
     """Fit the attempt: the level part only when a tilted circle follows it from row `level_end` (that circle
-    gives the vertical afterwards); one attitude track, every method once."""
-    tilted = None
-    if level_end:
-        rows = np.arange(len(rec))
-        tilted = rec.select(rows >= level_end)
-        rec = rec.select(rows < level_end)
-    track = track_attitude(rec.t, rec.accel, rec.gyro)
-    session = fit_session(prepare(rec, track), method, candidates=candidates, every_method=True, current=current,
-                          earth_field=earth_field, deviation=deviation)
-    result = session.chosen
-    if result is not None and tilted is not None and not result.quality.get("kept_current"):
-        vertical_from_tilted(result, session.data, tilted)
-    return FittedPart(rec, track, session, result, session.refusal)
-
-
-def vertical_from_tilted(result: FitResult, level, tilted: Recording) -> None:
-    """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
-    part's FitData, `tilted` the tilted circle's Recording."""
-    better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])
-    if better is None:
-        result.quality["vertical_undetermined"] = 1.0
-        return
-    result.quality.pop("vertical_undetermined", None)
-    result.quality["vertical_from_tilted_circle"] = 1.0
-    better.quality = dict(result.quality)
-    result.calibration = better
-    result.heading = calibration_heading(better, level)
+    gives the vertical afterwards); through the one front door (`magcal.fit.preparation.fit_input`: one gyro-bias
+    estimate, one attitude track), every method once, as `magcal fit` does on the session's recording."""
+    inp = fit_input(rec, level_end=level_end)
+    session = fit_input_session(inp, method, candidates=candidates, every_method=True, current=current,
+                                earth_field=earth_field, deviation=deviation)
+    return FittedPart(inp.recording, inp.track, session, session.chosen, session.refusal)

@@ -46,6 +46,9 @@ from magcal.session.machine import CalibrationMachine, SessionSettings
 from magcal.writeback import board_identity, board_label, read_calibration, write_calibration
 
 VERIFY_GAP_S = 1.0   # the verify rows follow the fit's rows this much later in the recording
+# step and attempt of each row; fit_part: 1 or 2 for the rows the fit used (level part, tilted circle), else 0,
+# so that `magcal fit` on the recording fits what the session fitted (magcal.fit.preparation)
+RECORDED_COLUMNS = ("step", "attempt", "fit_part")
 
 
 @dataclass
@@ -228,22 +231,25 @@ class GuidedSession:
         path = self.options.out_dir / f"{self._stem('session')}.csv"
         self._meta = meta
         try:
-            self._writer = RecordingWriter(path, extra_columns=("step", "attempt"), metadata=meta)
+            self._writer = RecordingWriter(path, extra_columns=RECORDED_COLUMNS, metadata=meta)
         except OSError as exc:
             raise UsageError(f"Cannot write the session recording {path} ({exc.strerror or exc}); choose another "
                              "--out directory.") from None
         self.result.recording_path = path
 
-    def _record(self, samples, step: str, attempt: int) -> None:
+    def _record(self, samples, step: str, attempt: int, parts=None) -> None:
+        """`parts`: each sample's fit part (`Capture.parts`); a sample in the fit belongs to the attempt now."""
         number = step_number(step) if step in STEPS or step in PART_OF else 0
         if self.machine.auto_mount and self.machine.mount is None:
             self._early += [(s, step, attempt) for s in samples]
-        for s in samples:
+        parts = parts if parts is not None else [0] * len(samples)
+        for s, part in zip(samples, parts):
             t = s.t + self._t_shift
             if t <= self._last_t:
                 continue
             self._last_t = t
-            self._writer.write_row(t, s.accel, s.gyro, s.mag, step=number, attempt=attempt)
+            self._writer.write_row(t, s.accel, s.gyro, s.mag, step=number,
+                                   attempt=self.machine.attempt if part else attempt, fit_part=part)
 
     def _read(self):
         """The next batch of samples; a board silent for no_data_s (wall time) has stopped streaming."""
@@ -289,7 +295,7 @@ class GuidedSession:
                 continue
             step, attempt = machine.state, machine.attempt
             events = machine.feed(batch)
-            self._record(batch, step, attempt)
+            self._record(batch, step, attempt, machine.capture.parts(batch))
             for event in events:
                 if isinstance(event, Remount):
                     self._remount(event)
@@ -315,7 +321,7 @@ class GuidedSession:
         r = np.asarray(event.matrix, dtype=float)
         self._writer.close()
         meta = {**self._meta, "mount": f"{event.description} (axes turned by {format_axes(r)})"}
-        self._writer = RecordingWriter(self.result.recording_path, extra_columns=("step", "attempt"), metadata=meta)
+        self._writer = RecordingWriter(self.result.recording_path, extra_columns=RECORDED_COLUMNS, metadata=meta)
         self._last_t = -math.inf
         early, self._early = self._early, []
         for s, step, attempt in early:

@@ -17,9 +17,14 @@ from motion3d import tumble  # noqa: E402
 from magcal.calibration import Calibration  # noqa: E402
 from magcal.cli import cli as main  # noqa: E402
 from magcal.errors import CalibrationRefused, UsageError  # noqa: E402
-from magcal.fit import evidence, fit, prepare  # noqa: E402
+from magcal.fit import DATA_FITS, evidence, fit, prepare  # noqa: E402
 from magcal.fit.gyro_bias import estimate_gyro_bias, parse_gyro_bias  # noqa: E402
 from magcal.recording import write_recording  # noqa: E402
+
+
+# A tumble long and brisk enough to show the field from nearly every direction: what a 3-D fit needs
+# (magcal.fit.coverage: MotionCal's gate, at most 15 of 100 regions empty).
+COVERING = dict(seconds=60.0, turn_rad_s=2.0)
 
 
 @pytest.mark.parametrize("kwargs, tolerance", [
@@ -52,7 +57,7 @@ def test_gyro_bias_option():
 
 def test_fit_command_takes_the_gyro_bias(tmp_path):
     path = tmp_path / "rec.csv"
-    write_recording(path, tumble(seed=1))
+    write_recording(path, tumble(seed=1, **COVERING))
     for option, source in (("zero", "zero"), ("0.01,-0.02,0.015", "given"), ("auto", "consistency")):
         run = CliRunner().invoke(main, ["fit", str(path), "--gyro-bias", option, "--json"])
         assert run.exit_code == 0, run.output
@@ -60,12 +65,13 @@ def test_fit_command_takes_the_gyro_bias(tmp_path):
 
 
 def test_3d_motion_is_fitted_in_3d():
-    rec = tumble(seed=5, seconds=25.0, turn_rad_s=0.8)
+    rec = tumble(seed=5, **COVERING)
     result = fit(rec)
     assert result.method in ("ellipsoid", "joint")
     assert np.abs(result.calibration.hard_iron - rec.metadata["true_hard_iron"]).max() < 0.5
     assert abs(result.calibration.field_uT - 48.0) < 1.0
     assert result.quality["sphere_coverage"] > 0.5
+    assert result.quality["direction_regions_empty"] <= 0.15
     # 3-D motion: the estimated heading error comes from the evidence, not from yaw against heading
     assert result.quality["est_heading_rms_deg"] < 3.0
 
@@ -79,7 +85,7 @@ def test_a_partial_level_turn_is_refused_naming_the_motion_that_is_missing():
 
 
 def test_an_already_calibrated_board_keeps_its_calibration(tmp_path):
-    rec = tumble(seed=7, hard_iron=(0.0, 0.0, 0.0))
+    rec = tumble(seed=7, hard_iron=(0.0, 0.0, 0.0), **COVERING)
     result = fit(rec)
     assert result.method == "identity" and result.quality["kept_current"] == 1.0
     assert np.array_equal(result.calibration.hard_iron, np.zeros(3))
@@ -97,7 +103,7 @@ def test_an_already_calibrated_board_keeps_its_calibration(tmp_path):
 
 def test_the_current_calibration_is_kept_when_no_candidate_beats_it(tmp_path):
     hard = (25.0, -10.0, 15.0)
-    rec = tumble(seed=8, hard_iron=hard)
+    rec = tumble(seed=8, hard_iron=hard, **COVERING)
     truth = Calibration(hard_iron=np.array(hard), soft_iron=np.eye(3), deviation=np.zeros(5), heading_mode="tilt",
                         field_uT=48.0, dip_deg=60.0, method="ellipsoid")
     result = fit(rec, current=truth)
@@ -156,3 +162,27 @@ def test_earth_field_options(tmp_path):
     located = CliRunner().invoke(main, ["fit", str(path), "--location", "45.19,5.72"])
     assert located.exit_code == 0, located.output
     assert "declination" in located.output
+
+
+def test_a_partial_tumble_refuses_the_ellipsoid_and_holds_the_joint_fit_s_soft_iron():
+    """25 s of slow tumbling shows the field from only about two thirds of MotionCal's 100 regions: the
+    magnetometer-only ellipsoid is refused with the gaps and the threshold, and the joint fit falls back to what
+    the gyro's rotations determine, the hard iron, with the soft iron held at identity (MotionCal's gate)."""
+    rec = tumble(seed=5, seconds=25.0, turn_rad_s=0.8)
+    data = prepare(rec)
+    with pytest.raises(CalibrationRefused, match=r"direction regions empty \(at most 15 allowed"):
+        DATA_FITS["ellipsoid"](data)
+    joint = DATA_FITS["joint"](data)
+    assert joint.quality["direction_regions_empty"] > 0.15 and joint.quality["soft_iron_held"] == 1.0
+    assert np.allclose(joint.calibration.soft_iron, np.eye(3), atol=1e-3)
+    assert np.abs(joint.calibration.hard_iron - rec.metadata["true_hard_iron"]).max() < 1.0
+
+
+def test_a_board_that_barely_turned_gives_no_3d_calibration():
+    """A board held still: its readings are a ball of noise, as spread in 3-D as a sphere by the spread ratio,
+    but the gyro shows the field in one direction; no fit can tell the board's iron from the field, forced or not."""
+    rec = tumble(seed=3, seconds=20.0, turn_rad_s=0.002)
+    data = prepare(rec)
+    for method in ("joint", "ellipsoid"):
+        with pytest.raises(CalibrationRefused, match="barely turned|distinct directions"):
+            DATA_FITS[method](data, force=True)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from magcal.angles import wrap_180
+from magcal.errors import CalibrationRefused
 from magcal.fit import DATA_FITS, fit, prepare
 from magcal.fit.quality import turn_coverage
 from magcal.recording import read_recording
@@ -52,13 +53,17 @@ def test_an_already_calibrated_board_past_a_magnet_keeps_its_calibration():
     rec = read_recording(REAL / "broad30_magnet_calib.csv")
     result = fit(rec)
     assert result.method == "identity"
-    assert "no method is clearly better" in result.reason
+    assert "kept the current one" in result.reason
 
 
-def test_3d_motion_needs_no_full_yaw_turn():
+def test_3d_motion_needs_no_full_yaw_turn_but_the_soft_iron_needs_most_directions():
     """The same window turns only about 156 deg in yaw, but tumbles the board in 3-D: the gates judge the sphere
-    of directions, so the 3-D methods fit it."""
+    of directions, not the turn. It shows the field from barely half of MotionCal's 100 regions: the
+    magnetometer-only ellipsoid is refused with the gaps shown; the joint fit, whose gyro sees the rotations and
+    whose readings are mostly level, fits it as a level turn and reports the same gaps."""
     data = prepare(read_recording(REAL / "broad30_magnet_calib.csv"))
     assert turn_coverage(data.yaw)[0] < 330.0
-    for method in ("ellipsoid", "joint"):
-        assert DATA_FITS[method](data).quality["spread_ratio"] >= 0.25
+    with pytest.raises(CalibrationRefused, match=r"of 100 direction regions empty \(at most 15 allowed"):
+        DATA_FITS["ellipsoid"](data)
+    joint = DATA_FITS["joint"](data)
+    assert joint.quality["spread_ratio"] >= 0.25 and joint.quality["direction_regions_empty"] > 0.15

@@ -13,7 +13,7 @@ from magcal.fit import preparation, registry
 from magcal.fit.preparation import prepare
 from magcal.fit.session_fit import fit_session
 from magcal.methods import FITTED_NAMES
-from magcal.session import GuidedSession, SessionOptions, fit_step, virtual_hand_for
+from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
 from magcal.simulation import simulated_recording
 
 
@@ -41,7 +41,6 @@ def spies(monkeypatch):
 
     monkeypatch.setattr(ekf, "track_attitude", tracked)
     monkeypatch.setattr(preparation, "track_attitude", tracked)
-    monkeypatch.setattr(fit_step, "track_attitude", tracked)
     return calls
 
 
@@ -89,3 +88,28 @@ def test_the_current_calibration_is_kept_unless_a_method_is_clearly_better():
     again = fit_session(data, current=Calibration.from_dict(good.calibration.to_dict())).result()
     assert again.quality["kept_current"] == 1.0 and again.method == "current"
     assert "no method is clearly better" in again.reason
+
+
+def test_magcal_fit_on_a_session_recording_reproduces_the_session(tmp_path):
+    """The recording's fit_part column names the rows and parts (level, tilted circle) the session fitted, and
+    the session fits its samples as the recording stores them: `magcal fit` on it gives the same method and
+    calibration."""
+    from click.testing import CliRunner
+
+    from magcal.cli import cli as main
+
+    board = open_board("sim://?seed=1")
+    result = GuidedSession(board, SessionOptions(out_dir=tmp_path, yes=True),
+                           hand=virtual_hand_for(board)).run()
+    assert result.exit_code == 0, result.message
+    session_cal = Calibration.load(result.calibration_path)
+    assert result.fit.quality.get("vertical_from_tilted_circle") == 1.0  # the tilted circle was used
+    out = tmp_path / "refit.json"
+    run = CliRunner().invoke(main, ["fit", str(result.recording_path), "-o", str(out), "--json"])
+    assert run.exit_code == 0, run.output
+    refit = Calibration.load(out)
+    assert refit.method == session_cal.method == result.fit.method
+    for name in ("hard_iron", "soft_iron", "deviation"):
+        assert np.allclose(getattr(refit, name), getattr(session_cal, name), rtol=0, atol=1e-6), name
+    assert refit.field_uT == pytest.approx(session_cal.field_uT, abs=1e-6)
+    assert refit.dip_deg == pytest.approx(session_cal.dip_deg, abs=1e-6)
