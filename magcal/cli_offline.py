@@ -14,8 +14,6 @@ from magcal.calibration import Calibration
 from magcal.cli_logs import log_options
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import UsageError
-from magcal.evaluate import format_table
-from magcal.evaluate import evaluate as run_evaluation
 from magcal.fit import fit as run_fit
 from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
@@ -249,5 +247,8 @@ def evaluate(seeds, as_json):
     the oracle floor (true calibration and true attitude), and a cross-session row (a calibration fitted on one
     turn, applied to another turn at the same place with a different start heading).
     """
+    from magcal.evaluate import evaluate as run_evaluation  # here: it loads the simulator, which `fit` does without
+    from magcal.evaluate import format_table
+
     result = run_evaluation(seeds=seeds)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_table(result))

@@ -27,6 +27,8 @@ deviation curve A..E, fitted to the corrected heading minus the model heading ps
 from __future__ import annotations
 
 import numpy as np
+
+from magcal.angles import wrap_180
 from magcal.fit import budget
 from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, apply_deviation, attitude_matrices,
                                field_spread, fit_deviation, heading_rms_vs_gyro, heading_tilt,
@@ -86,7 +88,7 @@ class JointModel:
         self.data = data
         self.sw = np.sqrt(data.weight)
         self.kappa_sigma = kappa_sigma
-        self.soft_sigma = soft_sigma
+        self.soft_sigma = np.broadcast_to(np.asarray(soft_sigma, dtype=float), (6,)).copy()  # per unknown of M
 
     @staticmethod
     def unpack(p):
@@ -160,7 +162,7 @@ class JointModel:
         jac *= (self.sw / NOISE_UT)[:, None, None]
         prior = np.zeros((1 + 6 + 1 + n_par - _N_BASE, n_par))
         prior[0, 3:6] = 1.0 / (3.0 * PRIOR_GAIN)
-        prior[1:7, 3:9] = np.eye(6) / self.soft_sigma
+        prior[1:7, 3:9] = np.diag(1.0 / self.soft_sigma)
         prior[7, 12] = 1.0 / self.kappa_sigma
         prior[8:, _N_BASE:] = np.eye(n_par - _N_BASE) / PRIOR_FOURIER_UT
         return np.vstack([jac.reshape(3 * n, n_par), prior])
@@ -184,23 +186,68 @@ def start_params(data: FitData) -> np.ndarray:
                            np.zeros(3 * 2 * N_HARMONICS)])
 
 
-def solve(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False) -> np.ndarray:
-    """The fitted unknowns for these readings, from the reading budget (`magcal.fit.budget`: yaw bins on a level
-    turn, equal-area cells of directions under 3-D motion, each kept reading spread in time) and started from the
-    closed-form magnetometer-only fit on it. Cauchy loss (strongly disturbed stretches of the turn stop pulling).
-    hold_soft: the soft iron is held at identity (the motion does not determine it)."""
+def solve(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False,
+          hold_cross: bool = False) -> tuple[np.ndarray, JointModel]:
+    """The fitted unknowns for these readings, and the model over the readings they were fitted on: the reading
+    budget (`magcal.fit.budget`: yaw bins on a level turn, equal-area cells of directions under 3-D motion, each
+    kept reading spread in time), started from the closed-form magnetometer-only fit on it. Cauchy loss (strongly
+    disturbed stretches of the turn stop pulling). hold_soft: the soft iron is held at identity (the motion does
+    not determine it); hold_cross: only its gains are fitted, its cross terms held at 0 (a partial turn)."""
     sub = data.subset(budget.choose(data, flat=spread_ratio(data.mag) < MIN_SPREAD_RATIO))
-    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA, HELD_SOFT if hold_soft else PRIOR_SOFT)
+    soft_sigma = np.full(6, HELD_SOFT if hold_soft else PRIOR_SOFT)
+    if hold_cross:
+        soft_sigma[3:] = HELD_SOFT
+    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA, soft_sigma)
     start = start_params(sub)
     if hold_soft:
         start[3:9] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    if hold_cross:
+        start[6:9] = 0.0
     # Graduated non-convexity: the Cauchy cost has several minima on a disturbed turn, and which one a solver
     # falls into depends on its path; plain least squares first (convex near the start), then the loss's scale
     # stepped down to ROBUST_SCALE, follows the minimum that the readings as a whole support.
     p = start
     for scale in GRADUATED_SCALES:
         p = levenberg_marquardt(model.residual, model.jacobian, p, n_data=3 * len(sub), cauchy_scale=scale).x
-    return p
+    return p, model
+
+
+def circle_headings(q: np.ndarray, p: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """Heading (deg) that the calibration in `q` gives the readings the model `p` predicts, level, at headings
+    `psi` (rad): how the calibration would serve every direction, the ones the turn did not reach included."""
+    zeros = np.zeros(len(psi))
+    nav = np.column_stack([np.full(len(psi), p[10]), zeros, np.full(len(psi), p[11])])
+    reading = body_field(psi, zeros, zeros, nav) @ _sym(p[3:9]) + p[:3]
+    corrected = (reading - q[:3]) @ np.linalg.inv(_sym(q[3:9])).T
+    return np.degrees(np.arctan2(-corrected[:, 1], corrected[:, 0]))
+
+
+def heading_uncertainty_deg(data: FitData, model: JointModel, p: np.ndarray, estimate_gyro_scale: bool) -> float:
+    """1-sigma heading uncertainty (deg, RMS over a full level circle) of a partial turn's calibration, the largest
+    of three estimates: the unknowns' covariance s^2 (J^T J)^-1 at the solution (s the data rows' robust spread)
+    carried to the heading, which sees only the readings' noise; half the RMS difference between the
+    calibrations fitted on the two halves of the turn (alternating 15-degree blocks, as the judge splits it),
+    which sees what moves the fit from one part of the turn to another; and (in fit_from_data) the corrected
+    heading's RMS disagreement with the gyro over the turn, which sees a bias the whole turn shares."""
+    psi = np.radians(np.arange(0.0, 360.0, 5.0))
+    jac = model.jacobian(p)
+    resid = model.residual(p)[:3 * len(model.data)]
+    s = max(1.4826 * float(np.median(np.abs(resid))), 1.0)
+    cov = s**2 * np.linalg.pinv(jac.T @ jac)
+    base = circle_headings(p, p, psi)
+    grad = np.zeros((len(psi), len(p)))
+    for i in range(9):  # the hard and soft iron: what the calibration keeps
+        step = np.zeros(len(p))
+        step[i] = 1e-6 * max(1.0, abs(p[i]))
+        grad[:, i] = wrap_180(circle_headings(p + step, p, psi) - base) / step[i]
+    noise = float(np.sqrt(np.mean(np.maximum(np.einsum("ki,ij,kj->k", grad, cov, grad), 0.0))))
+    block = (np.floor(np.degrees(data.yaw - data.yaw.min()) / 15.0).astype(int)) % 2 == 0
+    if block.sum() < 50 or (~block).sum() < 50:
+        return noise
+    halves = [solve(data.subset(part), estimate_gyro_scale, hold_cross=True)[0] for part in (block, ~block)]
+    split = float(np.sqrt(np.mean(wrap_180(circle_headings(halves[0], p, psi) - circle_headings(halves[1], p, psi))
+                                  ** 2))) / 2.0
+    return max(noise, split)
 
 
 def direction_gaps(data: FitData):
@@ -221,7 +268,8 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     disturbances it trades off against them (docs/joint_fit.md); in a clean place it is well determined."""
     gates = Gates("joint", force)
     quality = {"n_mag": gates.readings(len(data))}
-    quality.update(gates.motion(data))
+    quality.update(gates.motion(data, partial_turns=True))
+    partial = bool(quality.get("partial_turn"))  # a partial level turn: hard iron and gains only (docs/fit_budget.md)
     # 3-D readings with too few directions for the soft iron (MotionCal's gate) determine the hard iron still,
     # with the gyro's rotations: fit that, with the soft iron held, and say so (what the motion supports).
     found = direction_gaps(data)
@@ -234,8 +282,12 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
                              "field)")
         if uncovered:
             quality["soft_iron_held"] = 1.0
-    p = solve(data, estimate_gyro_scale, hold_soft=uncovered)
-    level = flat_turn_readings(data)  # None under 3-D motion: no consensus, no closure, no deviation curve
+    p, fitted = solve(data, estimate_gyro_scale, hold_soft=uncovered, hold_cross=partial)
+    if partial:
+        quality["heading_uncertainty_deg"] = heading_uncertainty_deg(data, fitted, p, estimate_gyro_scale)
+    # None under 3-D motion, and on a partial turn (each of these reads the turn's whole circle): no consensus, no
+    # closure, no deviation curve
+    level = None if partial else flat_turn_readings(data)
     agreeing = consensus_step(data, p) if level is not None else None
     drift = turn_drift(data, p) if level is not None else None
     if drift is not None:  # take the gyro's drift out of the yaw and look for the consensus again
@@ -274,6 +326,8 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
         disturbance_uT=float(np.sqrt(np.sum(fourier**2) / 2.0)),
         start_heading_deg=float(np.degrees(psi0) % 360.0),
     )
+    if partial:
+        quality["heading_uncertainty_deg"] = max(quality["heading_uncertainty_deg"], quality["est_heading_rms_deg"])
     cal.quality = dict(quality)
     return FitResult(cal, data.t, heading, "joint", quality=quality, warnings=gates.warnings, gyro_heading=psi_deg)
 

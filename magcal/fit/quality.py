@@ -16,6 +16,10 @@ from magcal.fit.coverage import field_directions, gaps
 MIN_READINGS = 100  # the paper samples the turn every degree (360 readings); 100 still gives a reading per 4°
 MIN_COVERAGE_DEG = 330.0
 MAX_GAP_DEG = 30.0
+PARTIAL_TURN_MIN_DEG = 270.0  # three quarters of a turn pass at least three of the four headings where a body
+#   axis lines up with the field, so every axis's offset is seen at one extreme at least and one axis's at both;
+#   a shorter arc leaves an axis's offset and gain to extrapolation (on the synthetic turns of the tests: 5° of
+#   heading error after 216°, 13° after 144°, under 1° after 314°), so it is refused
 MAX_TILT_2D_DEG = 10.0  # 95th percentile; at a dip of 60-70° an uncompensated 10° tilt moves the heading ~20°
 MAX_FIELD_SPREAD = 0.35  # std/mean of the corrected field magnitude; the simulator's place C (the paper's worst
 #   place, which its methods still calibrate) reaches 0.28; a magnet swept past the board goes far beyond
@@ -80,12 +84,25 @@ class Gates:
         )
         return coverage, gap
 
-    def motion(self, data) -> dict:
+    def motion(self, data, partial_turns: bool = False) -> dict:
         """Judge the information the motion holds, not a script: readings spread in 3-D (a board tumbled in the
-        hand) need no full yaw turn; readings in one plane (a level turn) are judged by the turn's coverage."""
+        hand) need no full yaw turn; readings in one plane (a level turn) are judged by the turn's coverage.
+        partial_turns: a fit that can take a partial level turn (PARTIAL_TURN_MIN_DEG or more, no gap over
+        MAX_GAP_DEG inside the arc) for what it determines; figures["partial_turn"] is then 1."""
         figures = {"spread_ratio": spread_ratio(data.mag), "sphere_coverage": sphere_coverage(data.mag)}
-        if figures["spread_ratio"] < MIN_SPREAD_RATIO:
-            figures["coverage_deg"], figures["max_gap_deg"] = self.coverage(data.yaw)
+        if figures["spread_ratio"] >= MIN_SPREAD_RATIO:
+            return figures
+        swept, gap = turn_coverage(data.yaw)
+        inner = inner_gap_deg(data.yaw)
+        if partial_turns and PARTIAL_TURN_MIN_DEG <= swept < MIN_COVERAGE_DEG and inner <= MAX_GAP_DEG:
+            figures.update(coverage_deg=swept, max_gap_deg=inner, partial_turn=1.0)
+            return figures
+        self.refuse_if(
+            partial_turns and swept < PARTIAL_TURN_MIN_DEG,
+            f"the turn covers only {swept:.0f}° (a full circle, {MIN_COVERAGE_DEG:.0f}°, calibrates fully, and at "
+            f"least {PARTIAL_TURN_MIN_DEG:.0f}° the hard iron and gains alone); turn a full circle slowly.",
+        )
+        figures["coverage_deg"], figures["max_gap_deg"] = self.coverage(data.yaw)
         return figures
 
     def directions(self, data, corrected: np.ndarray, level_turn: bool = False) -> dict:
@@ -161,6 +178,18 @@ def turn_coverage(yaw_rad: np.ndarray) -> tuple[float, float]:
     directions = np.sort(wrap_360(yaw_deg))
     gaps = np.diff(np.concatenate([directions, directions[:1] + 360.0]))
     return swept, float(gaps.max())
+
+
+def inner_gap_deg(yaw_rad: np.ndarray) -> float:
+    """The largest gap between directions seen inside the swept arc (the arc not turned through at all left out):
+    for a full turn the largest gap, for a partial one the largest hole inside it."""
+    if len(yaw_rad) < 2:
+        return 360.0
+    directions = np.sort(np.degrees(yaw_rad) - np.degrees(yaw_rad).min())
+    swept = directions[-1]
+    if swept >= 360.0:
+        return turn_coverage(yaw_rad)[1]
+    return float(np.max(np.diff(directions)))
 
 
 def sphere_coverage(mag: np.ndarray) -> float:

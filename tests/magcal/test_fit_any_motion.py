@@ -186,3 +186,42 @@ def test_a_board_that_barely_turned_gives_no_3d_calibration():
     for method in ("joint", "ellipsoid"):
         with pytest.raises(CalibrationRefused, match="barely turned|distinct directions"):
             DATA_FITS[method](data, force=True)
+
+
+PARTIAL_SOFT = [[1.05, 0.0, 0.0], [0.0, 0.96, 0.0], [0.0, 0.0, 1.0]]
+
+
+def _full_circle_error(cal, hard, soft, field_uT=48.0, dip_deg=60.0):
+    """RMS heading error (deg, constant offset removed) of `cal` over a whole level circle of true readings."""
+    from magcal.angles import wrap_180
+
+    psi = np.radians(np.arange(0.0, 360.0, 5.0))
+    horizontal, vertical = field_uT * np.cos(np.radians(dip_deg)), field_uT * np.sin(np.radians(dip_deg))
+    body = np.column_stack([horizontal * np.cos(psi), -horizontal * np.sin(psi), np.full(len(psi), vertical)])
+    raw = body @ np.linalg.inv(soft).T + np.asarray(hard)
+    err = wrap_180(cal.heading(raw, np.zeros(len(psi)), np.zeros(len(psi))) - np.degrees(psi))
+    err = wrap_180(err - np.degrees(np.arctan2(np.mean(np.sin(np.radians(err))), np.mean(np.cos(np.radians(err))))))
+    return float(np.sqrt(np.mean(err**2)))
+
+
+def test_a_partial_level_turn_is_fitted_for_its_hard_iron_and_gains_with_the_uncertainty():
+    """A phone turned through 314°, not 330°: the joint fit takes what the arc determines (hard iron and the two
+    gains, no cross term, no deviation curve) and reports the heading uncertainty over the whole circle."""
+    hard = (20.0, -15.0, 30.0)
+    rec = tumble(seed=13, level=True, seconds=30.0 * 314 / 360 / 0.87, turns=314 / 360, hard_iron=hard,
+                 soft_iron=PARTIAL_SOFT)
+    result = fit(rec)
+    assert result.method == "joint" and result.quality["partial_turn"] == 1.0
+    assert result.quality["coverage_deg"] < 330.0
+    soft = result.calibration.soft_iron
+    assert abs(soft[0, 1]) < 1e-3 and not np.any(result.calibration.deviation)
+    uncertainty = result.quality["heading_uncertainty_deg"]
+    assert 0.0 < uncertainty < 3.0
+    assert _full_circle_error(result.calibration, hard, PARTIAL_SOFT) < max(uncertainty, 0.5)
+
+
+def test_a_level_turn_under_three_quarters_is_refused_saying_what_would_do():
+    rec = tumble(seed=13, level=True, seconds=30.0 * 0.6 / 0.87, turns=0.6, hard_iron=(20.0, -15.0, 30.0),
+                 soft_iron=PARTIAL_SOFT)
+    with pytest.raises(CalibrationRefused, match="at least 270° the hard iron and gains alone"):
+        fit(rec)

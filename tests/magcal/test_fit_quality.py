@@ -28,7 +28,8 @@ def test_turn_coverage_measures_sweep_and_gap():
 
 def test_a_half_turn_is_refused(turn_b):
     half = turn_b.select(turn_b.t < float(turn_b.metadata["turn_start_s"]) + 12.0)
-    with pytest.raises(CalibrationRefused, match=r"the turn covers only \d+° \(330° needed\)"):
+    with pytest.raises(CalibrationRefused, match=r"the turn covers only \d+° \(a full circle, 330°, calibrates "
+                                                 r"fully, and at least 270° the hard iron and gains alone\)"):
         fit(half, "joint")
 
 
