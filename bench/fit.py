@@ -13,8 +13,9 @@ the medians over --runs of:
 - the plain closed-form ellipsoid (`magcal.fit.ellipsoid.fit_quadric`, one eigen-decomposition: the algebraic
   fit MotionCal's and most tools' first step is) on the same magnetometer readings;
 - each method's fit alone (`--methods`).
-`--recording PATH` (repeatable) adds recordings of your own, e.g. a 3-D motion. BLAS runs single-threaded (set
-before numpy loads): on a shared machine threaded BLAS only adds contention for these small matrices.
+`--recording PATH` (repeatable) adds recordings of your own, e.g. a 3-D motion. CPU seconds are printed beside
+the wall clock: on a shared machine they show what the work costs when other programs compete for the cores.
+BLAS runs single-threaded (set before numpy loads): threaded BLAS only adds contention for these small matrices.
 
 Run by hand: `python bench/fit.py [--runs 3] [--sizes 1000,10000,100000,1000000] [--recording PATH]`.
 """
@@ -61,30 +62,49 @@ def median_time(fn, runs: int) -> float:
     return statistics.median(times)
 
 
-def cli_seconds(path: Path, runs: int) -> float:
-    """Wall time of `python -m magcal fit PATH --json` in a fresh process (this checkout first on the path)."""
+def median_cpu(fn, runs: int) -> float:
+    """CPU seconds of this process (less sensitive than the wall clock to other programs on a shared machine)."""
+    times = []
+    for _ in range(runs):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return statistics.median(times)
+
+
+def cli_seconds(path: Path, runs: int) -> tuple[float, float]:
+    """Wall and CPU time (user + system) of `python -m magcal fit PATH --json` in a fresh process (this checkout
+    first on the path)."""
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-
-    def once():
-        subprocess.run([sys.executable, "-m", "magcal", "fit", str(path), "--json"], env=env, check=False,
+    walls, cpus = [], []
+    for _ in range(runs):
+        before = os.times()
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "magcal", "fit", str(path), "--json"], env=env, check=False, cwd=ROOT,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-    return median_time(once, runs)
+        walls.append(time.perf_counter() - start)
+        after = os.times()
+        cpus.append(after.children_user - before.children_user + after.children_system - before.children_system)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def bench(label: str, rec: Recording, path: Path, runs: int, methods) -> dict:
     inp = fit_input(rec)
+    cli_wall, cli_cpu = cli_seconds(path, runs)
     out = {
         "rows": len(rec),
-        "cli": cli_seconds(path, runs),
+        "cli": cli_wall,
+        "cli_cpu": cli_cpu,
         "prepare": median_time(lambda: fit_input(rec), runs),
         "fit": median_time(lambda: fit_input_session(inp), runs),
+        "fit_cpu": median_cpu(lambda: fit_input_session(inp), runs),
         "quadric": median_time(lambda: fit_quadric(inp.data.mag), runs),
     }
     out.update({m: median_time(lambda m=m: DATA_FITS[m](inp.data, force=True), runs) for m in methods})
     chosen = fit_input_session(inp).chosen
-    print(f"{label:>28} {len(rec):>9,} rows: magcal fit {out['cli']:6.2f} s wall | prepare {out['prepare']:6.3f} s"
-          f" | fit proper {out['fit']:6.3f} s ({chosen.method if chosen else 'refused'}) | plain closed-form "
+    print(f"{label:>28} {len(rec):>9,} rows: magcal fit {out['cli']:6.2f} s wall ({out['cli_cpu']:.2f} s CPU) | "
+          f"prepare {out['prepare']:6.3f} s | fit proper {out['fit']:6.3f} s ({out['fit_cpu']:.3f} s CPU, "
+          f"{chosen.method if chosen else 'refused'}) | plain closed-form "
           f"ellipsoid {1000 * out['quadric']:7.2f} ms"
           + "".join(f" | {m} {1000 * out[m]:.0f} ms" for m in methods), flush=True)
     return out
@@ -116,9 +136,11 @@ def main():
             print(f"growth {small:,} -> {big:,} rows ({big / small:.0f}x): {part} x{ratio:.1f}")
     if 10_000 in results:
         r = results[10_000]
-        print(f"targets at 10,000 rows: magcal fit {r['cli']:.2f} s (< 1 s), fit proper {r['fit']:.3f} s (< 0.3 s)")
+        print(f"targets at 10,000 rows: magcal fit {r['cli']:.2f} s wall, {r['cli_cpu']:.2f} s CPU (< 1 s); fit proper "
+              f"{r['fit']:.3f} s wall, {r['fit_cpu']:.3f} s CPU (< 0.3 s)")
     if 1_000_000 in results:
-        print(f"target at 1M rows: magcal fit {results[1_000_000]['cli']:.1f} s (< 5 s)")
+        big = results[1_000_000]
+        print(f"target at 1M rows: magcal fit {big['cli']:.1f} s wall, {big['cli_cpu']:.1f} s CPU (< 5 s)")
 
 
 if __name__ == "__main__":
