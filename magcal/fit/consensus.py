@@ -102,8 +102,9 @@ def _ransac(data: FitData, rot: np.ndarray, soft: np.ndarray, threshold: float) 
         index = np.array(trios)
         solutions = np.einsum("tij,tj->ti", np.linalg.pinv(arc_normal[index].sum(axis=1)),
                               arc_rhs[index].sum(axis=1))
-        off = np.linalg.norm(u[:, :, None] - design @ solutions.T, axis=1)  # (n, trios)
-        scores = data.weight @ (off < threshold)
+        # R_k q + c for every reading and trio (design @ x, without its identity half), squared distances to u
+        diff = u[:, :, None] - (rot @ solutions[:, :3].T + solutions[:, 3:].T[None])  # (n, 3, trios)
+        scores = data.weight @ (np.einsum("kit,kit->kt", diff, diff) < threshold**2)
         best = solutions[int(np.argmax(scores))]
     if best is None:
         return None

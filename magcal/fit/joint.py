@@ -187,7 +187,13 @@ def start_params(data: FitData) -> np.ndarray:
 
 
 def solve(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False,
-          hold_cross: bool = False) -> tuple[np.ndarray, JointModel]:
+          hold_cross: bool = False) -> np.ndarray:
+    """The fitted unknowns (`solve_on_budget`)."""
+    return solve_on_budget(data, estimate_gyro_scale, hold_soft, hold_cross)[0]
+
+
+def solve_on_budget(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False,
+                    hold_cross: bool = False) -> tuple[np.ndarray, JointModel]:
     """The fitted unknowns for these readings, and the model over the readings they were fitted on: the reading
     budget (`magcal.fit.budget`: yaw bins on a level turn, equal-area cells of directions under 3-D motion, each
     kept reading spread in time), started from the closed-form magnetometer-only fit on it. Cauchy loss (strongly
@@ -244,7 +250,7 @@ def heading_uncertainty_deg(data: FitData, model: JointModel, p: np.ndarray, est
     block = (np.floor(np.degrees(data.yaw - data.yaw.min()) / 15.0).astype(int)) % 2 == 0
     if block.sum() < 50 or (~block).sum() < 50:
         return noise
-    halves = [solve(data.subset(part), estimate_gyro_scale, hold_cross=True)[0] for part in (block, ~block)]
+    halves = [solve(data.subset(part), estimate_gyro_scale, hold_cross=True) for part in (block, ~block)]
     split = float(np.sqrt(np.mean(wrap_180(circle_headings(halves[0], p, psi) - circle_headings(halves[1], p, psi))
                                   ** 2))) / 2.0
     return max(noise, split)
@@ -282,7 +288,7 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
                              "field)")
         if uncovered:
             quality["soft_iron_held"] = 1.0
-    p, fitted = solve(data, estimate_gyro_scale, hold_soft=uncovered, hold_cross=partial)
+    p, fitted = solve_on_budget(data, estimate_gyro_scale, hold_soft=uncovered, hold_cross=partial)
     if partial:
         quality["heading_uncertainty_deg"] = heading_uncertainty_deg(data, fitted, p, estimate_gyro_scale)
     # None under 3-D motion, and on a partial turn (each of these reads the turn's whole circle): no consensus, no
