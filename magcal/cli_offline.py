@@ -16,13 +16,9 @@ from magcal.cli_logs import ALL_COMPASSES, log_options
 from magcal.cli_paths import OutputPath
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import CalibrationRefused, MagcalError, UsageError
-from magcal.evaluate import format_table
-from magcal.evaluate import evaluate as run_evaluation
 from magcal.exports import EXPORT_FORMATS, export_warnings
-from magcal.exports import export as make_export
 from magcal.fit.comparison import compare_methods, format_comparison
 from magcal.fit.gyro_bias import parse_gyro_bias
-from magcal.heading import track_heading
 from magcal.logs.flight_fit import compare_compasses, fit_flight, format_agreement, format_motor
 from magcal.logs.motor_fit import compensated
 from magcal.logs.log_heading import gps_field, heading_agreement, heading_file_note, log_clock
@@ -299,6 +295,7 @@ def heading(recording, calibration_path, output, location, as_json, log_options)
     original = read_recording(recording, **log_options)
     check_recording(original, motion=False)  # units, times and axes (magcal.plausibility); a still board has a heading
     rec, motor_input = compensated(original, cal)
+    from magcal.heading import track_heading  # here, not at the top: it loads scipy, which `fit` does without
     track = track_heading(rec, cal)
     rows = rec.has_mag
     t, h = track.t[rows], track.heading[rows]
@@ -365,6 +362,7 @@ def export(calibration_path, fmt, output, force, compass, as_json):
         output_path(output, inputs=[calibration_path])
     cal = Calibration.load(calibration_path)
     warnings = check_bounds(cal, force=force, source=str(calibration_path)) + export_warnings(cal)
+    from magcal.exports import export as make_export  # here: it loads scipy.linalg, which `fit` does without
     text = make_export(cal, fmt, compass=compass)
     if output:
         write_text(output, text, inputs=[calibration_path])
@@ -414,5 +412,8 @@ def evaluate(seeds, as_json):
     the oracle floor (true calibration and true attitude), and a cross-session row (a calibration fitted on one
     turn, applied to another turn at the same place with a different start heading).
     """
+    from magcal.evaluate import evaluate as run_evaluation  # here: it loads the simulator, which `fit` does without
+    from magcal.evaluate import format_table
+
     result = run_evaluation(seeds=seeds)
     click.echo(json.dumps(result, indent=2, default=float) if as_json else format_table(result))

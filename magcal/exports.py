@@ -27,7 +27,6 @@ import math
 import re
 
 import numpy as np
-import scipy.linalg
 
 from devices.mavlink.compass import effective_scale, param_name
 from magcal.calibration import Calibration, CalibrationError
@@ -48,6 +47,8 @@ def _number(value: float) -> str:
 
 def symmetric_soft_iron(cal: Calibration) -> tuple[np.ndarray, float]:
     """(P, degrees): the symmetric factor of soft_iron = R @ P and the angle of the rotation R it leaves out."""
+    import scipy.linalg  # here: it costs `fit`, which imports this module for its option list, start-up time
+
     rotation, p = scipy.linalg.polar(cal.soft_iron, side="right")  # soft_iron = rotation @ p
     angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rotation) - 1.0) / 2.0))))
     return 0.5 * (p + p.T), angle

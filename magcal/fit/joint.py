@@ -27,23 +27,28 @@ deviation curve A..E, fitted to the corrected heading minus the model heading ps
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from magcal.fit.common import (FitData, FitResult, apply_deviation, attitude_matrices, evenly_spaced, field_spread,
-                               fit_deviation, heading_rms_vs_gyro, heading_tilt, make_calibration)
+from magcal.angles import wrap_180
+from magcal.fit import budget
+from magcal.fit.common import (MIN_SPREAD_RATIO, FitData, FitResult, apply_deviation, attitude_matrices,
+                               field_spread, fit_deviation, heading_rms_vs_gyro, heading_tilt,
+                               make_calibration, spread_ratio)
 from magcal.fit.ellipsoid import QuadricFitError, magnetometer_only_fit
 from magcal.fit.closure import drift_rate
 from magcal.fit.consensus import find_consensus
+from magcal.fit.coverage import MIN_REGIONS, field_directions, gaps
+from magcal.fit.lsq import levenberg_marquardt
 from magcal.fit.quality import Gates, matrix_bound_problems
 from magcal.threads import single_threaded_blas
 
-JOINT_READINGS = 2500  # readings used by the iterative fit; the deviation curve uses all of them
-CONSENSUS_READINGS = 2500
+CONSENSUS_PER_BIN = 8  # the consensus sees the turn's reading budget (budget.yaw_budget) with this many per bin
 NOISE_UT = 0.5  # expected per-axis reading noise; residuals are in units of it
 ROBUST_SCALE = 1.0  # the Cauchy loss stops trusting a residual beyond about this many noise units
+GRADUATED_SCALES = (None, 3.0 * ROBUST_SCALE, ROBUST_SCALE)  # plain least squares, then Cauchy ever narrower
 PRIOR_GAIN = 1e-4
 PRIOR_FOURIER_UT = 5.0
 PRIOR_SOFT = 0.3
+HELD_SOFT = 1e-4  # the soft iron's sigma when the motion does not determine it: held at identity
 PRIOR_KAPPA = 0.02  # when the gyro scale is estimated (estimate_gyro_scale=True)
 FIXED_KAPPA = 1e-6  # otherwise: held at the gyro's own scale
 MAX_KAPPA = 0.1
@@ -79,10 +84,11 @@ def fourier_basis(psi: np.ndarray) -> np.ndarray:
 class JointModel:
     """The model above over one set of readings; `params` is the flat vector of unknowns."""
 
-    def __init__(self, data: FitData, kappa_sigma: float = FIXED_KAPPA):
+    def __init__(self, data: FitData, kappa_sigma: float = FIXED_KAPPA, soft_sigma: float = PRIOR_SOFT):
         self.data = data
         self.sw = np.sqrt(data.weight)
         self.kappa_sigma = kappa_sigma
+        self.soft_sigma = np.broadcast_to(np.asarray(soft_sigma, dtype=float), (6,)).copy()  # per unknown of M
 
     @staticmethod
     def unpack(p):
@@ -107,12 +113,16 @@ class JointModel:
         psi = self.heading(p)
         return body_field(psi, self.data.pitch, self.data.roll, self.nav_field(p, psi)) @ m + h  # M symmetric
 
+    def _body_from_nav(self, psi) -> np.ndarray:
+        """R(psi, pitch, roll)^T for each reading (n, 3, 3), built once per Jacobian for its four rotations."""
+        return attitude_matrices(psi, self.data.pitch, self.data.roll).transpose(0, 2, 1)
+
     def residual(self, p) -> np.ndarray:
         data_rows = ((self.predict(p) - self.data.mag) * self.sw[:, None]).ravel() / NOISE_UT
         m_upper = p[3:9]
         prior = np.concatenate([
             [(m_upper[:3].sum() / 3.0 - 1.0) / PRIOR_GAIN],  # overall gain: trace(M) = 3
-            (m_upper - [1, 1, 1, 0, 0, 0]) / PRIOR_SOFT,
+            (m_upper - [1, 1, 1, 0, 0, 0]) / self.soft_sigma,
             [p[12] / self.kappa_sigma],
             p[_N_BASE:] / PRIOR_FOURIER_UT,
         ])
@@ -131,9 +141,10 @@ class JointModel:
             c, s_ = fourier[:, 2 * k - 2], fourier[:, 2 * k - 1]
             d_nav += k * (np.outer(-np.sin(k * psi), c) + np.outer(np.cos(k * psi), s_))
         turn = np.column_stack([nav[:, 1], -nav[:, 0], np.zeros(n)]) + d_nav
-        body = body_field(psi, d.pitch, d.roll, nav)
-        unit = [body_field(psi, d.pitch, d.roll, np.tile(e, (n, 1))) @ m for e in np.eye(3)]
-        d_psi = body_field(psi, d.pitch, d.roll, turn) @ m
+        rt = self._body_from_nav(psi)
+        body = np.einsum("kij,kj->ki", rt, nav)
+        unit = [rt[:, :, i] @ m for i in range(3)]  # R^T e_i, through M
+        d_psi = np.einsum("kij,kj->ki", rt, turn) @ m
         n_par = len(p)
         jac = np.zeros((n, 3, n_par))
         jac[:, :, :3] = np.eye(3)
@@ -151,7 +162,7 @@ class JointModel:
         jac *= (self.sw / NOISE_UT)[:, None, None]
         prior = np.zeros((1 + 6 + 1 + n_par - _N_BASE, n_par))
         prior[0, 3:6] = 1.0 / (3.0 * PRIOR_GAIN)
-        prior[1:7, 3:9] = np.eye(6) / PRIOR_SOFT
+        prior[1:7, 3:9] = np.diag(1.0 / self.soft_sigma)
         prior[7, 12] = 1.0 / self.kappa_sigma
         prior[8:, _N_BASE:] = np.eye(n_par - _N_BASE) / PRIOR_FOURIER_UT
         return np.vstack([jac.reshape(3 * n, n_par), prior])
@@ -161,7 +172,7 @@ def start_params(data: FitData) -> np.ndarray:
     """Start from the ellipsoid fit (flat-turn version on a flat turn) and the nav-frame mean of its field."""
     try:
         hard, soft = magnetometer_only_fit(data.mag, data.weight)
-    except (QuadricFitError, ValueError):
+    except (QuadricFitError, ValueError, np.linalg.LinAlgError):
         hard = np.median(data.mag, axis=0)
         soft = np.eye(3) / float(np.median(np.linalg.norm(data.mag - hard, axis=1)))
     m = np.linalg.inv(soft)
@@ -175,14 +186,86 @@ def start_params(data: FitData) -> np.ndarray:
                            np.zeros(3 * 2 * N_HARMONICS)])
 
 
-def solve(data: FitData, estimate_gyro_scale: bool = False) -> np.ndarray:
-    """The fitted unknowns for these readings (at most JOINT_READINGS of them, evenly spaced)."""
-    sub = data.subset(evenly_spaced(len(data), JOINT_READINGS))
-    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA)
-    # soft-L1 first (nearly convex, finds the basin), then Cauchy (ignores strongly disturbed stretches).
-    solution = least_squares(model.residual, start_params(sub), jac=model.jacobian, loss="cauchy",
-                             f_scale=ROBUST_SCALE, x_scale="jac", method="trf")
-    return solution.x
+def solve(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False,
+          hold_cross: bool = False) -> np.ndarray:
+    """The fitted unknowns (`solve_on_budget`)."""
+    return solve_on_budget(data, estimate_gyro_scale, hold_soft, hold_cross)[0]
+
+
+def solve_on_budget(data: FitData, estimate_gyro_scale: bool = False, hold_soft: bool = False,
+                    hold_cross: bool = False) -> tuple[np.ndarray, JointModel]:
+    """The fitted unknowns for these readings, and the model over the readings they were fitted on: the reading
+    budget (`magcal.fit.budget`: yaw bins on a level turn, equal-area cells of directions under 3-D motion, each
+    kept reading spread in time), started from the closed-form magnetometer-only fit on it. Cauchy loss (strongly
+    disturbed stretches of the turn stop pulling). hold_soft: the soft iron is held at identity (the motion does
+    not determine it); hold_cross: only its gains are fitted, its cross terms held at 0 (a partial turn)."""
+    sub = data.subset(budget.choose(data, flat=spread_ratio(data.mag) < MIN_SPREAD_RATIO))
+    soft_sigma = np.full(6, HELD_SOFT if hold_soft else PRIOR_SOFT)
+    if hold_cross:
+        soft_sigma[3:] = HELD_SOFT
+    model = JointModel(sub, PRIOR_KAPPA if estimate_gyro_scale else FIXED_KAPPA, soft_sigma)
+    start = start_params(sub)
+    if hold_soft:
+        start[3:9] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    if hold_cross:
+        start[6:9] = 0.0
+    # Graduated non-convexity: the Cauchy cost has several minima on a disturbed turn, and which one a solver
+    # falls into depends on its path; plain least squares first (convex near the start), then the loss's scale
+    # stepped down to ROBUST_SCALE, follows the minimum that the readings as a whole support.
+    p = start
+    for scale in GRADUATED_SCALES:
+        p = levenberg_marquardt(model.residual, model.jacobian, p, n_data=3 * len(sub), cauchy_scale=scale).x
+    return p, model
+
+
+def circle_headings(q: np.ndarray, p: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """Heading (deg) that the calibration in `q` gives the readings the model `p` predicts, level, at headings
+    `psi` (rad): how the calibration would serve every direction, the ones the turn did not reach included."""
+    zeros = np.zeros(len(psi))
+    nav = np.column_stack([np.full(len(psi), p[10]), zeros, np.full(len(psi), p[11])])
+    reading = body_field(psi, zeros, zeros, nav) @ _sym(p[3:9]) + p[:3]
+    corrected = (reading - q[:3]) @ np.linalg.inv(_sym(q[3:9])).T
+    return np.degrees(np.arctan2(-corrected[:, 1], corrected[:, 0]))
+
+
+def heading_uncertainty_deg(data: FitData, model: JointModel, p: np.ndarray, estimate_gyro_scale: bool) -> float:
+    """1-sigma heading uncertainty (deg, RMS over a full level circle) of a partial turn's calibration, the largest
+    of three estimates: the unknowns' covariance s^2 (J^T J)^-1 at the solution (s the data rows' robust spread)
+    carried to the heading, which sees only the readings' noise; half the RMS difference between the
+    calibrations fitted on the two halves of the turn (alternating 15-degree blocks, as the judge splits it),
+    which sees what moves the fit from one part of the turn to another; and (in fit_from_data) the corrected
+    heading's RMS disagreement with the gyro over the turn, which sees a bias the whole turn shares."""
+    psi = np.radians(np.arange(0.0, 360.0, 5.0))
+    jac = model.jacobian(p)
+    resid = model.residual(p)[:3 * len(model.data)]
+    s = max(1.4826 * float(np.median(np.abs(resid))), 1.0)
+    cov = s**2 * np.linalg.pinv(jac.T @ jac)
+    base = circle_headings(p, p, psi)
+    grad = np.zeros((len(psi), len(p)))
+    for i in range(9):  # the hard and soft iron: what the calibration keeps
+        step = np.zeros(len(p))
+        step[i] = 1e-6 * max(1.0, abs(p[i]))
+        grad[:, i] = wrap_180(circle_headings(p + step, p, psi) - base) / step[i]
+    noise = float(np.sqrt(np.mean(np.maximum(np.einsum("ki,ij,kj->k", grad, cov, grad), 0.0))))
+    block = (np.floor(np.degrees(data.yaw - data.yaw.min()) / 15.0).astype(int)) % 2 == 0
+    if block.sum() < 50 or (~block).sum() < 50:
+        return noise
+    halves = [solve(data.subset(part), estimate_gyro_scale, hold_cross=True) for part in (block, ~block)]
+    split = float(np.sqrt(np.mean(wrap_180(circle_headings(halves[0], p, psi) - circle_headings(halves[1], p, psi))
+                                  ** 2))) / 2.0
+    return max(noise, split)
+
+
+def direction_gaps(data: FitData):
+    """The MotionCal gaps (`magcal.fit.coverage`) of readings spread in 3-D, around the closed-form
+    magnetometer-only fit; None for readings in one plane (judged by their turn's coverage instead)."""
+    if spread_ratio(data.mag) < MIN_SPREAD_RATIO:
+        return None
+    try:
+        hard, soft = magnetometer_only_fit(data.mag, data.weight, refined=False)
+    except (QuadricFitError, ValueError, np.linalg.LinAlgError):
+        hard, soft = budget.bounding_centre(data.mag), np.eye(3)
+    return gaps(field_directions(data, (data.mag - hard) @ soft.T))
 
 
 @single_threaded_blas()
@@ -191,9 +274,26 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
     disturbances it trades off against them (docs/joint_fit.md); in a clean place it is well determined."""
     gates = Gates("joint", force)
     quality = {"n_mag": gates.readings(len(data))}
-    quality.update(gates.motion(data))
-    p = solve(data, estimate_gyro_scale)
-    level = flat_turn_readings(data)  # None under 3-D motion: no consensus, no closure, no deviation curve
+    quality.update(gates.motion(data, partial_turns=True))
+    partial = bool(quality.get("partial_turn"))  # a partial level turn: hard iron and gains only (docs/fit_budget.md)
+    # 3-D readings with too few directions for the soft iron (MotionCal's gate) determine the hard iron still,
+    # with the gyro's rotations: fit that, with the soft iron held, and say so (what the motion supports).
+    found = direction_gaps(data)
+    uncovered = found is not None and not found.passes and flat_turn_readings(data) is None
+    if found is not None:
+        quality.update(direction_regions_empty=found.empty_share, direction_gap_error=found.gap_error)
+        if found.occupied < MIN_REGIONS:
+            gates.impossible(f"the board barely turned: the field was seen from {found.occupied} of MotionCal's 100 "
+                             f"direction regions (at least {MIN_REGIONS} needed to tell the board's iron from the "
+                             "field)")
+        if uncovered:
+            quality["soft_iron_held"] = 1.0
+    p, fitted = solve_on_budget(data, estimate_gyro_scale, hold_soft=uncovered, hold_cross=partial)
+    if partial:
+        quality["heading_uncertainty_deg"] = heading_uncertainty_deg(data, fitted, p, estimate_gyro_scale)
+    # None under 3-D motion, and on a partial turn (each of these reads the turn's whole circle): no consensus, no
+    # closure, no deviation curve
+    level = None if partial else flat_turn_readings(data)
     agreeing = consensus_step(data, p) if level is not None else None
     drift = turn_drift(data, p) if level is not None else None
     if drift is not None:  # take the gyro's drift out of the yaw and look for the consensus again
@@ -232,6 +332,8 @@ def fit_from_data(data: FitData, force: bool = False, estimate_gyro_scale: bool 
         disturbance_uT=float(np.sqrt(np.sum(fourier**2) / 2.0)),
         start_heading_deg=float(np.degrees(psi0) % 360.0),
     )
+    if partial:
+        quality["heading_uncertainty_deg"] = max(quality["heading_uncertainty_deg"], quality["est_heading_rms_deg"])
     cal.quality = dict(quality)
     return FitResult(cal, data.t, heading, "joint", quality=quality, warnings=gates.warnings, gyro_heading=psi_deg)
 
@@ -254,7 +356,7 @@ def flat_turn_readings(data: FitData) -> np.ndarray | None:
 def consensus_step(data: FitData, p: np.ndarray):
     """Replace the hard iron, soft iron, start heading and field of `p` by the turn's consensus
     (magcal/fit/consensus.py); returns the Consensus, or None (p unchanged) when the turn has none."""
-    sub = data.subset(evenly_spaced(len(data), CONSENSUS_READINGS))
+    sub = data.subset(budget.yaw_budget(data.yaw, per_cell=CONSENSUS_PER_BIN))
     sub.yaw = sub.yaw * (1.0 + p[12])  # the model's heading runs (1 + kappa) times the filter's yaw
     found = find_consensus(sub)
     if found is None:

@@ -24,8 +24,8 @@ import numpy as np
 
 from magcal.calibration import Calibration
 from magcal.fit.judge import keep_current
-from magcal.fit.preparation import prepare
-from magcal.fit.session_fit import fit_session
+from magcal.fit.preparation import fit_input
+from magcal.fit.session_fit import fit_input_session
 from magcal.logs import motor_fit, reference_yaw
 from magcal.threads import single_threaded_blas
 
@@ -56,9 +56,11 @@ class FlightFit:
 
 @single_threaded_blas()
 def _fit_session(rec, method, force, gyro_bias, current, earth_field):
-    """magcal.fit.fit's steps, keeping the session so each method's fit can be shown beside the choice."""
-    data = prepare(rec, None, gyro_bias)
-    session = fit_session(data, method, force=force, current=current, earth_field=earth_field)
+    """magcal.fit.fit's steps (its one front door, so a session recording is fitted as its session fitted it),
+    keeping the session so each method's fit can be shown beside the choice."""
+    inp = fit_input(rec, None, gyro_bias)
+    data = inp.data
+    session = fit_input_session(inp, method, force=force, current=current, earth_field=earth_field)
     result = session.result()
     if data.gyro_bias is not None:
         result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))

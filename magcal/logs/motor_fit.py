@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import f as f_dist
 
 from devices.mavlink.compass import param_name
 from magcal.logs.reference_yaw import MAX_GAP_S
@@ -222,6 +221,8 @@ def compensated(rec, cal, motor: dict | None = None):
 def hotelling_threshold(blocks: int, axes: int = 3) -> float:
     """The Mahalanobis distance that chance exceeds with probability 1 - SIGNIFICANCE_P, for a covariance
     estimated from `blocks` jackknife blocks: sqrt(p (k - 1) / (k - p) F(p, k - p))."""
+    from scipy.stats import f as f_dist  # here: scipy.stats costs `fit` a second of start-up, and only logs need it
+
     return float(np.sqrt(axes * (blocks - 1) / (blocks - axes) * f_dist.ppf(SIGNIFICANCE_P, axes, blocks - axes)))
 
 
