@@ -178,10 +178,17 @@ def test_a_partial_tumble_refuses_the_ellipsoid_and_holds_the_joint_fit_s_soft_i
     assert np.abs(joint.calibration.hard_iron - rec.metadata["true_hard_iron"]).max() < 1.0
 
 
-def test_a_board_that_barely_turned_gives_no_3d_calibration():
+def test_a_board_that_barely_turned_gives_no_3d_calibration(monkeypatch):
     """A board held still: its readings are a ball of noise, as spread in 3-D as a sphere by the spread ratio,
-    but the gyro shows the field in one direction; no fit can tell the board's iron from the field, forced or not."""
+    but the gyro shows the field in one direction; no fit can tell the board's iron from the field, forced or not.
+    The front door refuses it first (magcal.plausibility); each 3-D fit refuses it on its own too."""
+    from magcal.fit import preparation
+    from magcal.plausibility import NoCalibrationMotion
+
     rec = tumble(seed=3, seconds=20.0, turn_rad_s=0.002)
+    with pytest.raises(NoCalibrationMotion, match="did not turn"):
+        prepare(rec)
+    monkeypatch.setattr(preparation, "check_recording", lambda rec: None)
     data = prepare(rec)
     for method in ("joint", "ellipsoid"):
         with pytest.raises(CalibrationRefused, match="barely turned|distinct directions"):
