@@ -79,8 +79,10 @@ class _Group(click.Group):
                 raise
             click.echo(f"magcal: {exc}", err=True)
             ctx.exit(exc.exit_code)
-        except (KeyboardInterrupt, click.Abort):  # click turns Ctrl-C at one of its prompts into Abort
-            click.echo("magcal: interrupted; nothing more was written.", err=True)
+        except (KeyboardInterrupt, click.Abort) as exc:  # click turns Ctrl-C at one of its prompts into Abort
+            # SIGTERM and SIGHUP arrive as KeyboardInterrupt too (magcal.signals); a write says where it left the board
+            report = getattr(exc, "report", None) or "interrupted; nothing more was written"
+            click.echo(f"magcal: {report}.", err=True)
             ctx.exit(ExitCode.INTERRUPTED)
         except (click.exceptions.ClickException, click.exceptions.Exit):
             raise  # click's own usage errors (exit 2) and ctx.exit(code)

@@ -23,6 +23,8 @@ from magcal.confirmation import confirm_write
 from magcal.errors import DEVICE_FAILURES, MagcalError, UsageError
 from magcal.outputs import output_path
 from magcal.paths import default_backup_dir
+from magcal.repair import check_board, settled
+from magcal.signals import interrupt_on_signals
 from magcal.writeback import (board_identity, calibration_to_record, read_calibration,
                               record_differences, record_to_calibration, restore_calibration, write_calibration)
 
@@ -93,6 +95,7 @@ def read(device, output, as_json):
         output_path(output)
     board = open_device(device)
     try:
+        check_board(board, address=device, purpose="read")  # a write cut short: say so, offer to settle it
         identity = board_identity(board)
         held = {which: read_calibration(board, which) for which in _slots(board)}
         params = board.compass_parameters() if hasattr(board, "compass_parameters") else None  # a vehicle's set
@@ -166,20 +169,26 @@ def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
 
     Backs up what the board holds, writes CAL.json, reads it back and compares, and only then commits and reads
     it back once more. On any failure the board keeps its previous calibration; the backup path is printed.
+    Ctrl-C, SIGTERM and SIGHUP put back what was half-written (exit 130); after SIGKILL or a board that died
+    mid-write, the next magcal run against the board finds the write journal and offers to finish or revert it.
     """
     cal = Calibration.load(calibration_file)
     _warn(check_bounds(cal, force=force, source=str(calibration_file)))
     calibration_to_record(cal)  # refuse values no board accepts before touching the board
-    board = open_device(device)
-    try:
-        confirm_write(f"Write the {cal.method} calibration from {calibration_file} to {board.info.name}"
-                      f"{' (uid ' + board.info.uid + ')' if board.info.uid else ''}? Its current calibration is "
-                      "backed up first", yes=yes)
-        result = write_calibration(board, cal, backup_dir=Path(backup_dir) if backup_dir else default_backup_dir(),
-                                   commit=not no_commit, force=force)
-        _report_write(board, result, calibration_file, "wrote", as_json)
-    finally:
-        close_quietly(board)
+    with interrupt_on_signals():  # SIGTERM and SIGHUP revert as Ctrl-C does
+        board = open_device(device)
+        try:
+            earlier = check_board(board, address=device, purpose="write")
+            confirm_write(f"Write the {cal.method} calibration from {calibration_file} to {board.info.name}"
+                          f"{' (uid ' + board.info.uid + ')' if board.info.uid else ''}? Its current calibration is "
+                          "backed up first", yes=yes)
+            result = write_calibration(board, cal,
+                                       backup_dir=Path(backup_dir) if backup_dir else default_backup_dir(),
+                                       commit=not no_commit, force=force, address=device, command="flash")
+            settled(earlier)
+            _report_write(board, result, calibration_file, "wrote", as_json)
+        finally:
+            close_quietly(board)
 
 
 # --- restore --------------------------------------------------------------------------------------------------
@@ -198,10 +207,13 @@ def restore(backup, device, yes, force, as_json):
     """
     cal = Calibration.load(backup)  # a broken file is refused before the board is opened
     _warn(check_bounds(cal, force=force, source=str(backup)))
-    board = open_device(device)
-    try:
-        confirm_write(f"Restore the {cal.method} calibration from {backup} into {board.info.name}?", yes=yes)
-        result = restore_calibration(board, backup, force=force)
-        _report_write(board, result, backup, "restored", as_json)
-    finally:
-        close_quietly(board)
+    with interrupt_on_signals():  # SIGTERM and SIGHUP revert as Ctrl-C does
+        board = open_device(device)
+        try:
+            earlier = check_board(board, address=device, purpose="write")
+            confirm_write(f"Restore the {cal.method} calibration from {backup} into {board.info.name}?", yes=yes)
+            result = restore_calibration(board, backup, force=force, address=device, command="restore")
+            settled(earlier)
+            _report_write(board, result, backup, "restored", as_json)
+        finally:
+            close_quietly(board)

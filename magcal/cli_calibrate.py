@@ -10,6 +10,7 @@ import json
 import math
 import shutil
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -17,13 +18,15 @@ import click
 import numpy as np
 
 from magcal.cli_devices import close_quietly, open_device
-from magcal.confirmation import confirm_write
+from magcal.confirmation import answer_ahead, confirm_write
 from magcal.earth_field import from_location, parse_earth_field
 from magcal.errors import Declined, MagcalError, UsageError
 from magcal.exit_codes import ExitCode
 from magcal.methods import METHOD_NAMES
+from magcal.repair import check_board
 from magcal.session import GuidedSession, SessionOptions, virtual_hand_for
 from magcal.session.coverage import CoverageRing
+from magcal.signals import interrupt_on_signals
 from magcal.session.events import (STEP_TITLES, STEPS, Failed, FitDone, Identified, Progress, Prompt, Retry,
                                    StepDone, Warning, step_number)
 
@@ -43,6 +46,7 @@ class TerminalView:
         self._last_plain = {}
         self._pending = None
         self._fit = None   # the FitDone, for the offsets shown at the confirm step
+        self._tilted_in = None   # the attempt in which the tilted circle was asked for
 
     # --- output primitives --------------------------------------------------------------------------------
 
@@ -92,13 +96,20 @@ class TerminalView:
 
     def _on_prompt(self, e: Prompt) -> None:
         again = f" (attempt {e.attempt})" if e.attempt > 1 and e.step in ("hold_still", "turn") else ""
-        self.line(f"{_step_header(e.step)}{again}")
+        part = None
+        if e.step == "hold_still":
+            self._tilted_in = None
+        elif e.step == "tilted_turn":   # the extra circle and the still after it: parts of step 4, not 3 and 4 again
+            self._tilted_in, part = e.attempt, 1
+        elif e.step == "hold_still_end" and self._tilted_in == e.attempt:
+            part = 2
+        self.line(f"{_step_header(e.step, part)}{again}")
         if e.step == "confirm":
             self._offsets()
         self.line(f"  >> {e.text}")
 
     def _offsets(self) -> None:
-        for text in offsets_lines(self._fit):
+        for text in offsets_lines(self._fit, self._columns() if self.live else 80):
             self.line(text)
 
     def _on_progress(self, e: Progress) -> None:
@@ -168,8 +179,12 @@ def _article(word: str) -> str:
     return "an" if word[:1].lower() in "aeiou" else "a"
 
 
-def _step_header(step: str) -> str:
-    return f"Step {step_number(step)}/{len(STEPS)}  {STEP_TITLES[step]}"
+def _step_header(step: str, part: int | None = None) -> str:
+    """"Step 3/8  turn ...". The tilted circle and the still after it come after step 4 and are its parts 4.1 and
+    4.2, so no number is shown twice in one attempt."""
+    if part is None:
+        return f"Step {step_number(step)}/{len(STEPS)}  {STEP_TITLES[step]}"
+    return f"Step {step_number('hold_still_end')}.{part}/{len(STEPS)}  {STEP_TITLES[step]}"
 
 
 def describe_calibration(cal) -> str:
@@ -271,20 +286,46 @@ def _unit(text) -> str:
     return {"uT": "µT", "deg": "°"}.get(text or "", text or "")
 
 
-def offsets_lines(fit: FitDone | None) -> list[str]:
-    """What will be written: hard iron, soft iron and field of the chosen calibration."""
+def offsets_lines(fit: FitDone | None, width: int = 80) -> list[str]:
+    """What will be written: hard iron, soft iron and field of the chosen calibration.
+
+    The user approves these numbers, so no line may be longer than the terminal (`width` columns): a terminal
+    breaks a long line wherever the edge falls, mid-number. Narrow terminals get each label on a line of its own
+    and the numbers below it, wrapped between numbers only.
+    """
     if fit is None:
         return []
     cal = fit.calibration
-    lines = ["  to write   hard iron " + " ".join(f"{v:7.2f}" for v in cal.hard_iron) + " µT"]
-    for i, row in enumerate(cal.soft_iron):
-        lines.append(f"  {'':<10} {'soft iron' if i == 0 else '':<9} " + " ".join(f"{v:7.4f}" for v in row))
+    hard = [f"{v:7.2f}" for v in cal.hard_iron]
+    soft = [[f"{v:7.4f}" for v in row] for row in cal.soft_iron]
     field = getattr(cal, "field_uT", None)
-    if field is not None and math.isfinite(field):
-        lines.append(f"  {'':<10} field     {field:7.2f} µT")
-    if np.any(np.asarray(getattr(cal, "deviation", ()), dtype=float)):
-        lines.append(f"  {'':<10} deviation " + " ".join(f"{v:.2f}" for v in cal.deviation) + " °")
+    field = field if field is not None and math.isfinite(field) else None
+    deviation = [f"{v:.2f}" for v in cal.deviation] if np.any(np.asarray(getattr(cal, "deviation", ()),
+                                                                         dtype=float)) else None
+    if width >= 60:
+        lines = ["  to write   hard iron " + " ".join(hard) + " µT"]
+        for i, row in enumerate(soft):
+            lines.append(f"  {'':<10} {'soft iron' if i == 0 else '':<9} " + " ".join(row))
+        if field is not None:
+            lines.append(f"  {'':<10} field     {field:7.2f} µT")
+        if deviation:
+            lines.append(f"  {'':<10} deviation " + " ".join(deviation) + " °")
+        return lines
+    room = max(8, width - 1)
+    lines = ["  to write", "  hard iron (µT)", *_numbers(hard, room), "  soft iron"]
+    for row in soft:
+        lines += _numbers(row, room)
+    if field is not None:
+        lines.append(f"  field {field:.2f} µT")
+    if deviation:
+        lines += ["  deviation (°)", *_numbers(deviation, room)]
     return lines
+
+
+def _numbers(values: list[str], width: int) -> list[str]:
+    """Numbers indented by four, as many to a line as fit in `width` columns, never split."""
+    return textwrap.wrap(" ".join(v.strip() for v in values), width=width, initial_indent="    ",
+                         subsequent_indent="    ", break_long_words=False, break_on_hyphens=False)
 
 
 def summary_lines(result) -> list[str]:
@@ -353,32 +394,52 @@ def calibrate_command(ctx, device, yes, as_json, method, dry_run, no_commit, out
     with a live coverage ring, fits (auto plus a table of every method), backs up the board's calibration, writes
     the new one, reads it back, commits it and verifies the corrected heading.
 
-    DEVICE is a serial port, hid://, i2c://, sim:// or replay:// address. Against sim:// the simulated user
+    DEVICE is a serial port, hid://, i2c://, mavlink://, sim:// or replay:// address. Against sim:// the simulated user
     follows the prompts, so the whole session runs by itself.
+
+    Without --yes (or --dry-run) and with no terminal to confirm on, it refuses at once, before any work.
+    Ctrl-C, SIGTERM and SIGHUP end it alike (exit 130): a write in progress is put back, and after the commit
+    the message says that the new calibration is in force and where the backup is. After SIGKILL or a board that
+    died mid-write, the next run against the board finds the write journal and offers to finish or revert it
+    (with --yes and no terminal it reverts).
 
     Exit codes (README "Exit codes"): 0 calibrated, 1 calibration refused after the retries, 2 usage error (or
     no terminal to confirm on: pass --yes), 3 board error, 4 write declined, 130 interrupted. The session
     recording is kept in --out in every case.
     """
+    with interrupt_on_signals():  # SIGTERM and SIGHUP end it as Ctrl-C does, from the first line on
+        _calibrate(ctx, device, yes, as_json, method, dry_run, no_commit, out_dir, verify_s, earth_field, location,
+                   sim_hand)
+
+
+def _calibrate(ctx, device, yes, as_json, method, dry_run, no_commit, out_dir, verify_s, earth_field, location,
+               sim_hand):
     out = sys.stderr if as_json else sys.stdout
     view = TerminalView(out, live=out.isatty())
     if earth_field and location:
         raise UsageError("give either --earth-field or --location, not both.")
     field = parse_earth_field(earth_field) if earth_field else from_location(location) if location else None
     plans = _parse_sim_hand(sim_hand) if sim_hand else None
+    answer = None if yes or dry_run else answer_ahead("The calibration was not written to the board", err=as_json)
     _make_out_dir(Path(out_dir))
     board = open_device(device)
     hand = virtual_hand_for(board, plans)
     if plans and hand is None:
         close_quietly(board)
         raise UsageError("--sim-hand needs a sim:// board.")
+    try:
+        if not dry_run:  # a write cut short before (SIGKILL, a board that died) is settled before any work
+            check_board(board, address=device, purpose="calibrate", yes=yes)
+    except BaseException:
+        close_quietly(board)
+        raise
 
     def confirm(fit) -> bool:
         """Yes or no; no one to ask raises ConfirmationUnavailable (exit 2), which ends the session there."""
         view.close()
         try:
             confirm_write("  Write this calibration to the board?", yes=False, err=as_json,
-                          what="The calibration was not written to the board")
+                          what="The calibration was not written to the board", answer=answer)
         except Declined:
             return False
         return True

@@ -32,10 +32,31 @@ def _is_terminal(stream) -> bool:
         return False
 
 
-def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written", err: bool = True) -> None:
+def answer_ahead(what: str, err: bool = True) -> str | None:
+    """For a command that works long before it asks (calibrate): refuse at once when nobody can answer.
+
+    A terminal is asked later (None). Without one, the answer is whatever stdin holds (`echo y | magcal ...`): its
+    first line is read now and returned, to be passed to confirm_write(answer=); end of input or CI refuses now
+    (ConfirmationUnavailable, exit 2) instead of after minutes of work.
+    """
+    if _under_ci():
+        raise ConfirmationUnavailable(f"{what}: CI is set, so magcal does not ask for confirmation; pass --yes to "
+                                      "write to the board (or --dry-run to write nothing).")
+    if _is_terminal(sys.stdin):
+        return None
+    line = sys.stdin.readline()
+    if not line:
+        raise ConfirmationUnavailable(f"{what}: there is no terminal to confirm the write on (end of input), so "
+                                      "nothing was started; pass --yes to write without being asked.")
+    return line
+
+
+def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written", err: bool = True,
+                  answer: str | None = None) -> None:
     """Return when the write may go ahead; raise Declined or ConfirmationUnavailable otherwise.
 
     `question` is asked on stderr unless `err` is False (stdout may carry --json). `what` starts the refusal.
+    `answer`: the first answer, read ahead by answer_ahead (it is shown after the question, as a pipe's is).
     """
     if yes:
         return
@@ -44,7 +65,7 @@ def confirm_write(question: str, *, yes: bool, what: str = "Nothing was written"
                                       "write to the board.")
     while True:
         click.echo(f"{question} [y/N]: ", nl=False, err=err)
-        line = sys.stdin.readline()
+        line, answer = (answer, None) if answer is not None else (sys.stdin.readline(), None)
         if not _is_terminal(sys.stdin):  # a terminal echoes the answer and its Enter; a pipe does not
             click.echo(line.rstrip("\r\n"), err=err)
         if not line:  # end of input: nobody is there to answer

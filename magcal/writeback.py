@@ -6,9 +6,16 @@
     4 commit      only after a good read-back, unless commit=False
     5 read back   "active" and "stored" must equal what was sent once more
 
+Between the backup and the first value sent, a write journal (magcal.journal) records the board, the old and the
+new calibration, durably; it is removed once the board holds exactly one of them again, so a journal found later
+(magcal.repair) means a write that SIGKILL or a dying board cut short.
+
 Any failure before the commit reverts the board, so it stays on its previous calibration, and raises
-WriteBackError (exit 3) saying what happened and where the board stands. Ctrl-C before the commit reverts and
-re-raises. The record stores binary32, so read-backs are compared with float32 tolerance; a MotionCal sketch
+WriteBackError (exit 3) saying what happened and where the board stands. A stop signal (Ctrl-C, and SIGTERM and
+SIGHUP alike, magcal.signals) before the commit reverts and raises WriteInterrupted, a KeyboardInterrupt whose
+`report` says where the board stands; after the commit it says that the new calibration is in force.
+
+The record stores binary32, so read-backs are compared with float32 tolerance; a MotionCal sketch
 echoes its calibration with 3 and 4 decimals, so there the tolerance is the echo's rounding.
 """
 
@@ -26,10 +33,12 @@ from devices.drivers.motioncal import CAL1_DECIMALS, CAL2_DECIMALS
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
+from magcal import journal
 from magcal.bounds import check_bounds
 from magcal.calibration import Calibration, CalibrationError
 from magcal.errors import (DEVICE_FAILURES, BoardError, CalibrationRefused, OutputError, UsageError, device_errors,
                            device_failure_message)
+from magcal.signals import interrupt_on_signals, shielded
 
 # A binary64 value and its nearest binary32 differ by at most 2**-24 of the value; allow twice that.
 FLOAT32_REL = 2.0 ** -23
@@ -45,6 +54,18 @@ class WriteBackError(BoardError):
 
     def __init__(self, message, *, backup_path=None, committed=False):
         super().__init__(message)
+        self.backup_path = backup_path
+        self.committed = committed
+
+
+class WriteInterrupted(KeyboardInterrupt):
+    """A stop signal (Ctrl-C, SIGTERM, SIGHUP) cut a write short; `report` says where the board stands now, after
+    what was half-done was put back (or that the new calibration was already in force)."""
+
+    def __init__(self, cause: BaseException, report: str, backup_path, *, committed: bool):
+        super().__init__(report)
+        self.signal_name = getattr(cause, "signal_name", "SIGINT")
+        self.report = report
         self.backup_path = backup_path
         self.committed = committed
 
@@ -209,10 +230,13 @@ class _Stop(Exception):
 
 
 def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = True, attempts: int = 3,
-                      force: bool = False) -> WriteResult:
-    """Back up, stage, read back, commit, read back (see the module text); raises WriteBackError on failure.
+                      force: bool = False, address: str | None = None, command: str = "write",
+                      journal_dir=None) -> WriteResult:
+    """Back up, journal, stage, read back, commit, read back (see the module text); raises WriteBackError on
+    failure and WriteInterrupted (a KeyboardInterrupt) when a stop signal cuts it short.
 
     A calibration outside the physical bounds (magcal.bounds) is refused before anything is sent, unless `force`.
+    `address` and `command` go into the write journal (magcal.journal), so that the next run can name them.
     """
     if attempts < 1:
         raise UsageError(f"attempts must be at least 1, got {attempts}.")
@@ -227,45 +251,140 @@ def write_calibration(board, cal: Calibration, *, backup_dir, commit: bool = Tru
     if no_staging and not commit:
         raise UsageError(f"{name} stores a calibration the moment it receives it, so it cannot be written without "
                          "committing; write it without --no-commit (commit=True).")
-    echo = _echo_decimals(board)
-    backup_path, previous = _backup(board, backup_dir)
-    restore_hint = f"`magcal restore {backup_path} DEVICE` brings back the previous calibration"
+    with interrupt_on_signals():
+        backup_path, previous = _backup(board, backup_dir)
+        entry = _begin_journal(board, address, command, backup_path, previous, record, cal, journal_dir)
+        tx = _Transaction(board, record, previous, backup_path, entry)
+        return tx.run(attempts, commit, no_staging)
 
-    used, read = 0, None
-    try:
+
+class _Transaction:
+    """One write into one board, from the first value sent to the board holding a whole calibration again."""
+
+    def __init__(self, board, record, previous, backup_path, entry):
+        self.board, self.record, self.previous = board, record, previous
+        self.backup_path, self.entry = backup_path, entry
+        self.echo = _echo_decimals(board)
+        self.name = board.info.name
+        self.restore_hint = f"`magcal restore {backup_path} {_address(entry)}` brings back the previous calibration"
+        self.committed = False
+
+    def settled(self) -> None:
+        """The board holds exactly the old or exactly the new calibration: the journal is no longer needed."""
+        if self.entry is not None:
+            journal.clear(self.entry)
+            self.entry = None
+
+    def run(self, attempts, commit, no_staging) -> WriteResult:
+        board, record, echo, name = self.board, self.record, self.echo, self.name
+        used, read = 0, None
         try:
-            used = _stage(board, record, attempts)
-            read = _read_back(board, "active" if no_staging else "staged")
-            diffs = record_differences(record, read, echo_decimals=echo)
-            if diffs:
-                raise _Stop(f"the calibration read back from {name} differs from what was written "
-                            f"({'; '.join(diffs[:3])}), so it was not committed")
-            if commit:
-                _commit(board, record, previous, echo, backup_path, restore_hint)
-        except KeyboardInterrupt:
-            with contextlib.suppress(*DEVICE_FAILURES):
-                board.revert()  # nothing half-written may stay staged or in force
-            raise
-    except _Stop as stop:
-        state = _revert_and_check(board, previous, echo, restore_hint)
-        raise WriteBackError(f"Writing the calibration to {name} failed: {stop.what}; {state} "
-                             f"(backup: {backup_path}).", backup_path=backup_path) from None
+            try:
+                used = _stage(board, record, attempts)
+                read = _read_back(board, "active" if no_staging else "staged")
+                diffs = record_differences(record, read, echo_decimals=echo)
+                if diffs:
+                    raise _Stop(f"the calibration read back from {name} differs from what was written "
+                                f"({'; '.join(diffs[:3])}), so it was not committed")
+                if no_staging:   # it is in force already, whole, as the read-back showed
+                    self.committed = True
+                    self.settled()
+                if commit:
+                    _commit(board, record, self.previous, echo, self.backup_path, self.restore_hint)
+                    self.committed = True
+                    self.settled()
+            except KeyboardInterrupt as exc:
+                raise self.interrupted(exc) from None
+        except _Stop as stop:
+            with shielded():
+                state, kept = _revert_and_check(board, self.previous, echo, self.restore_hint)
+                if kept:
+                    self.settled()
+            raise WriteBackError(f"Writing the calibration to {name} failed: {stop.what}; {state} "
+                                 f"(backup: {self.backup_path}).", backup_path=self.backup_path) from None
 
-    if not commit:
-        return WriteResult(backup_path, used, True, False, read)
-    held = None
-    for which in ("active",) if no_staging else ("active", "stored"):
-        read = _read_back_after(board, which, backup_path, restore_hint, committed=True)
-        diffs = record_differences(record, read, echo_decimals=echo)
-        if diffs:
-            raise WriteBackError(f"After the commit the {which} calibration of {name} differs from what was "
-                                 f"written ({'; '.join(diffs[:3])}); {restore_hint}.", backup_path=backup_path,
-                                 committed=True)
-        held = held or read
-    return WriteResult(backup_path, used, True, True, held)
+        if not commit:
+            self.settled()   # staged only: a power cycle or revert drops it, the stored one never changed
+            return WriteResult(self.backup_path, used, True, False, read)
+        held = None
+        try:
+            for which in ("active",) if no_staging else ("active", "stored"):
+                read = _read_back_after(board, which, self.backup_path, self.restore_hint, committed=True)
+                diffs = record_differences(record, read, echo_decimals=echo)
+                if diffs:
+                    raise WriteBackError(f"After the commit the {which} calibration of {name} differs from what was "
+                                         f"written ({'; '.join(diffs[:3])}); {self.restore_hint}.",
+                                         backup_path=self.backup_path, committed=True)
+                held = held or read
+        except KeyboardInterrupt as exc:
+            raise self.interrupted(exc) from None
+        return WriteResult(self.backup_path, used, True, True, held)
+
+    def interrupted(self, exc: KeyboardInterrupt) -> WriteInterrupted:
+        """Put back what a stop signal left half-done, then say truthfully where the board stands."""
+        name, backup = self.name, self.backup_path
+        if self.committed:
+            return WriteInterrupted(exc, f"interrupted after the new calibration was committed to {name}: it is in "
+                                    f"force, and the previous one is backed up in {backup} ({self.restore_hint})",
+                                    backup, committed=True)
+        failure, now = None, None
+        with shielded():
+            try:
+                self.board.revert()
+            except dev.BoardRejected:
+                pass   # nothing staged: a commit went through just before the signal, or nothing was staged yet
+            except DEVICE_FAILURES as err:
+                failure = err
+            try:
+                now = self.board.get_calibration("active")
+            except DEVICE_FAILURES as err:
+                failure = failure or err
+                now = _UNKNOWN
+        if now is not _UNKNOWN and _same(self.previous, now, self.echo):
+            self.settled()
+            return WriteInterrupted(exc, f"interrupted; {name} keeps its previous calibration (backup: {backup})",
+                                    backup, committed=False)
+        if now is not _UNKNOWN and not record_differences(self.record, now, echo_decimals=self.echo):
+            self.settled()
+            return WriteInterrupted(exc, f"interrupted after the new calibration reached {name}: it is in force, "
+                                    f"and the previous one is backed up in {backup} ({self.restore_hint})",
+                                    backup, committed=True)
+        why = f" and undoing it failed ({_failure(failure)})" if failure is not None else \
+            " and it holds neither its previous nor the new calibration"
+        return WriteInterrupted(exc, f"interrupted while writing to {name}{why}; the next magcal run against it "
+                                f"(e.g. `magcal read {_address(self.entry)}`) offers to finish or revert the write "
+                                f"(backup: {backup})", backup, committed=False)
 
 
-def restore_calibration(board, backup_path, *, commit: bool = True, force: bool = False) -> WriteResult:
+_UNKNOWN = object()
+
+
+def _same(previous, now, echo) -> bool:
+    """The board holds its previous record again (or none again, when it held none)."""
+    if previous is None:
+        return now is None
+    return not record_differences(previous, now, echo_decimals=echo)
+
+
+def _address(entry) -> str:
+    return entry.address if entry is not None else "DEVICE"
+
+
+def _begin_journal(board, address, command, backup_path, previous, record, cal, directory):
+    """The journal of this write, on disk before the first value goes to the board; refuses (nothing written)
+    when it cannot be kept."""
+    device = {**board_identity(board), "address": address or board.info.name}
+    try:
+        return journal.begin(device, command=command, backup=backup_path, old=previous, new=record,
+                             new_calibration=cal, directory=directory)
+    except (OSError, OutputError) as exc:
+        reason = getattr(exc, "reason", None) or getattr(exc, "strerror", None) or exc
+        raise OutputError(f"Cannot write the write journal ({reason}); nothing was written to the board (its "
+                          f"backup is {backup_path}); free some space in the user data folder.") from None
+
+
+def restore_calibration(board, backup_path, *, commit: bool = True, force: bool = False, address: str | None = None,
+                        command: str = "restore", journal_dir=None) -> WriteResult:
     """Write a backup file back into the board along the same verified path (backing up what it holds first)."""
     backup_path = Path(backup_path)
     cal = Calibration.load(backup_path)
@@ -275,21 +394,40 @@ def restore_calibration(board, backup_path, *, commit: bool = True, force: bool 
                          f"{board.info.uid}; restore each board's own backup.")
     saved = (cal.device or {}).get("compass_params")
     if saved and hasattr(board, "restore_parameters"):
-        return _restore_parameters(board, saved, backup_path)
-    return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit, force=force)
+        return _restore_parameters(board, saved, cal, backup_path, address, command, journal_dir)
+    return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit, force=force, address=address,
+                             command=command, journal_dir=journal_dir)
 
 
-def _restore_parameters(board, saved: dict, backup_path: Path) -> WriteResult:
-    """A vehicle's backup holds every COMPASS_* parameter: each one that differs is set back and read back."""
-    new_backup, _ = _backup(board, backup_path.parent)
-    try:
-        with device_errors():
-            board.restore_parameters(saved)
-    except BoardError as exc:
-        raise WriteBackError(f"Restoring {backup_path} into {board.info.name} failed: {_clause(exc)} (what it held "
-                             f"before: {new_backup}).", backup_path=new_backup) from None
-    with device_errors():
-        held = board.get_calibration("active")
+def _restore_parameters(board, saved: dict, cal, backup_path: Path, address, command, journal_dir) -> WriteResult:
+    """A vehicle's backup holds every COMPASS_* parameter: each one that differs is set back and read back, as one
+    transaction (journal, put back on failure or a stop signal)."""
+    record = calibration_to_record(cal)
+    with interrupt_on_signals():
+        new_backup, previous = _backup(board, backup_path.parent)
+        entry = _begin_journal(board, address, command, new_backup, previous, record, cal, journal_dir)
+        tx = _Transaction(board, record, previous, new_backup, entry)
+        try:
+            try:
+                with device_errors():
+                    board.restore_parameters(saved)
+            except KeyboardInterrupt as exc:
+                raise tx.interrupted(exc) from None
+        except BoardError as exc:
+            with shielded():
+                with contextlib.suppress(*DEVICE_FAILURES):
+                    if _same(previous, board.get_calibration("active"), tx.echo):
+                        tx.settled()
+            raise WriteBackError(f"Restoring {backup_path} into {board.info.name} failed: {_clause(exc)} (what it "
+                                 f"held before: {new_backup}).", backup_path=new_backup) from None
+        try:
+            with device_errors():
+                held = board.get_calibration("active")
+        except KeyboardInterrupt as exc:
+            tx.committed = True
+            raise tx.interrupted(exc) from None
+        if not record_differences(record, held, echo_decimals=tx.echo):
+            tx.settled()
     return WriteResult(new_backup, 1, True, True, held)
 
 
@@ -354,18 +492,18 @@ def _read_back_after(board, which, backup_path, restore_hint, committed):
                              f"and {restore_hint}.", backup_path=backup_path, committed=committed) from None
 
 
-def _revert_and_check(board, previous, echo, restore_hint) -> str:
-    """Revert, then read the active calibration to say truthfully where the board stands (a clause)."""
+def _revert_and_check(board, previous, echo, restore_hint) -> tuple[str, bool]:
+    """Revert, then read the active calibration to say truthfully where the board stands: (a clause, whether it
+    holds its previous calibration again)."""
     try:
         board.revert()
         now = board.get_calibration("active")
     except DEVICE_FAILURES as exc:
-        return f"undoing it failed too ({_failure(exc)}), so check the board with `magcal read DEVICE`; " \
-               f"{restore_hint}"
-    if (now is None and previous is None) or (previous is not None and
-                                              not record_differences(previous, now, echo_decimals=echo)):
-        return "the board keeps its previous calibration"
-    return f"the board's active calibration is no longer its previous one; {restore_hint}"
+        return (f"undoing it failed too ({_failure(exc)}), so check the board with `magcal read DEVICE`; "
+                f"{restore_hint}"), False
+    if _same(previous, now, echo):
+        return "the board keeps its previous calibration", True
+    return f"the board's active calibration is no longer its previous one; {restore_hint}", False
 
 
 # --- small helpers --------------------------------------------------------------------------------------------
@@ -391,6 +529,7 @@ def _failure(exc) -> str:
     return _clause(device_failure_message(exc))
 
 
-__all__ = ["WriteBackError", "WriteResult", "backup_calibration", "board_identity", "calibration_to_record",
+__all__ = ["WriteBackError", "WriteInterrupted", "WriteResult", "backup_calibration", "board_identity",
+           "calibration_to_record",
            "read_calibration", "record_differences", "record_to_calibration",
            "restore_calibration", "write_calibration"]

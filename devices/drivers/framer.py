@@ -26,9 +26,11 @@ class StreamFramer:
     def name(self) -> str:
         return self.transport.name
 
-    def send(self, msg: m.Message, seq: int) -> None:
-        """Write `msg` as one frame with sequence number `seq`."""
-        self.transport.write(m.encode_message(msg, seq))
+    def send(self, msg: m.Message, seq: int) -> int:
+        """Write `msg` as one frame with sequence number `seq`; the number of bytes it took on the wire."""
+        frame = m.encode_message(msg, seq)
+        self.transport.write(frame)
+        return len(frame)
 
     def receive(self, timeout: float) -> tuple[SampleBlock, list[Frame]] | None:
         """Read once, waiting up to `timeout` s: (the SAMPLE frames as one block, every other frame in order), or

@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 from firmware_protocol import messages as m
 from firmware_protocol.errors import ErrorCode, ProtocolError
-from firmware_protocol.framing import Frame
+from firmware_protocol.framing import MAX_WIRE_FRAME, Frame
 from firmware_protocol.samples import SampleBlock
 
 from devices.drivers.framer import StreamFramer
@@ -98,11 +98,19 @@ class ProtocolClient:
 
     # --- requests -----------------------------------------------------------------------------------------
 
-    def _send(self, msg: m.Message) -> int:
+    def _send(self, msg: m.Message) -> tuple[int, int]:
+        """Send `msg`; its sequence number and its length on the wire."""
         seq = self._tx_seq
         self._tx_seq = (self._tx_seq + 1) & 0xFF
-        self.framer.send(msg, seq)
-        return seq
+        sent = self.framer.send(msg, seq)
+        return seq, sent
+
+    def reply_timeout(self, timeout: float, sent: int) -> float:
+        """How long one try waits: the board's own time (`timeout`) plus the time the request and the longest
+        reply take on the wire at the link's byte rate (a 99-byte SET_CAL takes 0.3 s at 3 ms per byte, longer
+        than the 0.2 s a board needs to answer)."""
+        byte_time = getattr(self.framer.transport, "byte_time_s", 0.0) or 0.0
+        return timeout + (sent + MAX_WIRE_FRAME) * byte_time
 
     def _take_reply(self, seq: int, request: m.Message) -> m.Message | None:
         """The decoded reply to request `seq` if it has arrived (stale replies to earlier tries are dropped)."""
@@ -129,9 +137,11 @@ class ProtocolClient:
         """
         timeout = self.timeout if timeout is None else timeout
         name = request_name(msg.TYPE)
+        wait = timeout
         for _attempt in range(1 + self.retries):
-            seq = self._send(msg)
-            deadline = time.monotonic() + timeout
+            seq, sent = self._send(msg)
+            wait = self.reply_timeout(timeout, sent)
+            deadline = time.monotonic() + wait
             while True:
                 reply = self._take_reply(seq, msg)
                 if reply is not None:
@@ -141,7 +151,7 @@ class ProtocolClient:
                     break
                 self.pump(remaining)
         raise DeviceTimeout(f"{self.name} did not answer {name} after {1 + self.retries} tries "
-                            f"({timeout * 1000:.0f} ms each); check that the board runs magcal firmware and that "
+                            f"({wait * 1000:.0f} ms each); check that the board runs magcal firmware and that "
                             "the port and baud rate are right.")
 
     def _checked(self, request: m.Message, reply: m.Message) -> m.Message:

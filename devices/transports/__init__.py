@@ -20,6 +20,7 @@ class Transport(abc.ABC):
     name: str = "transport"  # what the user knows the device by, for error messages
     kind: str = "stream"     # "serial", "hid", "memory"; a capture records it
     tap: Callable[[str, bytes], None] | None = None  # optional callable(direction, raw bytes)
+    byte_time_s: float = 0.0  # seconds one byte takes on the wire (a UART: 10 bits / baud); 0 when no byte rate limits
     _closed: bool = False
 
     def __init__(self) -> None:

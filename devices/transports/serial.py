@@ -64,6 +64,9 @@ class SerialTransport(Transport):
         self.name = name or getattr(port, "port", None) or "serial port"
         self._poll_s = poll_s
         self._plain = "://" not in str(self.name) and hasattr(port, "fileno")
+        baud = getattr(port, "baudrate", None)
+        # 8N1: a start bit, 8 data bits and a stop bit per byte; replies are waited for at least this long per byte
+        self.byte_time_s = 10.0 / baud if isinstance(baud, (int, float)) and baud > 0 else 0.0
 
     @classmethod
     def open(cls, url: str, baud: int = DEFAULT_BAUD, poll_s: float = 0.05, reset: bool = True,

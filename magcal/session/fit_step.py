@@ -38,9 +38,10 @@ class FittedPart:
 
 
 def fit_attempt(rec: Recording, level_end: int | None, method: str, *, candidates, current, earth_field,
-                deviation: bool) -> FittedPart:
+                deviation: bool, vertical_from_tilted: bool = True) -> FittedPart:
     """Fit the attempt: the level part only when a tilted circle follows it from row `level_end` (that circle
-    gives the vertical afterwards); one attitude track, every method once."""
+    gives the vertical afterwards, unless vertical_from_tilted is False: tipped up too little to tell it); one
+    attitude track, every method once."""
     tilted = None
     if level_end:
         rows = np.arange(len(rec))
@@ -51,11 +52,14 @@ def fit_attempt(rec: Recording, level_end: int | None, method: str, *, candidate
                           earth_field=earth_field, deviation=deviation)
     result = session.chosen
     if result is not None and tilted is not None and not result.quality.get("kept_current"):
-        vertical_from_tilted(result, session.data, tilted)
+        if vertical_from_tilted:
+            vertical_from_tilted_part(result, session.data, tilted)
+        else:
+            result.quality["vertical_undetermined"] = 1.0
     return FittedPart(rec, track, session, result, session.refusal)
 
 
-def vertical_from_tilted(result: FitResult, level, tilted: Recording) -> None:
+def vertical_from_tilted_part(result: FitResult, level, tilted: Recording) -> None:
     """The level fit's vertical hard iron from the tilted circle (magcal.fit.vertical); `level` is the level
     part's FitData, `tilted` the tilted circle's Recording."""
     better = vertical_from_tilted_circle(result.calibration, level.mag, tilted.mag[tilted.has_mag])

@@ -45,6 +45,11 @@ from magcal.session.turn_watch import TurnWatch
 from magcal.session.verdict import verdict
 
 TILTED_TURN_DEG = 30.0  # how far the second circle tips the board: the vertical then shows H sin(30°) = H / 2
+# The tilted circle swings the vertical axis through +-H sin(tilt), the lever arm the vertical hard iron is fitted
+# with (magcal.fit.vertical), so its uncertainty grows as 1 / sin(tilt). A circle that leaves it more than twice
+# as uncertain as the asked 30° would, sin(tilt) < sin(30°) / 2 (below 14.5°), determines no vertical.
+MAX_TILT_PENALTY = 2.0
+MIN_TILTED_DEG = math.degrees(math.asin(math.sin(math.radians(TILTED_TURN_DEG)) / MAX_TILT_PENALTY))
 MIN_SWEEP_DEG = 30.0  # less than this of a circle is not yet a turn (a stop before it is no "stopped halfway")
 
 
@@ -143,6 +148,7 @@ class CalibrationMachine:
         self.follower: AttitudeFollower | None = None  # the live attitude, from the turn on
         self.turn: TurnWatch | None = None             # the circle being turned
         self.tilted_done = False   # the second, tilted circle was turned (or skipped) in this attempt
+        self.tilt_short = False    # it was tipped up too little to determine the vertical (MIN_TILTED_DEG)
         self._latest_mag = (None, None)   # the latest raw horizontal magnetometer point, for the live plot
         self.fitted: FittedPart | None = None   # the last fit step's recording, track and fits (for the plot)
         self.result: FitDone | None = None
@@ -192,6 +198,7 @@ class CalibrationMachine:
         self.state = "hold_still"
         self.capture.new_attempt()
         self.tilted_done = False
+        self.tilt_short = False
         self._still.reset()
         self.clock.restart()
         return [Prompt("hold_still", "hold_still", "Hold the board still, level, the way you will hold it while "
@@ -312,9 +319,21 @@ class CalibrationMachine:
         fast, tilted = turn.fast_fraction, turn.tilted_fraction
         if self.state == "tilted_turn":
             self.tilted_done = True
+            tilt = turn.tilt_percentile(50)
+            self.tilt_short = tilt is None or tilt < MIN_TILTED_DEG
             summary = {"duration_s": round(t - turn.t0, 3), "swept_deg": round(turn.swept_deg, 2),
-                       "mag_readings": turn.n_mag, "tilt_median_deg": turn.tilt_percentile(50)}
-            return [StepDone("tilted_turn", summary)] + self._enter_hold_still_end(t)
+                       "mag_readings": turn.n_mag, "tilt_median_deg": tilt,
+                       "vertical": "undetermined" if self.tilt_short else "determined"}
+            events = [StepDone("tilted_turn", summary)]
+            if self.tilt_short:
+                penalty = math.sin(math.radians(TILTED_TURN_DEG)) / max(math.sin(math.radians(tilt or 0.0)), 1e-9)
+                events.append(Warning("tilted_turn", "tilt_short", (
+                    f"Vertical undetermined: the circle was tipped up only {tilt or 0.0:.0f}° "
+                    f"({TILTED_TURN_DEG:.0f}° was asked), and the vertical hard iron's uncertainty grows as "
+                    f"1/sin(tilt), here {penalty:.0f} times what {TILTED_TURN_DEG:.0f}° gives (at least "
+                    f"{MIN_TILTED_DEG:.1f}° is needed); the level calibration is used, with no vertical from this "
+                    "circle (--earth-field or --location gives it).")))
+            return events + self._enter_hold_still_end(t)
         if fast > s.too_fast_fraction:
             return self._retry(
                 "turn", f"The turn was too fast: {100 * fast:.0f}% of the readings were taken above "
@@ -403,7 +422,8 @@ class CalibrationMachine:
         self.state = "fit"
         self.fitted = fit_attempt(self.recording(), self.capture.level_end if self.tilted_done else None,
                                   self.method, candidates=self.candidates, current=self.current,
-                                  earth_field=self.earth_field, deviation=self.deviation)
+                                  earth_field=self.earth_field, deviation=self.deviation,
+                                  vertical_from_tilted=not self.tilt_short)
         result = self.fitted.result
         if result is None:
             return self._retry("fit", f"The {self.method} fit was refused: {self.fitted.refusal}",

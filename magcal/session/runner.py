@@ -15,7 +15,8 @@ board's clock, so its rows are shifted to follow on one second after the fit), t
 backup (by the write-back) and, when matplotlib is there, the session plot.
 
 Errors never escape as tracebacks: a board that fails or goes away gives exit 3 with one sentence, a refused
-calibration exit 1, Ctrl-C exit 130 (the write-back reverts anything staged, so nothing half-written stays).
+calibration exit 1, Ctrl-C, SIGTERM or SIGHUP exit 130 (the write-back reverts anything half-written, and says
+so; after the commit every failure says that the new calibration is in force and where the backup is).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from magcal.fit.common import heading_rms_vs_gyro
 from magcal.methods import PLAIN_IRON_NAMES
 from magcal.plot import save_session_plot
 from magcal.recording import RecordingWriter
+from magcal.signals import interrupt_on_signals
 from magcal.session.events import (PART_OF, STEPS, FitDone, Identified, Progress, Prompt, Remount, StepDone, Warning,
                                    step_number)
 from magcal.session.follower import AttitudeFollower
@@ -152,6 +154,10 @@ class GuidedSession:
     # --- the whole session --------------------------------------------------------------------------------
 
     def run(self) -> SessionResult:
+        with interrupt_on_signals():  # SIGTERM and SIGHUP end the session as Ctrl-C does
+            return self._run()
+
+    def _run(self) -> SessionResult:
         r = self.result
         try:
             self.options.out_dir = Path(self.options.out_dir)
@@ -169,21 +175,44 @@ class GuidedSession:
                 self._verify(fit)
                 self._plot(fit)
                 r.message = self._summary_sentence()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM or SIGHUP (magcal.signals)
             r.exit_code, r.interrupted = 130, True
-            r.message = "Interrupted; nothing half-written stays on the board."
+            report = getattr(exc, "report", None)   # the write-back's own account of where it left the board
+            if report:
+                r.message = f"{report[0].upper()}{report[1:]}."
+            elif self._committed():
+                r.message = f"Interrupted after the write; {self._in_force()}."
+            else:
+                r.message = "Interrupted before anything was written; the board keeps its previous calibration."
         except MagcalError as exc:
-            r.exit_code, r.message = exc.exit_code, str(exc)
+            r.exit_code, r.message = exc.exit_code, self._after_commit(str(exc))
         except DEVICE_FAILURES as exc:  # the devices layer's, a transport's OSError, an undecodable message
-            r.exit_code, r.message = BoardError.exit_code, device_failure_message(exc)
+            r.exit_code, r.message = BoardError.exit_code, self._after_commit(device_failure_message(exc))
         finally:
             with contextlib.suppress(Exception):
                 self.board.stop_stream()
             if self._writer is not None:
-                self._writer.close()
+                with contextlib.suppress(Exception):  # a second signal while closing must not lose the summary
+                    self._writer.close()
         if r.exit_code not in (0, 1) and r.recording_path is not None:
             r.message = f"{r.message.rstrip('.')}; the recording so far is kept in {r.recording_path}."
         return r
+
+    def _committed(self) -> bool:
+        return bool(self.result.written and (self.result.write or {}).get("committed"))
+
+    def _in_force(self) -> str:
+        backup = (self.result.write or {}).get("backup")
+        return (f"the new calibration is committed to {self.board.info.name} and in force (the previous one is "
+                f"backed up in {backup}; `magcal restore {backup} {self.options.address or 'DEVICE'}` brings it "
+                "back)")
+
+    def _after_commit(self, message: str) -> str:
+        """A failure after the commit (the board gone while verifying, say) must not read as if nothing was
+        written: the new calibration is in force, and the backup is where it is."""
+        if not self._committed():
+            return message
+        return f"{message.rstrip('.')}; this happened after the write: {self._in_force()}."
 
     def _emit(self, event) -> None:
         if isinstance(event, StepDone):
@@ -348,7 +377,8 @@ class GuidedSession:
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
         try:
-            done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
+            done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit,
+                                     address=o.address or None, command="calibrate")
         except (DeviceTimeout, BoardError) as exc:  # write_calibration translates the devices layer's errors
             if not isinstance(exc, DeviceTimeout) and not isinstance(exc.__cause__, DeviceTimeout):
                 raise

@@ -262,9 +262,11 @@ def test_a_read_back_that_differs_is_not_committed(board_on_a, flash, tmp_path):
 @pytest.mark.parametrize("where", ["set", "read_back"])
 def test_ctrl_c_reverts_and_commits_nothing(board_on_a, flash, tmp_path, where):
     board = FaultyBoard(board_on_a, interrupt=where)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as caught:
         write_calibration(board, cal_b(), backup_dir=tmp_path)
-    assert "commit" not in board.calls and board.calls[-1] == "revert"
+    # reverted, then read back to say truthfully where the board stands
+    assert "commit" not in board.calls and board.calls[-2:] == ["revert", "get_active"]
+    assert "keeps its previous calibration" in caught.value.report
     assert board_on_a.get_calibration("staged") is None  # the half-written record is gone
     assert_holds(read_calibration(board_on_a, "active"), cal_a())
     assert_holds(read_calibration(sim_board(flash), "stored"), cal_a())
