@@ -120,5 +120,16 @@ def cli(ctx, debug):
 
 
 def main(argv=None):
-    """Console-script entry point."""
-    cli.main(args=argv, prog_name="magcal")
+    """Console-script entry point.
+
+    SIGTERM and SIGHUP end every command as Ctrl-C does (magcal.signals): exit 130, with what a write left
+    behind put back and said. Once the command has ended, a late stop signal is ignored: the process is only
+    exiting, with the command's own code.
+    """
+    from magcal.signals import ignore_stop_signals, interrupt_on_signals
+
+    try:
+        with interrupt_on_signals():
+            cli.main(args=argv, prog_name="magcal")
+    finally:
+        ignore_stop_signals()

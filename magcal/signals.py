@@ -75,3 +75,11 @@ def shielded() -> Iterator[None]:
         if not _state.depth and pending is not None:
             _state.pending = None
             raise Interrupted(pending)
+
+
+def ignore_stop_signals() -> None:
+    """For a process that has finished its work and only exits: a stop signal now changes nothing, so it must not
+    turn the command's exit code into a kill's."""
+    if threading.current_thread() is threading.main_thread():
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)

@@ -85,11 +85,23 @@ def test_confirm_yes_writes_and_no_does_not(tmp_path):
 
 
 def test_end_of_input_at_the_question_asks_for_yes_and_writes_nothing(tmp_path):
-    result = calibrate("sim://?seed=3", "--json", "--out", tmp_path, input="")
+    """Nobody to answer: refused at the start, in one sentence naming --yes, before the stills and turns."""
+    started = time.monotonic()
+    result = calibrate("sim://?seed=3", "--json", "--out", tmp_path / "out", input="")
     assert result.exit_code == 2
-    out = json.loads(result.stdout)
-    assert not out["interrupted"] and not out["written"] and out["calibration_file"]
-    assert "no terminal to confirm the write on" in result.stderr and "pass --yes" in result.stderr
+    assert result.stdout == ""   # no session ran, so there is no result to print
+    errors = [line for line in result.stderr.splitlines() if line.startswith("magcal: ")]
+    assert len(errors) == 1 and "no terminal to confirm the write on" in errors[0] and "--yes" in errors[0]
+    assert "nothing was started" in errors[0]
+    assert not (tmp_path / "out").exists()   # not even the session folder
+    assert time.monotonic() - started < 5.0
+
+
+def test_ci_without_yes_is_refused_at_the_start_and_a_dry_run_is_not(tmp_path):
+    result = CliRunner().invoke(cli, ["calibrate", "sim://?seed=3", "--out", str(tmp_path)], env={"CI": "true"},
+                                input="y\n", prog_name="magcal")
+    assert result.exit_code == 2 and "CI is set" in result.stderr and "--yes" in result.stderr
+    assert "Step 1/8" not in result.stdout
 
 
 @pytest.mark.slow

@@ -96,10 +96,10 @@ CASES = {
     "calibrate": {
         "refused": lambda i, o: ["calibrate", "sim://?seed=2", "--yes", "--out", o, "--sim-hand",
                                  "degrees=200;degrees=200;degrees=200"],
-        "usage": lambda i, o: ["calibrate", "sim://?foo=1", "--out", o],
-        "output": lambda i, o: ["calibrate", "sim://", "--out", i / "cal.json"],
-        "device": lambda i, o: ["calibrate", NO_PORT, "--out", o],
-        "interrupted": lambda i, o: ["calibrate", "sim://?seed=3", "--out", o],
+        "usage": lambda i, o: ["calibrate", "sim://?foo=1", "--yes", "--out", o],
+        "output": lambda i, o: ["calibrate", "sim://", "--yes", "--out", i / "cal.json"],
+        "device": lambda i, o: ["calibrate", NO_PORT, "--yes", "--out", o],
+        "interrupted": lambda i, o: ["calibrate", "sim://?seed=3", "--yes", "--out", o],
     },
     "devices": {
         "ok": lambda i, o: ["devices", "--json"],
