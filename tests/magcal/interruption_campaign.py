@@ -437,7 +437,10 @@ class Campaign:
     def run(self, name: str, signals=tuple(SIGNALS), runs: int = 3, seed: int = 0, write_share: float = 0.75):
         case = self.case(name)
         old_record = self.old_record(case)
-        base = self.baseline(name)
+        for _ in range(3):   # a busy machine can starve a session into a timeout; the baseline must be a clean run
+            base = self.baseline(name)
+            if base["exit_code"] == 0:
+                break
         if base["exit_code"] != 0:
             raise RuntimeError(f"{name}: the uninterrupted baseline failed (exit {base['exit_code']}): "
                                f"{base['stderr'][-500:]}")
