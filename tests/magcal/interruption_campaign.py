@@ -204,7 +204,8 @@ def uart_vehicle_class():
 
 
 class ArduPilotCase:
-    """The ArduPilot vehicle fake in this process, on a pty; its clock runs 16 times the wall clock."""
+    """The ArduPilot vehicle fake in this process, on a pty; its clock runs 4 times the wall clock (faster, it
+    cannot send every sample on a busy machine)."""
 
     name = "ardupilot"
 
@@ -215,7 +216,7 @@ class ArduPilotCase:
     def fresh(self, run_dir: Path) -> None:
         if self.vehicle is not None:
             self.vehicle.close()
-        self.vehicle = self.vehicle_class(link="pty", place="B", seed=0, speed=16, script="still:6,turn:360:15")
+        self.vehicle = self.vehicle_class(link="pty", place="B", seed=0, speed=4, script="still:6,turn:360:15")
 
     def start(self) -> str:
         return f"mavlink://{self.vehicle.address}"
