@@ -203,7 +203,9 @@ def flash(calibration_file, device, no_commit, yes, force, backup_dir, as_json):
 def restore(backup, device, yes, force, as_json):
     """Write a backup made by `magcal flash` back into the board.
 
-    Takes the same verified path as flash (and backs up what the board holds now, beside BACKUP.json).
+    Takes the same verified path as flash (and backs up what the board holds now, beside BACKUP.json). Ctrl-C,
+    SIGTERM and SIGHUP put back what was half-written (exit 130), as in flash; it is also the command that reverts
+    a write cut short by SIGKILL or a board that died, which `magcal read` prints.
     """
     cal = Calibration.load(backup)  # a broken file is refused before the board is opened
     _warn(check_bounds(cal, force=force, source=str(backup)))
