@@ -435,17 +435,22 @@ class Campaign:
                  f"{run['write_window_s']}")
         return run
 
-    def run(self, name: str, signals=tuple(SIGNALS), runs: int = 3, seed: int = 0, write_share: float = 0.75):
+    def run(self, name: str, signals=tuple(SIGNALS), runs: int = 3, seed: int = 0, write_share: float = 0.75,
+            window: float | None = None):
+        """`window` given: no baseline run, and every moment falls in that many seconds after the backup."""
         case = self.case(name)
         old_record = self.old_record(case)
-        for _ in range(3):   # a busy machine can starve a session into a timeout; the baseline must be a clean run
-            base = self.baseline(name)
-            if base["exit_code"] == 0:
-                break
-        if base["exit_code"] != 0:
-            raise RuntimeError(f"{name}: the uninterrupted baseline failed (exit {base['exit_code']}): "
-                               f"{base['stderr'][-500:]}")
-        window = max(0.05, base["write_window_s"] or 0.5)
+        if window is None:
+            for _ in range(3):   # a busy machine can starve a session into a timeout; the baseline must be clean
+                base = self.baseline(name)
+                if base["exit_code"] == 0:
+                    break
+            if base["exit_code"] != 0:
+                raise RuntimeError(f"{name}: the uninterrupted baseline failed (exit {base['exit_code']}): "
+                                   f"{base['stderr'][-500:]}")
+            window = max(0.05, base["write_window_s"] or 0.5)
+        else:
+            base, write_share = {"duration_s": 0.0}, 1.0
         outcomes = []
         for sig in signals:
             rng = random.Random(f"{seed}-{name}-{sig}")
