@@ -251,8 +251,9 @@ def magcal_env(tree: Path, user_data: Path) -> dict:
 
 
 def run_magcal(tree: Path, user_data: Path, *args, timeout=RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
+    # cwd: `python -m` puts the working folder first on sys.path, so it must be the tree meant
     return subprocess.run([sys.executable, "-m", "magcal", *map(str, args)], env=magcal_env(tree, user_data),
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout)
+                          cwd=tree, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout)
 
 
 def read_state(case, address: str, old_record, new_cal: Calibration | None) -> tuple[str, object]:
@@ -278,8 +279,8 @@ def calibrate_once(case, tree: Path, run_dir: Path, *, sig: str | None, moment: 
     args = [sys.executable, "-m", "magcal", "calibrate", address, "--yes", "--out", str(out), "--verify-time", "1",
             "--earth-field", EARTH_FIELD[case.name]]
     started = time.monotonic()
-    proc = subprocess.Popen(args, env=magcal_env(tree, user_data), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, env=magcal_env(tree, user_data), cwd=tree, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines = {"stdout": [], "stderr": []}
     readers = [threading.Thread(target=lambda s=stream, k=key: lines[k].extend(s), daemon=True)
                for key, stream in (("stdout", proc.stdout), ("stderr", proc.stderr))]
