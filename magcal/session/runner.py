@@ -182,6 +182,9 @@ class GuidedSession:
                 r.message = f"{report[0].upper()}{report[1:]}."
             elif self._committed():
                 r.message = f"Interrupted after the write; {self._in_force()}."
+            elif r.written:   # --no-commit: staged, read back, never made persistent
+                r.message = (f"Interrupted after the calibration was staged on {self.board.info.name} (not "
+                             "committed): a revert or power cycle drops it, and the stored one stays in force.")
             else:
                 r.message = "Interrupted before anything was written; the board keeps its previous calibration."
         except MagcalError as exc:
