@@ -48,7 +48,8 @@ def interrupt_on_signals() -> Iterator[None]:
     """SIGINT, SIGTERM and SIGHUP raise Interrupted inside the block; the previous handlers come back after it.
 
     Only the main thread may install handlers; elsewhere (a library caller's worker thread) the block runs with the
-    handlers as they are.
+    handlers as they are. A signal already ignored stays ignored, as Python itself leaves an ignored SIGINT alone:
+    `nohup magcal calibrate ...` must survive its terminal closing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -56,6 +57,8 @@ def interrupt_on_signals() -> Iterator[None]:
     previous = {}
     try:
         for signum in STOP_SIGNALS:
+            if signal.getsignal(signum) == signal.SIG_IGN:
+                continue   # ignored by whoever started us (`nohup` ignores SIGHUP, a background job SIGINT): keep it
             previous[signum] = signal.signal(signum, _raise_interrupted)
         yield
     finally:

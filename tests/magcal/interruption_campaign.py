@@ -244,6 +244,13 @@ def old_calibration() -> Calibration:
 # --- one run -------------------------------------------------------------------------------------------------
 
 
+def _as_from_a_terminal():
+    """In the child: SIGINT and SIGHUP as a shell's foreground job gets them (a background or nohup'ed parent,
+    such as this bench run with `&`, hands them down ignored)."""
+    for signum in (signal.SIGINT, signal.SIGHUP, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 def magcal_env(tree: Path, user_data: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("CI", "PYTHONPATH")}
     env.update({"PYTHONPATH": str(tree), "XDG_DATA_HOME": str(user_data), "PYTHONUNBUFFERED": "1"})
@@ -280,7 +287,7 @@ def calibrate_once(case, tree: Path, run_dir: Path, *, sig: str | None, moment: 
             "--earth-field", EARTH_FIELD[case.name]]
     started = time.monotonic()
     proc = subprocess.Popen(args, env=magcal_env(tree, user_data), cwd=tree, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_as_from_a_terminal)
     lines = {"stdout": [], "stderr": []}
     readers = [threading.Thread(target=lambda s=stream, k=key: lines[k].extend(s), daemon=True)
                for key, stream in (("stdout", proc.stdout), ("stderr", proc.stderr))]
