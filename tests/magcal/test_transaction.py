@@ -42,6 +42,17 @@ def test_a_stop_signal_raises_interrupted_inside_the_block_and_the_old_handler_c
     assert signal.getsignal(signum) is before
 
 
+def test_a_signal_the_parent_ignored_stays_ignored_as_under_nohup():
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with interrupt_on_signals():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)   # the terminal closed: `nohup magcal ...` goes on
+            time.sleep(0.02)
+    finally:
+        signal.signal(signal.SIGHUP, previous)
+
+
 def test_a_signal_during_a_shielded_block_is_raised_once_it_ends():
     done = []
     with pytest.raises(Interrupted):
