@@ -30,16 +30,32 @@ def run(*args, input=None):
 # --- signals ---------------------------------------------------------------------------------------------------
 
 
+@pytest.fixture(autouse=True)
+def as_in_a_terminal():
+    """The stop signals as a foreground job gets them, however the tests were started (`nohup` or `&` hand them
+    down ignored, and an ignored signal is left ignored on purpose)."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    yield
+    for signum, handler in saved.items():
+        signal.signal(signum, handler)
+
+
 @pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP", "SIGINT"])
 def test_a_stop_signal_raises_interrupted_inside_the_block_and_the_old_handler_comes_back(name):
     signum = getattr(signal, name)
-    before = signal.getsignal(signum)
-    with pytest.raises(KeyboardInterrupt) as caught:
-        with interrupt_on_signals():
-            os.kill(os.getpid(), signum)
-            time.sleep(1.0)  # the handler runs at the next bytecode; never reached
-    assert isinstance(caught.value, Interrupted) and caught.value.signal_name == name
-    assert signal.getsignal(signum) is before
+    inherited = signal.signal(signum, signal.default_int_handler)   # not ignored, whoever started the tests
+    try:
+        with pytest.raises(KeyboardInterrupt) as caught:
+            with interrupt_on_signals():
+                os.kill(os.getpid(), signum)
+                time.sleep(1.0)  # the handler runs at the next bytecode; never reached
+        assert isinstance(caught.value, Interrupted) and caught.value.signal_name == name
+        assert signal.getsignal(signum) is signal.default_int_handler
+    finally:
+        signal.signal(signum, inherited)
 
 
 def test_a_signal_the_parent_ignored_stays_ignored_as_under_nohup():
