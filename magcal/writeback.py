@@ -297,7 +297,7 @@ class _Transaction:
                 raise self.interrupted(exc) from None
         except _Stop as stop:
             with shielded():
-                state, kept = _revert_and_check(board, self.previous, echo, self.restore_hint)
+                state, kept = _revert_and_check(board, self.previous, echo, self.restore_hint, _address(self.entry))
                 if kept:
                     self.settled()
             raise WriteBackError(f"Writing the calibration to {name} failed: {stop.what}; {state} "
@@ -492,14 +492,15 @@ def _read_back_after(board, which, backup_path, restore_hint, committed):
                              f"and {restore_hint}.", backup_path=backup_path, committed=committed) from None
 
 
-def _revert_and_check(board, previous, echo, restore_hint) -> tuple[str, bool]:
+def _revert_and_check(board, previous, echo, restore_hint, address="DEVICE") -> tuple[str, bool]:
     """Revert, then read the active calibration to say truthfully where the board stands: (a clause, whether it
     holds its previous calibration again)."""
     try:
         board.revert()
         now = board.get_calibration("active")
     except DEVICE_FAILURES as exc:
-        return (f"undoing it failed too ({_failure(exc)}), so check the board with `magcal read DEVICE`; "
+        return (f"undoing it failed too ({_failure(exc)}); the next magcal run against it (e.g. `magcal read "
+                f"{address}`) finds the write journal and offers to finish or revert the write, and "
                 f"{restore_hint}"), False
     if _same(previous, now, echo):
         return "the board keeps its previous calibration", True

@@ -19,7 +19,7 @@ from magcal.errors import ConfirmationUnavailable
 from magcal.paths import default_journal_dir
 from magcal.repair import assess, check_board
 from magcal.signals import Interrupted, interrupt_on_signals, shielded
-from magcal.writeback import WriteInterrupted, calibration_to_record, write_calibration
+from magcal.writeback import WriteBackError, WriteInterrupted, calibration_to_record, write_calibration
 from tests.magcal.test_writeback import assert_holds, cal_a, cal_b
 
 
@@ -223,9 +223,10 @@ def half_written(tmp_path):
     link = mavutil.mavlink_connection(vehicle.address, baud=115200, source_system=255, source_component=190,
                                       autoreconnect=False)
     board = MavlinkBoard(link, address, reply_timeout=0.15, retries=2)
-    with pytest.raises(Exception):
+    with pytest.raises(WriteBackError) as failed:
         write_calibration(board, vehicle_cal(), backup_dir=tmp_path / "backups", address=address, command="flash")
     board.close()
+    assert f"`magcal read {address}`" in str(failed.value) and "offers to finish or revert" in str(failed.value)
     vehicle.revive()
     now = compass_values(vehicle.params)
     changed = [k for k in now if now[k] != start[k]]
