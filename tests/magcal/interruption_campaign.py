@@ -184,21 +184,23 @@ class MotionCalCase:
 
 
 def uart_vehicle_class():
-    """The fake vehicle, sending only what its serial port has room for.
+    """The fake vehicle, streaming only while its serial port has room.
 
-    ArduPilot checks a link's free transmit space before it sends a message and skips the message when there is
-    none (GCS_MAVLINK's txspace checks, AP_HAL UARTDriver::txspace), so a vehicle whose ground station was killed
-    mid-stream does not queue minutes of RAW_IMU for the next one; the fake queues everything, so this caps it.
+    ArduPilot sends a stream message only when the link has transmit space for it and skips it otherwise
+    (GCS_MAVLINK's txspace checks, AP_HAL UARTDriver::txspace), while parameters wait in a queue until there is
+    room (GCS_Param's queued_param_send); so a vehicle whose ground station was killed mid-stream does not queue
+    minutes of RAW_IMU before the next one's parameter replies. The fake queues everything, so this skips stream
+    messages once its queue holds TX_BUFFER bytes.
     """
     from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle
 
     class UartVehicle(FakeArduPilotVehicle):
-        TX_BUFFER = 65536  # bytes; a few times what the host reads between two polls at 16x speed
+        TX_BUFFER = 65536  # bytes; seconds of the stream at 4x speed
 
-        def write(self, data: bytes):
-            if self.link in ("pty", "tcp") and len(self._out) + len(data) > self.TX_BUFFER:
-                return  # no room: the message is skipped, as ArduPilot skips it
-            super().write(data)
+        def _send_imu(self, *args):
+            if self.link in ("pty", "tcp") and len(self._out) > self.TX_BUFFER:
+                return  # no room: the stream message is skipped, as ArduPilot skips it
+            super()._send_imu(*args)
 
     return UartVehicle
 
@@ -471,7 +473,10 @@ class Campaign:
                 run_dir.mkdir(parents=True, exist_ok=True)
                 case.fresh(run_dir)
                 run = calibrate_once(case, self.tree, run_dir, sig=sig, moment=moment, delay_s=delay)
-                state, problems, note = judge(case, self.tree, run, old_record, sig)
+                try:
+                    state, problems, note = judge(case, self.tree, run, old_record, sig)
+                except Exception as exc:  # noqa: BLE001 - a board that cannot be read back is a finding, not a stop
+                    state, problems, note = "unknown", [f"the board could not be read back: {exc}"], ""
                 outcome = Outcome(name, sig, i, moment, round(delay, 3), run["sent"], run["exit_code"], state,
                                   problems, note)
                 outcomes.append(outcome)
