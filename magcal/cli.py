@@ -79,8 +79,10 @@ class _Group(click.Group):
                 raise
             click.echo(f"magcal: {exc}", err=True)
             ctx.exit(exc.exit_code)
-        except (KeyboardInterrupt, click.Abort):  # click turns Ctrl-C at one of its prompts into Abort
-            click.echo("magcal: interrupted; nothing more was written.", err=True)
+        except (KeyboardInterrupt, click.Abort) as exc:  # click turns Ctrl-C at one of its prompts into Abort
+            # SIGTERM and SIGHUP arrive as KeyboardInterrupt too (magcal.signals); a write says where it left the board
+            report = getattr(exc, "report", None) or "interrupted; nothing more was written"
+            click.echo(f"magcal: {report}.", err=True)
             ctx.exit(ExitCode.INTERRUPTED)
         except (click.exceptions.ClickException, click.exceptions.Exit):
             raise  # click's own usage errors (exit 2) and ctx.exit(code)
@@ -118,5 +120,16 @@ def cli(ctx, debug):
 
 
 def main(argv=None):
-    """Console-script entry point."""
-    cli.main(args=argv, prog_name="magcal")
+    """Console-script entry point.
+
+    SIGTERM and SIGHUP end every command as Ctrl-C does (magcal.signals): exit 130, with what a write left
+    behind put back and said. Once the command has ended, a late stop signal is ignored: the process is only
+    exiting, with the command's own code.
+    """
+    from magcal.signals import ignore_stop_signals, interrupt_on_signals
+
+    try:
+        with interrupt_on_signals():
+            cli.main(args=argv, prog_name="magcal")
+    finally:
+        ignore_stop_signals()

@@ -35,11 +35,18 @@ class FittedPart:
 
 
 def fit_attempt(rec: Recording, level_end: int | None, method: str, *, candidates, current, earth_field,
-                deviation: bool) -> FittedPart:
+                deviation: bool, vertical_from_tilted: bool = True) -> FittedPart:
     """Fit the attempt: the level part only when a tilted circle follows it from row `level_end` (that circle
-    gives the vertical afterwards); through the one front door (`magcal.fit.preparation.fit_input`: one gyro-bias
-    estimate, one attitude track), every method once, as `magcal fit` does on the session's recording."""
+    gives the vertical afterwards, unless vertical_from_tilted is False: tipped up too little to tell it); through
+    the one front door (`magcal.fit.preparation.fit_input`: one gyro-bias estimate, one attitude track), every
+    method once, as `magcal fit` does on the session's recording."""
     inp = fit_input(rec, level_end=level_end)
+    too_flat = inp.tilted is not None and not vertical_from_tilted
+    if too_flat:
+        inp.tilted = None  # the circle was tipped too little to give the vertical (magcal.session.machine)
     session = fit_input_session(inp, method, candidates=candidates, every_method=True, current=current,
                                 earth_field=earth_field, deviation=deviation)
-    return FittedPart(inp.recording, inp.track, session, session.chosen, session.refusal)
+    result = session.chosen
+    if too_flat and result is not None and not result.quality.get("kept_current"):
+        result.quality["vertical_undetermined"] = 1.0
+    return FittedPart(inp.recording, inp.track, session, result, session.refusal)
