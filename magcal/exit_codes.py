@@ -40,7 +40,8 @@ CONTRACT: tuple[tuple[str, str, ExitCode], ...] = (
      ExitCode.DEVICE),
     ("declined", "the write to the board was declined at the prompt (nothing was written)", ExitCode.DECLINED),
     ("crash", "unexpected crash (a bug): one line asks for a report with `magcal --debug ...`", ExitCode.CRASH),
-    ("interrupted", "interrupted with Ctrl-C (`record` keeps every row written so far)", ExitCode.INTERRUPTED),
+    ("interrupted", "interrupted with Ctrl-C, SIGTERM or SIGHUP (a write is reverted or reported as below; `record` "
+                    "keeps every row written so far)", ExitCode.INTERRUPTED),
     ("broken_pipe", "the program reading the output went away (e.g. output piped into `head`), silently",
      ExitCode.BROKEN_PIPE),
 )
