@@ -59,8 +59,8 @@ CAPABILITIES = (Capability.STREAM, Capability.STORE, Capability.STORES_ON_RECEIP
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
-CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_FACTOR x the nominal rate
-CAUGHT_UP_FACTOR = 5.0     # (a buffer being drained gives thousands a second)
+CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_LINES_S
+CAUGHT_UP_LINES_S = 2000.0  # twice the fastest loop the clock follows (a buffer being drained gives far more)
 DISCARD_LIMIT_S = 3.0    # never spend longer than this discarding (a 30 s backlog drains in well under 1 s)
 
 
@@ -124,6 +124,11 @@ class LineSplitter:
     def __init__(self):
         self._buf = b""
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of a line not yet ended."""
+        return len(self._buf)
+
     def feed(self, data: bytes) -> list[bytes]:
         data = self._buf + bytes(data).replace(b"\n", b"")
         lines = data.split(b"\r")
@@ -156,7 +161,11 @@ class MotionCalBoard(PendingReader, Board):
         self._pending: list[Sample] = []
         self._cal1: tuple[float, ...] | None = None
         self._cal2: tuple[float, ...] | None = None
-        self._clock = LineClock(NOMINAL_RATE_HZ)
+        # a UART link carries at most baud / 10 bytes/s (8N1); the clock drops that limit when the link beats it
+        baud = getattr(getattr(transport, "port", None), "baudrate", None)
+        self._byte_rate = float(baud) / 10.0 if isinstance(baud, (int, float)) and baud > 0 else None
+        self._bytes_since_raw = 0
+        self._clock = LineClock(NOMINAL_RATE_HZ, byte_rate=self._byte_rate)
         self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
@@ -190,9 +199,9 @@ class MotionCalBoard(PendingReader, Board):
     def discard_backlog(self) -> int:
         """Read and drop the Raw: lines the port buffered while nobody read (Cal1/Cal2 echoes are still taken).
 
-        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than a few times the board's nominal
-        rate: a buffer being drained gives thousands a second, however the reads happen to be cut. Returns the
-        number of Raw: lines dropped.
+        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than twice the fastest loop the clock
+        follows: a buffer being drained gives far more, however the reads happen to be cut. Returns the number of
+        Raw: lines dropped.
         """
         dropped = 0
         if not self._discard:
@@ -207,35 +216,46 @@ class MotionCalBoard(PendingReader, Board):
             window_lines += raws
             elapsed = time.monotonic() - window_start
             if elapsed >= CAUGHT_UP_WINDOW_S:
-                calm = calm + 1 if window_lines <= CAUGHT_UP_FACTOR * NOMINAL_RATE_HZ * elapsed else 0
+                calm = calm + 1 if window_lines <= CAUGHT_UP_LINES_S * elapsed else 0
                 window_start, window_lines = time.monotonic(), 0
         self.discarded_lines += dropped
         return dropped
 
     def _pump(self, timeout: float, keep: bool = True):
         """Read once; parse the lines. Returns the number of Raw: lines (None when nothing came)."""
+        since = time.monotonic()
         data = self.transport.read(timeout)
-        if not data:
-            return None
         arrival = time.monotonic()
-        raws = []
+        if not data:
+            if keep and self._streaming:  # the host was reading and nothing came: the clock's evidence of a pause
+                self._add_samples(self._clock.feed([], arrival, since=since))
+            return None
+        raws, sizes, broken = [], [], 0
         for line in self._lines.feed(data):
+            self._bytes_since_raw += len(line) + 2  # CR LF (Arduino println)
             try:
                 kind, values = parse_line(line)
             except ValueError:
                 self.bad_lines += 1
+                broken += 1
                 continue
             if kind == "raw":
                 self.raw_lines += 1
                 raws.append(values)
+                sizes.append(self._bytes_since_raw)
+                self._bytes_since_raw = 0
             elif kind == "cal1":
                 self._cal1 = values
             elif kind == "cal2":
                 self._cal2 = values
+            elif "Raw:" in values:   # a line that lost its end: bytes were lost on the link
+                self.bad_lines += 1
+                broken += 1
             elif len(self.text_lines) < 100:
                 self.text_lines.append(values)
-        if raws and keep and self._streaming:
-            self._add_samples(self._clock.feed(raws, arrival))
+        if keep and self._streaming:
+            tail = self._bytes_since_raw + self._lines.pending_bytes
+            self._add_samples(self._clock.feed(raws, arrival, sizes=sizes, tail=tail, since=since, broken=broken))
         return len(raws)
 
     def _add_samples(self, stamped):
@@ -270,7 +290,7 @@ class MotionCalBoard(PendingReader, Board):
         self._streaming = False
         self.discard_backlog()
         self._lost_before += self._clock.lost_lines
-        self._clock = LineClock(NOMINAL_RATE_HZ)
+        self._clock = LineClock(1.0 / self._clock.period, byte_rate=self._byte_rate)  # starts from the rate seen
         self._streaming = True
 
     def _stop_stream(self) -> None:
