@@ -40,6 +40,7 @@ ENVELOPE_S = 0.5        # the lag's lower envelope over this much arrival time
 PHASE_TAU_S = 0.4       # an early clock is slewed in with this time constant
 RATE_SPAN_S = 8.0       # the period is the slope under the freshest reads of this much arrival time ...
 RATE_MIN_SPAN_S = 1.0   # ... once they span this much
+RATE_EVERY_S = 0.2      # ... fitted again this often
 MAX_SLEW = 0.25         # at most this fraction of a period is added to one line's step
 AWAY_S = 0.25           # feeds further apart than this (with no `since`) mean the host was not reading between
 MIN_PERIOD_S, MAX_PERIOD_S = 1 / 2000.0, 1 / 5.0
@@ -81,6 +82,7 @@ class LineClock:
         self._correction = 0.0                  # total slew and pull-back so far
         self._bytes = 0.0
         self._lines = 0
+        self._fitted_at = -math.inf
         self._index = 0                         # line number (gaps included) of the next line
         self._rate_points: deque[tuple[int, float]] = deque()  # (line number, latest print time) of fresh reads
 
@@ -224,6 +226,9 @@ class LineClock:
         points = self._rate_points
         while points and arrival - points[0][1] > RATE_SPAN_S:
             points.popleft()
+        if arrival - self._fitted_at < RATE_EVERY_S:
+            return
+        self._fitted_at = arrival
         if len(points) < 8 or points[-1][1] - points[0][1] < RATE_MIN_SPAN_S:
             return
         if len(points) > 400:  # thin a fast board's points: the hull needs the shape, not every read

@@ -109,10 +109,10 @@ class FakeMotionCalBoard:
 
     @classmethod
     def adafruit_avr(cls, source, **kw):
-        """Adafruit calibration.ino on an AVR (Uno/Mega) at 115200 baud: about 62 loops/s when still (2.9 ms of
+        """Adafruit calibration.ino on an AVR (Uno/Mega) at 115200 baud: about 62 loops/s when still (2.5 ms of
         I2C reads, about 37 bytes per loop beyond the 63-byte transmit buffer, delay(10)), slower with longer
         lines; one byte of a packet per loop into a 63-byte UART receive buffer; a 0.28 s EEPROM write."""
-        kw = {"delay_s": 0.010, "compute_s": 0.0029, "baud": 115200, "drift": 0.02, "eeprom_write_s": 0.28,
+        kw = {"delay_s": 0.010, "compute_s": 0.0025, "baud": 115200, "drift": 0.02, "eeprom_write_s": 0.28,
               "bytes_per_loop_limit": 1, "rx_buffer_size": 63, **kw}
         return cls(source, profile=kw.pop("profile", None) or motioncal_profile("adafruit"), **kw)
 
@@ -129,7 +129,7 @@ class FakeMotionCalBoard:
         """PJRC CalibrateSensors.ino on a Teensy with the Prop Shield: a line whenever imu.available(), 100 Hz of
         the sensor's oscillator (2 % off), native USB, Cal1/Cal2 echoed after a packet."""
         kw = {"rate_hz": 100.0 * 0.98, "drift": 0.02, "echo_on_receipt": True, "eeprom_write_s": 0.02, **kw}
-        return cls(source, profile=kw.pop("profile", None) or motioncal_profile("pjrc"), **kw)
+        return cls(source, profile=kw.pop("profile", None) or motioncal_profile("nxp"), **kw)
 
     # --- lifecycle ------------------------------------------------------------------------------------------
 
@@ -206,10 +206,10 @@ class FakeMotionCalBoard:
         _, accel, gyro, mag = self.source.read_until(t)
         imu_t, mag_t = self.profile.matrix.T, self.profile.mag_matrix.T  # body -> chip, per sensor
         if len(accel):  # a source slower than the loop: print the latest reading again, as a sketch would
-            a, g, b = (imu_t @ np.asarray(accel[-1], float), imu_t @ np.asarray(gyro[-1], float),
-                       mag_t @ np.asarray(mag[-1], float))
-            if not np.all(np.isfinite(b)):
-                b = self._last[2] if self._last else np.zeros(3)
+            a, g = imu_t @ np.asarray(accel[-1], float), imu_t @ np.asarray(gyro[-1], float)
+            fresh = [m for m in np.asarray(mag, float).reshape(-1, 3) if np.all(np.isfinite(m))]
+            # the magnetometer's latest reading (a loop slower than the source may span several rows)
+            b = mag_t @ fresh[-1] if fresh else (self._last[2] if self._last else np.zeros(3))
             self._last = (a, g, b)
         if self._last is None:
             self._loop_t = t + 1.0 / self.rate_hz
