@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from types import TracebackType
 from typing import Any, ClassVar, Protocol
+
+import numpy as np
 
 from firmware_protocol.record import CalibrationRecord
 
@@ -61,14 +63,41 @@ class CaptureSink(Protocol):
 class Board(abc.ABC):
     """A connected board. Drivers raise devices.errors.DeviceError subclasses, never bare OSError.
 
-    A driver implements identify, the calibration calls, and the `_`-methods: `_start_stream`, `_stop_stream`,
-    `_read_samples`, `_get_calibration` (given a checked selector) and `_close` (release the transport; called once).
+    A driver implements identify, commit, revert and the `_`-methods: `_start_stream`, `_stop_stream`,
+    `_read_samples`, `_get_calibration` (given a checked selector), `_set_calibration` and `_close` (release the
+    transport; called once).
+
+    Every feature the application uses is declared here with its default, so the application never probes a board
+    for attributes nor compares its kind: the identity and capabilities (`info`, `has`), the calibration slots and
+    limits (`calibration_slots`, `echo_decimals`), the IMU offsets (`imu_offsets`, `set_imu_offsets`), the axes
+    (`axis_map`, `mount`, `set_mount`), what a vehicle keeps beside the record (`compass_parameters`,
+    `backup_state`, `restore_parameters`) and what a simulator knows (`metadata`, `hand`).
+
+    The mount (a quarter-turn the session finds from gravity: level body = mount @ the board's body) is applied
+    here, once, for every board: samples are turned as they are handed out, and calibrations read and written are
+    turned between the two frames (h' = R h, S' = R S R^T), so a board lying face down calibrates like one face up.
     """
 
     info: BoardInfo
     capture_writer: CaptureSink | None = None
     _streaming: bool = False
     _closed: bool = False
+    _mount: np.ndarray | None = None
+    hand: Any = None                          # the simulated board's virtual hand (None for real boards)
+    echo_decimals: tuple[int, int] | None = None   # a board that echoes its calibration as text: its decimals
+
+    # --- identity and capabilities --------------------------------------------------------------------------
+
+    def has(self, capability: Capability) -> bool:
+        return capability in self.info.capabilities
+
+    def calibration_slots(self) -> tuple[str, ...]:
+        """The calibrations the board tells apart: one that stores on receipt has only the one in force."""
+        return ("active",) if self.has(Capability.NO_STAGING) else CALIBRATION_SELECTORS
+
+    def metadata(self) -> dict[str, Any]:
+        """What the board knows of itself beyond its identity (the simulated board: its true calibration)."""
+        return {}
 
     @abc.abstractmethod
     def identify(self) -> BoardInfo:
@@ -90,7 +119,16 @@ class Board(abc.ABC):
 
     def read_samples(self, timeout: float = 0.5) -> list[Sample]:
         """Samples received since the last call; waits up to `timeout` for at least one. Raises DeviceDisconnected."""
-        return self._read_samples(max(0.0, float(timeout)))
+        samples = self._read_samples(max(0.0, float(timeout)))
+        if self._mount is None or not samples:
+            return samples
+        r = self._mount
+        turn = np.array([(*s.accel, *s.gyro) for s in samples], dtype=float).reshape(-1, 2, 3) @ r.T
+        out = []
+        for s, (a, g) in zip(samples, turn.tolist()):
+            m = None if s.mag is None else tuple((r @ np.asarray(s.mag, dtype=float)).tolist())
+            out.append(Sample(s.t, (a[0], a[1], a[2]), (g[0], g[1], g[2]), m))
+        return out
 
     @property
     def streaming(self) -> bool:
@@ -113,17 +151,85 @@ class Board(abc.ABC):
     # --- calibration --------------------------------------------------------------------------------------
 
     def get_calibration(self, which: str = "active") -> CalibrationRecord | None:
-        """The calibration the board holds: "active" (in force), "staged" or "stored"; None when it has none."""
+        """The calibration the board holds: "active" (in force), "staged" or "stored"; None when it has none.
+        In the mounted body frame (see set_mount)."""
         if which not in CALIBRATION_SELECTORS:
             raise DeviceError(f"A calibration selector is active, staged or stored, not {which!r}.")
-        return self._get_calibration(which)
+        record = self._get_calibration(which)
+        return record if record is None or self._mount is None else _turned(record, self._mount)
 
     @abc.abstractmethod
     def _get_calibration(self, which: str) -> CalibrationRecord | None: ...
 
-    @abc.abstractmethod
     def set_calibration(self, record: CalibrationRecord) -> None:
-        """Stage a calibration in the board's RAM (not yet persistent)."""
+        """Stage a calibration in the board's RAM (not yet persistent); given in the mounted body frame."""
+        self._set_calibration(record if self._mount is None else _turned(record, self._mount.T))
+
+    def _set_calibration(self, record: CalibrationRecord) -> None:
+        raise DeviceError(f"{self.info.name} cannot take a calibration.")
+
+    # --- IMU offsets ----------------------------------------------------------------------------------------
+
+    def imu_offsets(self) -> dict[str, Any] | None:
+        """The accelerometer and gyro offsets the board keeps beside the magnetometer calibration, as it keeps
+        them ({"accel", "gyro", "accel_unit", "gyro_unit", "axes"}), or None when it keeps none."""
+        return None
+
+    def set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> bool:
+        """Measured accelerometer (m/s²) and gyro (rad/s) zero offsets in the (mounted) body frame, for the board
+        to keep with the next calibration written; None keeps what it holds. False: the board keeps none."""
+        back = None if self._mount is None else self._mount.T
+
+        def turn(v: Any) -> Any:
+            return v if v is None or back is None else back @ np.asarray(v, dtype=float).reshape(3)
+        return self._set_imu_offsets(turn(accel), turn(gyro))
+
+    def _set_imu_offsets(self, accel: Any, gyro: Any) -> bool:
+        return False
+
+    # --- axes -----------------------------------------------------------------------------------------------
+
+    @property
+    def mount(self) -> np.ndarray:
+        """The quarter-turn applied to everything the board gives and takes (identity until set_mount)."""
+        return np.eye(3) if self._mount is None else self._mount.copy()
+
+    def set_mount(self, rotation: Any) -> None:
+        """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far). Samples handed
+        out from now on, and calibrations read and written, are in the new frame."""
+        r = np.asarray(rotation, dtype=float).reshape(3, 3)
+        if not (np.allclose(r @ r.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(r), 1.0)):
+            raise DeviceError("A mount is a rotation (a proper orthogonal 3x3 matrix).")
+        self._mount = r @ self.mount
+
+    def _chip_axis_map(self) -> np.ndarray | None:
+        """body = map @ chip for the IMU, as the driver's profile (the axes= option) has it; None when unknown."""
+        return None
+
+    @property
+    def axis_map(self) -> np.ndarray | None:
+        """body = axis_map @ chip for the accelerometer and gyro: the profile's map, then the mount; None when the
+        driver does not know its chip axes."""
+        chip = self._chip_axis_map()
+        return None if chip is None else self.mount @ chip
+
+    # --- what a vehicle keeps beside the record -------------------------------------------------------------
+
+    def compass_parameters(self) -> dict[str, float] | None:
+        """The board's own calibration parameters by name (a vehicle's COMPASS_* set), None when it has none."""
+        return None
+
+    def backup_state(self) -> dict[str, Any]:
+        """What a backup keeps beside the record, to restore it exactly (a vehicle's COMPASS_* set)."""
+        return {}
+
+    @property
+    def restores_parameters(self) -> bool:
+        """True when restore_parameters puts back what backup_state saved."""
+        return type(self).restore_parameters is not Board.restore_parameters
+
+    def restore_parameters(self, saved: dict[str, Any]) -> list[str]:
+        raise DeviceError(f"{self.info.name} keeps no parameters to restore.")
 
     @abc.abstractmethod
     def commit(self) -> None:
@@ -167,6 +273,15 @@ class Board(abc.ABC):
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  traceback: TracebackType | None) -> None:
         self.close()
+
+
+def _turned(record: CalibrationRecord, r: np.ndarray) -> CalibrationRecord:
+    """The record in a frame turned by r: corrected' = r corrected and raw' = r raw give h' = r h, S' = r S r^T.
+    (Heading-deviation terms are kept as they are: they belong to the level heading, which the mount keeps.)"""
+    hard = r @ np.asarray(record.hard_iron_uT, dtype=float)
+    soft = r @ np.asarray(record.soft_iron, dtype=float).reshape(3, 3) @ r.T
+    return replace(record, hard_iron_uT=tuple(float(v) for v in hard),
+                   soft_iron=tuple(float(v) for v in soft.ravel()))
 
 
 # --- backends: what an address scheme opens and lists ---------------------------------------------------------

@@ -24,6 +24,7 @@ class Capability(str, enum.Enum):
     HOST_TIMESTAMPS = "host_timestamps"            # samples are stamped by the host, not a device clock
     NO_DIP = "no_dip"                              # the board's calibration says nothing of the field's dip
     KEEPS_IRON_ONLY = "keeps_iron_only"            # only hard and soft iron are kept (no method, date or field)
+    NO_DATE = "no_date"                            # the board keeps no date with its calibration
 
     def __str__(self) -> str:
         return self.value

@@ -27,17 +27,15 @@ from magcal.writeback import (board_identity, calibration_to_record, read_calibr
                               record_differences, record_to_calibration, restore_calibration, write_calibration)
 
 
-def _slots(board) -> tuple[str, ...]:
-    """The calibrations a board can tell apart: a sketch that stores on receipt has only the one in force."""
-    return ("active",) if Capability.NO_STAGING in board.info.capabilities else ("active", "staged", "stored")
 
 
 def _number(value, fmt="{:.3f}") -> str:
     return "unknown" if value is None or (isinstance(value, float) and math.isnan(value)) else fmt.format(value)
 
 
-def _calibration_lines(cal, indent="  ", dip_known=True) -> list[str]:
-    lines = [f"{indent}method     {cal.method} (heading mode {cal.heading_mode}), made {cal.created}",
+def _calibration_lines(cal, indent="  ", dip_known=True, dated=True) -> list[str]:
+    made = f"made {cal.created}" if dated else "no date (the board keeps none)"
+    lines = [f"{indent}method     {cal.method} (heading mode {cal.heading_mode}), {made}",
              f"{indent}hard iron  " + " ".join(f"{v:9.3f}" for v in cal.hard_iron) + " µT"]
     for i, row in enumerate(cal.soft_iron):
         lines.append(f"{indent}{'soft iron' if i == 0 else '':<10} " + " ".join(f"{v:9.5f}" for v in row))
@@ -94,10 +92,11 @@ def read(device, output, as_json):
     board = open_device(device)
     try:
         identity = board_identity(board)
-        held = {which: read_calibration(board, which) for which in _slots(board)}
-        params = board.compass_parameters() if hasattr(board, "compass_parameters") else None  # a vehicle's set
+        held = {which: read_calibration(board, which) for which in board.calibration_slots()}
+        params = board.compass_parameters()  # a vehicle's set
         offsets = _imu_offsets(board)
-        dip_known = Capability.NO_DIP not in board.info.capabilities
+        dip_known = not board.has(Capability.NO_DIP)
+        dated = not (board.has(Capability.NO_DATE) or board.has(Capability.KEEPS_IRON_ONLY))
     finally:
         close_quietly(board)
     if output is not None:
@@ -118,7 +117,7 @@ def read(device, output, as_json):
             click.echo(f"{which:<7}same as active")
         else:
             click.echo(f"{which}:")
-            click.echo("\n".join(_calibration_lines(cal, dip_known=dip_known)))
+            click.echo("\n".join(_calibration_lines(cal, dip_known=dip_known, dated=dated)))
     if params:
         click.echo("parameters:")
         click.echo("\n".join(f"  {name:<18} {value:.7g}" for name, value in params.items()))
@@ -132,11 +131,8 @@ def read(device, output, as_json):
 
 def _imu_offsets(board) -> dict | None:
     """The accelerometer and gyro offsets a board keeps beside the magnetometer calibration (a MotionCal sketch)."""
-    get = getattr(board, "imu_offsets", None)
-    if get is None:
-        return None
     try:
-        return get()
+        return board.imu_offsets()
     except DEVICE_FAILURES:  # the offsets are extra information; the calibration was read
         return None
 

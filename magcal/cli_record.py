@@ -40,7 +40,7 @@ def record_command(ctx, device, output, duration, rate_hz, as_json):
                 "recorded_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if board.info.firmware:
         metadata["firmware"] = board.info.firmware
-    if hasattr(board, "metadata"):  # the simulated board knows its true calibration
+    if board.metadata():  # the simulated board knows its true calibration
         metadata.update({f"sim_{k}": v for k, v in board.metadata().items()})
     try:
         writer = RecordingWriter(output, metadata=metadata)

@@ -22,7 +22,6 @@ from pathlib import Path
 
 from devices import errors as dev
 from devices.capabilities import Capability
-from devices.drivers.motioncal import CAL1_DECIMALS, CAL2_DECIMALS
 from firmware_protocol.errors import ErrorCode
 from firmware_protocol.record import CalibrationRecord, RecordError
 
@@ -113,9 +112,8 @@ def _backup(board, directory) -> tuple[Path, CalibrationRecord | None]:
         record = board.get_calibration("active")
     now = datetime.now(timezone.utc).replace(microsecond=0)
     device = {**board_identity(board), "which": "active", "backup_utc": now.isoformat().replace("+00:00", "Z")}
-    if hasattr(board, "backup_state"):  # what a board keeps beside the record, e.g. a vehicle's COMPASS_* set
-        with device_errors():
-            device.update(board.backup_state())
+    with device_errors():  # what a board keeps beside the record, e.g. a vehicle's COMPASS_* set
+        device.update(board.backup_state())
     if record is None:  # nothing in force means no correction: the identity calibration restores that
         device["held"] = "nothing"
         cal = Calibration.identity()
@@ -192,9 +190,7 @@ def _echo_decimals(board):
     boards that keep nothing but hard and soft iron, else None."""
     if Capability.KEEPS_IRON_ONLY in board.info.capabilities:
         return IRON_ONLY
-    if board.info.kind != "motioncal":
-        return None
-    return CAL1_DECIMALS, CAL2_DECIMALS
+    return board.echo_decimals
 
 
 # --- writing --------------------------------------------------------------------------------------------------
@@ -274,7 +270,7 @@ def restore_calibration(board, backup_path, *, commit: bool = True, force: bool 
         raise UsageError(f"{backup_path} is a backup of the board with uid {uid}, but {board.info.name} has uid "
                          f"{board.info.uid}; restore each board's own backup.")
     saved = (cal.device or {}).get("compass_params")
-    if saved and hasattr(board, "restore_parameters"):
+    if saved and board.restores_parameters:
         return _restore_parameters(board, saved, backup_path)
     return write_calibration(board, cal, backup_dir=backup_path.parent, commit=commit, force=force)
 

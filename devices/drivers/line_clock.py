@@ -36,6 +36,7 @@ from typing import Any
 WARM_S = 0.5            # the first lines are held this long (arrival) to measure the rate from them ...
 WARM_LINES = 6          # ... and until this many lines came (a 10 Hz loop)
 WARM_MAX_S = 2.0        # ... but never longer
+WARM_MAX_LINES = 200    # ... nor for more lines (a burst, a replay played fast)
 ENVELOPE_S = 0.5        # the lag's lower envelope over this much arrival time
 PHASE_TAU_S = 0.4       # an early clock is slewed in with this time constant
 RATE_SPAN_S = 8.0       # the period is the slope under the freshest reads of this much arrival time ...
@@ -158,7 +159,8 @@ class LineClock:
     def _warm_up(self, arrival: float) -> list:
         first = self._warm[0][2]
         lines = sum(len(items) for items, _, _ in self._warm)
-        if arrival - first >= WARM_MAX_S or (arrival - first >= WARM_S and lines >= WARM_LINES):
+        if (arrival - first >= WARM_MAX_S or (arrival - first >= WARM_S and lines >= WARM_LINES)
+                or lines >= WARM_MAX_LINES):
             return self._end_warm_up()
         return []
 
@@ -169,7 +171,8 @@ class LineClock:
         for items, upper, _ in warm:
             k += len(items)
             points.append((k - 1, upper[-1]))
-        if len(points) >= 2 and points[-1][0] > points[0][0]:
+        # arrivals that span almost no time are no clock (a replay played fast): the nominal rate stays
+        if len(points) >= 2 and points[-1][0] > points[0][0] and points[-1][1] - points[0][1] >= WARM_S / 4:
             slope = _lower_envelope_slope(points)
             if slope is not None:
                 self.period = min(MAX_PERIOD_S, max(MIN_PERIOD_S, slope))

@@ -55,7 +55,7 @@ SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = (Capability.STREAM, Capability.STORE, Capability.STORES_ON_RECEIPT, Capability.NO_STAGING,
                 Capability.NO_FACTORY_RESET, Capability.SYMMETRIC_SOFT_IRON_ONLY, Capability.NO_DEVIATION_TERMS,
-                Capability.HOST_TIMESTAMPS, Capability.NO_DIP)
+                Capability.HOST_TIMESTAMPS, Capability.NO_DIP, Capability.NO_DATE)
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
@@ -146,6 +146,8 @@ def _chip_to_body_calibration(p, hard_iron_chip, soft_chip) -> tuple:
 class MotionCalBoard(PendingReader, Board):
     """A board running a MotionCal-compatible sketch over a serial transport."""
 
+    echo_decimals = (CAL1_DECIMALS, CAL2_DECIMALS)  # Cal1 (offsets, hard iron, field) and Cal2 (soft iron)
+
     def __init__(self, transport, profile: MotionCalProfile | None = None, *, open_timeout: float = 3.0,
                  echo_timeout: float = 4.0, retries: int = 2, identify: bool = True, discard: bool = True):
         """discard: drop what the port buffered before now (False for a replayed capture, which is all buffer)."""
@@ -177,7 +179,6 @@ class MotionCalBoard(PendingReader, Board):
         self._measured: set[str] = set()               # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
         self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
-        self._mount = np.eye(3)  # a quarter-turn the session found from gravity (set_mount), after the profile's map
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
         self.discarded_lines = 0
@@ -224,7 +225,11 @@ class MotionCalBoard(PendingReader, Board):
     def _pump(self, timeout: float, keep: bool = True):
         """Read once; parse the lines. Returns the number of Raw: lines (None when nothing came)."""
         since = time.monotonic()
-        data = self.transport.read(timeout)
+        try:
+            data = self.transport.read(timeout)
+        except DeviceDisconnected:
+            self._add_samples(self._clock.flush())  # what the clock holds came before the link went
+            raise
         arrival = time.monotonic()
         if not data:
             if keep and self._streaming:  # the host was reading and nothing came: the clock's evidence of a pause
@@ -262,7 +267,7 @@ class MotionCalBoard(PendingReader, Board):
         if not stamped:
             return
         si = np.asarray([raw for _, raw in stamped], dtype=np.float64) * self._scales
-        maps = (self.axis_map, self.axis_map, self.mag_axis_map)  # accel, gyro, mag
+        maps = (self._axes[0], self._axes[1], self._axes[2])  # accel, gyro, mag (the base applies the mount)
         body = np.concatenate([si[:, k:k + 3] @ p.T for k, p in zip((0, 3, 6), maps)], axis=1).tolist()
         for (t, _), row in zip(stamped, body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
@@ -275,7 +280,13 @@ class MotionCalBoard(PendingReader, Board):
             if remaining <= 0:
                 raise DeviceTimeout(f"{self.name} sent no {what} within {timeout:g} s; is a MotionCal-compatible "
                                     "sketch running and the baud rate right?")
-            self._pump(remaining)
+            try:
+                self._pump(remaining)
+            except DeviceDisconnected as exc:
+                if not ready():
+                    raise
+                self._deferred_error = exc  # what came before the end is what was asked for; report it next
+                return
 
     # --- Board interface ----------------------------------------------------------------------------------
 
@@ -297,22 +308,16 @@ class MotionCalBoard(PendingReader, Board):
         self._add_samples(self._clock.flush())
         self._streaming = False
 
-    @property
-    def axis_map(self) -> np.ndarray:
-        """body = axis_map @ chip for the accelerometer and gyro: the profile's map (the axes= option), then the
-        mount set by set_mount."""
-        return self._mount @ self._axes[0]
+    def _chip_axis_map(self) -> np.ndarray:
+        """body = map @ chip for the accelerometer and gyro: the profile's map (the axes= option); the Board base
+        turns it by the mount."""
+        return self._axes[0]
 
     @property
     def mag_axis_map(self) -> np.ndarray:
-        """The same for the magnetometer, whose chip may sit in other axes (axes=imu:MAP;mag:MAP)."""
-        return self._mount @ self._axes[2]
-
-    def set_mount(self, rotation: Any) -> None:
-        """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far); samples not yet
-        handed out are dropped, as they are in the old frame. Calibrations read and written follow the new frame."""
-        self._mount = np.asarray(rotation, dtype=float) @ self._mount
-        self._pending.clear()
+        """The same for the magnetometer (before the mount), whose chip may sit in other axes
+        (axes=imu:MAP;mag:MAP)."""
+        return self._axes[2]
 
     @property
     def gaps(self) -> list[Gap]:
@@ -379,7 +384,7 @@ class MotionCalBoard(PendingReader, Board):
         return {"accel": list(cal1[0:3]), "gyro": list(cal1[3:6]), "accel_unit": "m/s²", "gyro_unit": "rad/s",
                 "axes": "chip"}
 
-    def set_calibration(self, record: CalibrationRecord) -> None:
+    def _set_calibration(self, record: CalibrationRecord) -> None:
         """Send the record's hard iron, soft iron and field, keeping the board's accel/gyro offsets; confirm."""
         soft_b = np.asarray(record.soft_iron, dtype=float).reshape(3, 3)
         if np.abs(soft_b - soft_b.T).max() > 1e-6:
@@ -396,11 +401,11 @@ class MotionCalBoard(PendingReader, Board):
         accel, gyro = self._offsets_to_send(cal1)
         self._send_and_confirm(accel, gyro, hard_c, float(record.field_uT), soft_c)
 
-    def set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> None:
-        """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame, for the next packet
-        (the sketch subtracts them from its readings); None keeps what the board holds. The body frame is the one
-        samples come in, so a mount set by set_mount is undone too."""
-        p = self.axis_map
+    def _set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> bool:
+        """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame (the base has undone
+        the mount), for the next packet (the sketch subtracts them from its readings); None keeps what the board
+        holds."""
+        p = self._axes[0]
         for key, value in (("accel", accel), ("gyro", gyro)):
             if value is not None:
                 chip = p.T @ np.asarray(value, dtype=float).reshape(3)
@@ -408,6 +413,7 @@ class MotionCalBoard(PendingReader, Board):
                     raise DeviceError(f"The measured {key} offsets must be three finite numbers, not {value!r}.")
                 self._exact[key] = tuple(chip.tolist())
                 self._measured.add(key)
+        return True
 
     def _offsets_to_send(self, cal1):
         out = []

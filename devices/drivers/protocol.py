@@ -219,7 +219,7 @@ class ProtocolBoard(PendingReader, Board):
         assert isinstance(reply, m.Cal)  # the client checks the reply kind
         return reply.record
 
-    def set_calibration(self, record: CalibrationRecord) -> None:
+    def _set_calibration(self, record: CalibrationRecord) -> None:
         self.client.request(m.SetCal(record))
 
     def commit(self) -> None:

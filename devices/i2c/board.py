@@ -275,7 +275,7 @@ class I2CBoard(Board):
             return CalibrationRecord.identity()
         return CalibrationRecord(method=255, hard_iron_uT=hard, field_uT=field or 0.0)
 
-    def set_calibration(self, record: CalibrationRecord) -> None:
+    def _set_calibration(self, record: CalibrationRecord) -> None:
         self._require_storage()
         try:
             record.validate()

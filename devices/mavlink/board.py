@@ -229,7 +229,7 @@ class MavlinkBoard(Board):
         return CalibrationRecord(method=METHOD_IDS["external"], hard_iron_uT=tuple(float(v) for v in hard),
                                  soft_iron=tuple(float(v) for v in soft.ravel()))
 
-    def set_calibration(self, record: CalibrationRecord) -> None:
+    def _set_calibration(self, record: CalibrationRecord) -> None:
         if any(record.deviation_deg):
             raise BoardRejected("ArduPilot has no parameter for a heading deviation curve (A..E), so this "
                                 "calibration cannot be written to it; fit with an ellipsoid or conventional "

@@ -55,7 +55,7 @@ class SimulatedHand:
 
 def virtual_hand_for(board, turns=None) -> SimulatedHand | None:
     """A SimulatedHand for a board with a virtual hand (`sim://`), else None."""
-    hand = getattr(board, "hand", None)
-    if hand is None or not callable(getattr(hand, "prompt", None)):
+    hand = board.hand
+    if hand is None:
         return None
     return SimulatedHand(hand, turns)

@@ -184,6 +184,8 @@ class CalibrationMachine:
             self.capture.samples += chunk
             self._still.add(chunk)
             events += self._handlers[self.state](chunk)
+            if any(isinstance(e, Remount) for e in events):
+                break  # the rest of the batch is in the axes before the turn: the still starts again after it
         return events
 
     # --- hold still ---------------------------------------------------------------------------------------

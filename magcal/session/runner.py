@@ -138,7 +138,7 @@ class GuidedSession:
                                           candidates=methods_the_board_can_hold(board.info),
                                           deviation=board_holds_deviation(board.info),
                                           earth_field=self.options.earth_field,
-                                          axis_map=lambda: getattr(board, "axis_map", None))
+                                          axis_map=lambda: board.axis_map)
         self.result = SessionResult(exit_code=0, message="")
         self.stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer = None
@@ -223,8 +223,7 @@ class GuidedSession:
                 "board": info.name, "board_kind": info.kind, "firmware": info.firmware, "uid": info.uid,
                 "recorded_utc": self.stamp, "method": self.options.method,
                 "steps": " ".join(f"{i + 1}={name}" for i, name in enumerate(STEPS))}
-        if hasattr(self.board, "metadata"):  # the simulated board knows its true calibration
-            meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})
+        meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})  # a simulator's truth
         path = self.options.out_dir / f"{self._stem('session')}.csv"
         self._meta = meta
         try:
@@ -288,8 +287,8 @@ class GuidedSession:
                     self._emit(event)
                 continue
             step, attempt = machine.state, machine.attempt
+            self._record(batch, step, attempt)   # before a Remount it causes: the rows are turned with the early ones
             events = machine.feed(batch)
-            self._record(batch, step, attempt)
             for event in events:
                 if isinstance(event, Remount):
                     self._remount(event)
@@ -304,14 +303,7 @@ class GuidedSession:
 
     def _remount(self, event: Remount) -> None:
         """Turn the board's axes by the machine's quarter-turn map, and the rows recorded so far with them."""
-        set_mount = getattr(self.board, "set_mount", None)
-        if set_mount is None:
-            current = getattr(self.board, "axis_map", None)
-            hint = (f"axes={format_axes(event.matrix @ current)}" if current is not None
-                    else "the axes= map of its address, if it takes one")
-            raise UsageError(f"The board {event.description} and its driver cannot turn its axes; lay it face up, "
-                             f"or open it with {hint}.")
-        set_mount(event.matrix)
+        self.board.set_mount(event.matrix)   # every board turns its axes (devices.board.Board)
         r = np.asarray(event.matrix, dtype=float)
         self._writer.close()
         meta = {**self._meta, "mount": f"{event.description} (axes turned by {format_axes(r)})"}
@@ -347,6 +339,9 @@ class GuidedSession:
                 self._emit(StepDone("confirm", {"confirmed": False}))
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
+        still = self.machine.start_still
+        if still is not None:  # the gyro's zero rate measured at rest goes with the calibration (a MotionCal sketch)
+            self.board.set_imu_offsets(gyro=still.gyro_bias)
         try:
             done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit)
         except (DeviceTimeout, BoardError) as exc:  # write_calibration translates the devices layer's errors
