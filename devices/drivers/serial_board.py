@@ -151,7 +151,8 @@ def serial_board_on(transport: Transport, protocol: str | None = None, profile: 
 def open_serial(port: str, baud: int = 115200, protocol: str | None = None, profile: str | None = None,
                 axes: str | None = None, timeout: float | None = None, capture: str | Path | None = None,
                 reset: str | bool = "yes") -> Board:
-    """reset=no opens with DTR and RTS low (devices.transports.serial), so boards that reset on DTR keep running."""
+    """reset=no keeps DTR and RTS asserted and clears HUPCL (devices.transports.serial): a board that resets on a
+    DTR edge is not reset by later opens, and a native-USB sketch waiting for DTR runs."""
     if protocol is not None and protocol not in PROTOCOLS:
         raise AddressError(f"serial:// protocol must be magcal or motioncal, not {protocol!r}; the form is "
                            f"{FORM}.")

@@ -5,9 +5,14 @@ Reads block in the kernel (pyserial's select) for at most `poll_s` at a time and
 a 1 kHz stream costs a few system calls per batch, not per byte, and never spins.
 
 Opening a port asserts DTR and RTS, which resets many boards (Uno, Nano and Mega through the 16U2, FTDI or CH340;
-most ESP32 boards): `reset=False` sets both low before the port opens, so pyserial opens with them low where the
-platform allows (Linux still raises DTR for a moment at open unless the port was set with `stty -hupcl`). A plain
-port is opened with pyserial's exclusive=True (POSIX), so ModemManager or a serial monitor cannot share it. Writes
+most ESP32 boards). `reset=False` keeps them asserted instead of letting them drop: a native-USB sketch (SAMD,
+Teensy, Leonardo) waits in `while (!Serial)` until the host asserts DTR (ArduinoCore CDC.cpp: Serial is true once
+the line state has DTR), so holding DTR low would stop it for good. What resets an AVR or ESP32 board is the edge,
+DTR going up after it was down; so `reset=False` also clears HUPCL on the port (as `stty -hupcl` does), and closing
+the port then leaves DTR up: the next open makes no edge. What it cannot help: the kernel raises DTR when a port is
+opened, so the first open after the board was plugged in (DTR down) still resets such a board once. A plain port is
+opened with pyserial's exclusive=True (POSIX): an advisory lock (flock) that another well-behaved program sees, but
+ModemManager does not ask for it; only a udev rule (ENV{ID_MM_DEVICE_IGNORE}="1") keeps ModemManager away. Writes
 wait for the bytes to leave for at most FLUSH_TIMEOUT_S instead of pyserial's flush(), a tcdrain() that blocks for
 as long as a board does not read.
 """
@@ -53,6 +58,19 @@ def open_error(port: str, exc: Exception) -> DeviceError:
     return DeviceError(f"Cannot open serial port {port}: {exc}.")
 
 
+def _keep_lines_on_close(port: Any) -> None:
+    """Clear HUPCL (`stty -hupcl`): the last close then leaves DTR asserted, so the next open makes no reset edge."""
+    try:
+        import termios
+
+        fd = port.fileno()
+        attrs = termios.tcgetattr(fd)
+        attrs[2] &= ~termios.HUPCL
+        termios.tcsetattr(fd, termios.TCSANOW, attrs)
+    except (ImportError, AttributeError, ValueError, TypeError, *_PORT_ERRORS):
+        pass  # not a terminal here (a URL handler, another platform): nothing to keep
+
+
 class SerialTransport(Transport):
     """A pyserial port (or anything with the same read/write/in_waiting/close methods)."""
 
@@ -70,15 +88,18 @@ class SerialTransport(Transport):
              serial_module: ModuleType | Any = serial) -> "SerialTransport":
         """Open a port by path or pyserial URL; failures become one-sentence DeviceErrors.
 
-        reset=False: open with DTR and RTS low, so a board that resets on DTR keeps running."""
+        reset=False: keep DTR and RTS asserted and clear HUPCL, so no open or close after this one resets the board
+        (see the module text for the first open)."""
         options = {"exclusive": True} if os.name == "posix" and "://" not in url else {}
         try:
             port = serial_module.serial_for_url(url, baudrate=baud, timeout=poll_s, write_timeout=2.0,
                                                 do_not_open=True, **options)
             if not reset:
-                port.dtr = False  # applied as the port opens (pyserial sets the lines right after open())
-                port.rts = False
+                port.dtr = True  # applied as the port opens (pyserial sets the lines right after open())
+                port.rts = True
             port.open()
+            if not reset:
+                _keep_lines_on_close(port)
         except _PORT_ERRORS as exc:
             raise open_error(url, exc) from None
         except ValueError as exc:

@@ -6,6 +6,7 @@ Adafruit_AHRS calibration.ino's setup() banner). pyserial's API docs: `exclusive
 set before open() take effect as the port opens, flush() waits until all data is written (tcdrain).
 """
 
+import os
 import time
 
 import numpy as np
@@ -63,7 +64,9 @@ def test_a_protocol_board_reset_by_the_open_answers_a_later_identify(emulator, t
             board.close()
 
 
-def test_reset_no_opens_with_dtr_and_rts_low_and_the_port_exclusive():
+def test_reset_no_keeps_dtr_and_rts_asserted_and_the_port_exclusive():
+    """A native-USB sketch waits in `while (!Serial)` until DTR is asserted (ArduinoCore CDC.cpp): reset=no must not
+    hold DTR low (it did, and such a board then printed nothing)."""
     calls = []
 
     class Port:
@@ -96,7 +99,7 @@ def test_reset_no_opens_with_dtr_and_rts_low_and_the_port_exclusive():
             return Port()
 
     SerialTransport.open("/dev/ttyUSB7", reset=False, serial_module=Module)
-    assert calls == [("serial_for_url", True, True), ("dtr", False), ("rts", False), ("open",)]
+    assert calls == [("serial_for_url", True, True), ("dtr", True), ("rts", True), ("open",)]
     calls.clear()
     SerialTransport.open("/dev/ttyUSB7", serial_module=Module)
     assert calls == [("serial_for_url", True, True), ("open",)]
@@ -164,3 +167,22 @@ def test_protocol_magcal_on_a_motioncal_sketch_says_so():
     with FakeMotionCalBoard(still_source(), rate_hz=100.0) as fake:
         with pytest.raises(DeviceError, match="prints MotionCal Raw: lines, not the magcal protocol"):
             open_board(f"serial://{fake.port}?protocol=magcal")
+
+
+def test_reset_no_clears_hupcl_so_closing_leaves_dtr_up():
+    """What resets an AVR or ESP32 board is DTR's edge; with HUPCL clear the close leaves DTR asserted, so the next
+    open makes none (`stty -hupcl`)."""
+    import termios
+
+    from tests.doubles.pseudo_terminal import close_fds, open_raw_pty
+
+    master, slave = open_raw_pty()
+    try:
+        path = os.ttyname(slave)
+        transport = SerialTransport.open(path, reset=False)
+        assert not termios.tcgetattr(transport.port.fileno())[2] & termios.HUPCL
+        transport.close()
+        transport = SerialTransport.open(path)   # reset=yes leaves the port's setting alone
+        transport.close()
+    finally:
+        close_fds(master, slave)

@@ -37,6 +37,7 @@ def test_a_session_on_a_real_sketchs_timing_warns_of_nothing(preset, tmp_path):
     assert not any("lost in transit" in w or "moving" in w for w in warnings), warnings
     assert board.dropped_samples == 0   # (the pty does drop lines while nobody streams: the fit, the write)
     assert result.write["committed"] and result.write["verified"] and fake.packets_received == 1
+    assert board.offsets_sent_from["gyro"] == "measured"   # the zero rate of the first still, not the echo
     # the turn's time is right: the gyro sweeps the recorded turn (360 degrees less the settle at its ends)
     assert 340.0 < result.steps["turn"]["swept_deg"] < 370.0
     sent = [t for t, _ in fake.sent]
