@@ -38,6 +38,7 @@ except ImportError:  # not on this platform
 else:
     _PORT_ERRORS += (_termios_error,)
 
+_LINE_ERRORS: tuple[type[Exception], ...] = (ImportError, AttributeError, ValueError, TypeError, *_PORT_ERRORS)
 DEFAULT_BAUD = 115200
 FLUSH_TIMEOUT_S = 2.0
 
@@ -67,7 +68,7 @@ def _keep_lines_on_close(port: Any) -> None:
         attrs = termios.tcgetattr(fd)
         attrs[2] &= ~termios.HUPCL
         termios.tcsetattr(fd, termios.TCSANOW, attrs)
-    except (ImportError, AttributeError, ValueError, TypeError, *_PORT_ERRORS):
+    except _LINE_ERRORS:
         pass  # not a terminal here (a URL handler, another platform): nothing to keep
 
 
