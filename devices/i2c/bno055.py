@@ -15,9 +15,11 @@ so the driver reads on a timer and treats an unchanged magnetometer triple as "n
 from __future__ import annotations
 
 import math
+import statistics
 
 from devices.errors import DeviceError
 
+from .bus import PI_CLOCK_STRETCH_REMEDY
 from .registers import BankSelect, RegisterDevice, ROVector, RWVector, UnaryStruct
 
 CONFIG, AMG, NDOF = 0x00, 0x07, 0x0C
@@ -27,6 +29,16 @@ GYRO_RANGES_DPS = (2000.0, 1000.0, 500.0, 250.0, 125.0)   # GYR_CONFIG_0 range c
 MAG_LSB_PER_UT = 16.0
 TO_CONFIG_S, FROM_CONFIG_S = 0.019, 0.007
 PAGE_ID = 0x07
+# Plausibility of what comes back (assumptions, stated): three reads of the same data that all differ, three polls
+# running, are no bit error a re-read cures; nine 16-bit values that noise always moves repeat for STUCK_POLLS
+# polls (0.5 s) only when the chip or the bus is stuck; a board held or turned by hand reads a median |accel|
+# within 0.5-1.5 g over a second, and a median field within 5-200 µT (the Earth's 25-65 µT, plus what a bench
+# adds) -- wider than any real case, so only wrong bits trip them.
+BAD_READS_LIMIT = 3
+STUCK_POLLS = 50
+PLAUSIBLE_WINDOW = 100
+GRAVITY_RANGE_MS2 = (4.9, 14.7)
+FIELD_RANGE_UT = (5.0, 200.0)
 
 
 class BNO055(RegisterDevice):
@@ -62,6 +74,12 @@ class BNO055(RegisterDevice):
         self._polls_since_mag = 0
         self.overruns = 0
         self.overflows = 0
+        self.corrected_reads = 0          # reads a second or third read of the same data put right
+        self._disagreements = 0
+        self._same_polls = 0
+        self._previous_words = None
+        self._gravity: list[float] = []
+        self._field: list[float] = []
         self.gyro_lsb_per_rads = self._amg_gyro_scale(0)
 
     def set_mode(self, mode):
@@ -86,11 +104,67 @@ class BNO055(RegisterDevice):
         self.set_mode(AMG)
         return self.NATIVE_RATE_HZ
 
+    def _checked_words(self):
+        """The data block, read until two reads agree (a third decides): on a host that cannot follow the clock
+        stretching the bits come back wrong with no error at all (the Raspberry Pi), and the chip holds its
+        registers until the next conversion, so a second read of the same data tells a flipped bit."""
+        first, second = tuple(self.data), tuple(self.data)
+        if first == second:
+            self._disagreements = 0
+            return first
+        third = tuple(self.data)
+        self.corrected_reads += 1
+        for a, b in ((first, third), (second, third)):
+            if a == b:
+                self._disagreements = 0
+                return a
+        self._disagreements += 1  # a conversion between the reads, or more than one bad read
+        if self._disagreements >= BAD_READS_LIMIT:
+            raise DeviceError(f"The BNO055 at 0x{self.address:02X} gives a different value at each read of the "
+                              f"same data{self._remedy()}.")
+        return None
+
+    def _remedy(self) -> str:
+        if getattr(self.bus, "cannot_stretch_clock", False):
+            return "; " + PI_CLOCK_STRETCH_REMEDY.format(chip=self.NAME)
+        return "; check the wiring (short leads, pull-ups) and the power"
+
+    def _check_plausible(self, words) -> None:
+        """Stuck or implausible readings: every LSB of nine noisy values the same poll after poll, or a gravity or
+        field magnitude no board at rest or turned by hand reads (medians over about a second)."""
+        if words == self._previous_words:
+            self._same_polls += 1
+            if self._same_polls >= STUCK_POLLS:
+                raise DeviceError(f"The BNO055 at 0x{self.address:02X} repeats the same readings to the last bit "
+                                  f"for {STUCK_POLLS} polls, so its data are stuck{self._remedy()}.")
+        else:
+            self._same_polls = 0
+        self._previous_words = words
+        ax, ay, az, mx, my, mz = words[:6]
+        self._gravity.append(math.sqrt(ax * ax + ay * ay + az * az) / ACCEL_LSB_PER_MS2)
+        if any((mx, my, mz)):
+            self._field.append(math.sqrt(mx * mx + my * my + mz * mz) / MAG_LSB_PER_UT)
+        if len(self._gravity) >= PLAUSIBLE_WINDOW:
+            g = statistics.median(self._gravity)
+            self._gravity.clear()
+            if not GRAVITY_RANGE_MS2[0] <= g <= GRAVITY_RANGE_MS2[1]:
+                raise DeviceError(f"The BNO055 at 0x{self.address:02X} reads gravity as {g:.1f} m/s² (a board "
+                                  f"turned by hand reads about 9.8){self._remedy()}.")
+        if len(self._field) >= PLAUSIBLE_WINDOW // 10:
+            b = statistics.median(self._field)
+            self._field.clear()
+            if not FIELD_RANGE_UT[0] <= b <= FIELD_RANGE_UT[1]:
+                raise DeviceError(f"The BNO055 at 0x{self.address:02X} reads a field of {b:.0f} µT (the Earth's "
+                                  f"is 25-65 µT, a disturbed bench within {FIELD_RANGE_UT[1]:g}){self._remedy()}.")
+
     def read_imu(self):
         """Read on the driver's timer (one call per NATIVE_RATE_HZ period); None until the first conversion."""
-        words = self.data
+        words = self._checked_words()
+        if words is None:
+            return None
         if not any(words):
             return None  # outputs are zero in CONFIG mode and until the first conversion; gravity never is
+        self._check_plausible(words)
         ax, ay, az, mx, my, mz, gx, gy, gz = words
         mag = (mx, my, mz)
         self._polls_since_mag += 1

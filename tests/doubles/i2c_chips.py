@@ -25,6 +25,7 @@ import ctypes
 import errno
 import math
 import os
+import random
 
 from smbus2 import i2c_msg
 from smbus2.smbus2 import I2C_M_RD
@@ -106,13 +107,22 @@ class FakeI2CBus:
     cannot follow clock stretching (Linux i2c-bcm2835.c: I2C_AQ_NO_CLK_STRETCH; i2c-bus
     doc/raspberry-pi-software-i2c.md names the BNO055): of every m transfers to a chip that stretches the clock,
     n fail with EREMOTEIO (m = 0: all of them).
+
+    stretch_corruption=(n, m): the symptom the Raspberry Pi documentation describes for such a chip (i2c-bus
+    doc/raspberry-pi-software-i2c.md, "Clock stretching": the master samples SDA before the slave has set it, so
+    bits are read wrong): of every m reads from a stretching chip, n come back complete and acknowledged but with
+    one bit flipped, silently. No NAK, nothing to retry on.
     """
 
-    def __init__(self, clock=None, name="fake i2c bus", adapter_name="", stretch_failures=(0, 1)):
+    def __init__(self, clock=None, name="fake i2c bus", adapter_name="", stretch_failures=(0, 1),
+                 stretch_corruption=(0, 1), seed=0):
         self.clock = clock or FakeClock()
         self.name = name
         self.adapter_name = adapter_name
         self.stretch_failures = stretch_failures
+        self.stretch_corruption = stretch_corruption
+        self.corrupted = 0                 # reads returned with a flipped bit
+        self._rng = random.Random(seed)
         self._stretched = 0
         self.devices = {}
         self.transfers = 0
@@ -159,12 +169,25 @@ class FakeI2CBus:
                     device.begin()
                 if message.flags & I2C_M_RD:
                     data = bytes(device.read(message.len))
+                    data = self._maybe_corrupt(device, data)
                     ctypes.memmove(message.buf, data, message.len)
                 else:
                     device.write(bytes(message))
         finally:
             for device in touched:
                 device.end()
+
+    def _maybe_corrupt(self, device, data: bytes) -> bytes:
+        failing, every = self.stretch_corruption
+        if not (failing and data and getattr(device, "STRETCHES_CLOCK", False)):
+            return data
+        if every != 0 and self._rng.randrange(every) >= failing:
+            return data
+        self.corrupted += 1
+        flipped = bytearray(data)
+        i = self._rng.randrange(len(flipped))
+        flipped[i] ^= 1 << self._rng.randrange(8)
+        return bytes(flipped)
 
     # smbus-style helpers over i2c_rdwr, for code that uses them instead
     def read_byte_data(self, address, register, force=None):
