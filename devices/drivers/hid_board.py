@@ -7,17 +7,18 @@ from typing import Any
 from devices.board import Backend, Board, Detected, Found
 from devices.drivers.protocol import ProtocolBoard
 from devices.errors import DeviceError
-from devices.transports.hid import HidTransport, import_hid, parse_vid_pid
+from devices.transports.hid import HidTransport, import_hid, page_of, parse_vid_pid
 from devices.usb_ids import known_board
 
-FORM = "hid://VID:PID[?serial=...&usage_page=ffab] with hex ids, like hid://16c0:0486"
+FORM = "hid://VID:PID[?serial=...&usage_page=ffab&interface=0] with hex ids, like hid://16c0:0486"
 TEENSY_SEREMU_PAGE, RAWHID_PAGE = 0xFFC9, 0xFFAB
 
 
 def open_hid(target: str, serial: str | None = None, timeout: float | None = None, hid_module: Any = None,
-             usage_page: int | None = None) -> Board:
+             usage_page: int | None = None, interface: int | None = None) -> Board:
     vid, pid = parse_vid_pid(target)
-    transport = HidTransport.open(vid, pid, serial or None, hid_module=hid_module, usage_page=usage_page)
+    transport = HidTransport.open(vid, pid, serial or None, hid_module=hid_module, usage_page=usage_page,
+                                  interface=interface)
     try:
         return ProtocolBoard(transport, request_timeout=timeout) if timeout else ProtocolBoard(transport)
     except BaseException:
@@ -43,11 +44,15 @@ def hid_devices(hid_module: Any = None) -> Detected:
                                              i.get("serial_number") or "", i.get("interface_number") or 0)):
         vid, pid = info.get("vendor_id"), info.get("product_id")
         serial = info.get("serial_number") or ""
-        page = info.get("usage_page") or 0
-        query = "&".join(filter(None, (f"serial={serial}" if serial else "", f"usage_page={page:04x}" if page else "")))
-        address = f"hid://{vid:04x}:{pid:04x}" + (f"?{query}" if query else "")
+        reported = info.get("usage_page") or 0
+        page = page_of(info)   # where hidapi reports 0 (libusb): from the interface number of a known board
+        number = info.get("interface_number", 0)
+        # with no usage page, the interface number is what tells two interfaces of one device apart
+        choose = f"usage_page={reported:04x}" if reported else f"interface={number}"
+        query = "&".join(filter(None, (f"serial={serial}" if serial else "", choose)))
+        address = f"hid://{vid:04x}:{pid:04x}?{query}"
         product = " ".join(filter(None, (info.get("manufacturer_string"), info.get("product_string"))))
-        where = f"interface {info.get('interface_number', 0)}" + (f", usage page 0x{page:04x}" if page else "")
+        where = f"interface {number}" + (f", usage page 0x{page:04x}" if page else "")
         board = known_board(vid, pid)
         if page == TEENSY_SEREMU_PAGE:
             board = "Teensy serial emulation (Serial.print), not the RawHID interface"
@@ -61,7 +66,7 @@ def hid_devices(hid_module: Any = None) -> Detected:
 class HidBackend(Backend):
     scheme = "hid"
     form = FORM
-    options = {"serial": str, "timeout": float, "usage_page": lambda v: int(v, 16)}
+    options = {"serial": str, "timeout": float, "usage_page": lambda v: int(v, 16), "interface": int}
 
     @classmethod
     def open(cls, target: str, **options: Any) -> Board:

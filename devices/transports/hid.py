@@ -27,17 +27,44 @@ UDEV_ADVICE = ('on Linux give yourself access with a udev rule such as SUBSYSTEM
                '(plus KERNEL=="hidraw*" for hidraw builds of hidapi), then replug the board')
 
 
-def choose_interface(infos: list[dict[str, Any]], usage_page: int | None = None) -> dict[str, Any] | None:
-    """The enumerate() entry to open: the usage page asked for; else a Raw HID page; else a vendor-defined page
-    other than the serial emulation; else the lowest interface number (libusb builds may report no usage page)."""
+# Where hidapi reports no usage page (its libusb backend, the default `hid` module on Linux, gives 0), a known
+# board's interfaces are told apart by number: PJRC teensy4/usb_desc.h, USB_RAWHID: RAWHID_INTERFACE 0 (0xFFAB),
+# SEREMU_INTERFACE 1 (0xFFC9).
+INTERFACE_OF_PAGE: dict[tuple[int, int], dict[int, int]] = {(0x16C0, 0x0486): {0xFFAB: 0, SEREMU_USAGE_PAGE: 1}}
+
+
+def page_of(info: dict[str, Any]) -> int:
+    """An interface's usage page, from its number where hidapi reports 0 and the board is known."""
+    page = info.get("usage_page") or 0
+    if page:
+        return page
+    known = INTERFACE_OF_PAGE.get((info.get("vendor_id") or 0, info.get("product_id") or 0), {})
+    return next((p for p, number in known.items() if number == info.get("interface_number")), 0)
+
+
+def choose_interface(infos: list[dict[str, Any]], usage_page: int | None = None,
+                     interface: int | None = None) -> dict[str, Any] | None:
+    """The enumerate() entry to open: the interface number asked for; the usage page asked for (from the interface
+    number where hidapi reports page 0 and the board is known); else a Raw HID page; else a vendor-defined page
+    other than the serial emulation; else the lowest interface number."""
+    if interface is not None:
+        return next((i for i in infos if i.get("interface_number") == interface), None)
     if usage_page is not None:
-        return next((i for i in infos if i.get("usage_page") == usage_page), None)
+        return next((i for i in infos if page_of(i) == usage_page), None)
+    chosen = _choose_by_page([{**i, "usage_page": page_of(i)} for i in infos])
+    return None if chosen is None else infos[chosen]
+
+
+def _choose_by_page(infos: list[dict[str, Any]]) -> int | None:
+    """Index of the interface to open when none was asked for (see choose_interface)."""
+    infos = [{**i, "_index": n} for n, i in enumerate(infos)]
     pages = [i for i in infos if i.get("usage_page") != SEREMU_USAGE_PAGE]
     for wanted in (lambda page: page in RAWHID_USAGE_PAGES, lambda page: 0xFF00 <= page <= 0xFFFF):
         found = [i for i in pages if wanted(i.get("usage_page") or 0)]
         if found:
-            return found[0]
-    return min(pages or infos, key=lambda i: i.get("interface_number", 0), default=None)
+            return found[0]["_index"]
+    best = min(pages or infos, key=lambda i: i.get("interface_number", 0), default=None)
+    return None if best is None else best["_index"]
 
 
 def import_hid() -> ModuleType:
@@ -87,7 +114,7 @@ class HidTransport(Transport):
 
     @classmethod
     def open(cls, vid: int, pid: int, serial: str | None = None, hid_module: ModuleType | Any = None,
-             usage_page: int | None = None) -> "HidTransport":
+             usage_page: int | None = None, interface: int | None = None) -> "HidTransport":
         """Open one HID interface of a device by vendor/product id (and serial number), chosen by usage page
         (choose_interface) and opened by its path; `hid_module` replaces `import hid` (tests pass a fake)."""
         hid = hid_module or import_hid()
@@ -100,11 +127,15 @@ class HidTransport(Transport):
             raise DeviceError(f"Cannot open HID device {vid:04x}:{pid:04x}: it is not plugged in or not visible to "
                               f"you; check the cable (`magcal devices` lists HID interfaces) and, "
                               f"{UDEV_ADVICE.format(vid=vid, pid=pid)}.")
-        info = choose_interface(infos, usage_page)
+        info = choose_interface(infos, usage_page, interface)
         if info is None:
-            pages = ", ".join(f"0x{i.get('usage_page') or 0:04x}" for i in infos)
-            raise DeviceError(f"HID device {vid:04x}:{pid:04x} has no interface with usage page 0x{usage_page:04x} "
-                              f"(it has {pages}); `magcal devices` lists its interfaces.")
+            have = ", ".join(f"interface {i.get('interface_number', 0)} (usage page 0x{i.get('usage_page') or 0:04x})"
+                             for i in infos)
+            wanted = f"number {interface}" if interface is not None else f"usage page 0x{usage_page:04x}"
+            zero = " (hidapi's libusb backend reports usage page 0: choose by ?interface=N)" \
+                if usage_page is not None and not any(i.get("usage_page") for i in infos) else ""
+            raise DeviceError(f"HID device {vid:04x}:{pid:04x} has no interface with {wanted}; it has {have}{zero}; "
+                              "`magcal devices` lists its interfaces.")
         device = hid.device()
         try:
             device.open_path(info["path"])
@@ -112,8 +143,11 @@ class HidTransport(Transport):
             raise DeviceError(f"Cannot open HID device {vid:04x}:{pid:04x} ({exc}); "
                               f"{UDEV_ADVICE.format(vid=vid, pid=pid)}.") from None
         page = info.get("usage_page")
+        sep = "&" if serial else "?"
         if page:
-            name += ("&" if serial else "?") + f"usage_page={page:04x}"
+            name += f"{sep}usage_page={page:04x}"
+        elif len(infos) > 1:
+            name += f"{sep}interface={info.get('interface_number', 0)}"
         return cls(device, name=name)
 
     @property
