@@ -55,12 +55,12 @@ SIGNATURE = bytes((117, 84))
 CAL1_DECIMALS, CAL2_DECIMALS = 3, 4
 CAPABILITIES = (Capability.STREAM, Capability.STORE, Capability.STORES_ON_RECEIPT, Capability.NO_STAGING,
                 Capability.NO_FACTORY_RESET, Capability.SYMMETRIC_SOFT_IRON_ONLY, Capability.NO_DEVIATION_TERMS,
-                Capability.HOST_TIMESTAMPS, Capability.NO_DIP)
+                Capability.HOST_TIMESTAMPS, Capability.NO_DIP, Capability.NO_DATE)
 # The sketches print once per loop(): Adafruit_AHRS examples/calibration/calibration.ino ends loop() with delay(10),
 # so at most 100 Hz (less by the time the reads and prints take); the clock then follows the measured rate.
 NOMINAL_RATE_HZ = 100.0
-CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_FACTOR x the nominal rate
-CAUGHT_UP_FACTOR = 5.0     # (a buffer being drained gives thousands a second)
+CAUGHT_UP_WINDOW_S = 0.1   # drained: over this long, lines came no faster than CAUGHT_UP_LINES_S
+CAUGHT_UP_LINES_S = 2000.0  # twice the fastest loop the clock follows (a buffer being drained gives far more)
 DISCARD_LIMIT_S = 3.0    # never spend longer than this discarding (a 30 s backlog drains in well under 1 s)
 
 
@@ -124,6 +124,11 @@ class LineSplitter:
     def __init__(self):
         self._buf = b""
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of a line not yet ended."""
+        return len(self._buf)
+
     def feed(self, data: bytes) -> list[bytes]:
         data = self._buf + bytes(data).replace(b"\n", b"")
         lines = data.split(b"\r")
@@ -141,6 +146,8 @@ def _chip_to_body_calibration(p, hard_iron_chip, soft_chip) -> tuple:
 class MotionCalBoard(PendingReader, Board):
     """A board running a MotionCal-compatible sketch over a serial transport."""
 
+    echo_decimals = (CAL1_DECIMALS, CAL2_DECIMALS)  # Cal1 (offsets, hard iron, field) and Cal2 (soft iron)
+
     def __init__(self, transport, profile: MotionCalProfile | None = None, *, open_timeout: float = 3.0,
                  echo_timeout: float = 4.0, retries: int = 2, identify: bool = True, discard: bool = True):
         """discard: drop what the port buffered before now (False for a replayed capture, which is all buffer)."""
@@ -156,7 +163,11 @@ class MotionCalBoard(PendingReader, Board):
         self._pending: list[Sample] = []
         self._cal1: tuple[float, ...] | None = None
         self._cal2: tuple[float, ...] | None = None
-        self._clock = LineClock(NOMINAL_RATE_HZ)
+        # a UART link carries at most baud / 10 bytes/s (8N1); the clock drops that limit when the link beats it
+        baud = getattr(getattr(transport, "port", None), "baudrate", None)
+        self._byte_rate = float(baud) / 10.0 if isinstance(baud, (int, float)) and baud > 0 else None
+        self._bytes_since_raw = 0
+        self._clock = LineClock(NOMINAL_RATE_HZ, byte_rate=self._byte_rate)
         self._lost_before = 0    # lines lost in streams before the current one
         self._deferred_error = None
         self._streaming = True   # the sketch always streams; stop_stream only stops handing samples out
@@ -168,7 +179,6 @@ class MotionCalBoard(PendingReader, Board):
         self._measured: set[str] = set()               # keys of _exact given by set_imu_offsets, not yet sent
         self._scales = self.profile.scales
         self._axes = (self.profile.matrix, self.profile.matrix, self.profile.mag_matrix)  # accel, gyro, mag
-        self._mount = np.eye(3)  # a quarter-turn the session found from gravity (set_mount), after the profile's map
         self.info = BoardInfo(name=f"MotionCal sketch on {transport.name}", kind="motioncal", can_store=True,
                               capabilities=CAPABILITIES)
         self.discarded_lines = 0
@@ -190,9 +200,9 @@ class MotionCalBoard(PendingReader, Board):
     def discard_backlog(self) -> int:
         """Read and drop the Raw: lines the port buffered while nobody read (Cal1/Cal2 echoes are still taken).
 
-        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than a few times the board's nominal
-        rate: a buffer being drained gives thousands a second, however the reads happen to be cut. Returns the
-        number of Raw: lines dropped.
+        Caught up is when, over CAUGHT_UP_WINDOW_S, lines came no faster than twice the fastest loop the clock
+        follows: a buffer being drained gives far more, however the reads happen to be cut. Returns the number of
+        Raw: lines dropped.
         """
         dropped = 0
         if not self._discard:
@@ -207,42 +217,57 @@ class MotionCalBoard(PendingReader, Board):
             window_lines += raws
             elapsed = time.monotonic() - window_start
             if elapsed >= CAUGHT_UP_WINDOW_S:
-                calm = calm + 1 if window_lines <= CAUGHT_UP_FACTOR * NOMINAL_RATE_HZ * elapsed else 0
+                calm = calm + 1 if window_lines <= CAUGHT_UP_LINES_S * elapsed else 0
                 window_start, window_lines = time.monotonic(), 0
         self.discarded_lines += dropped
         return dropped
 
     def _pump(self, timeout: float, keep: bool = True):
         """Read once; parse the lines. Returns the number of Raw: lines (None when nothing came)."""
-        data = self.transport.read(timeout)
-        if not data:
-            return None
+        since = time.monotonic()
+        try:
+            data = self.transport.read(timeout)
+        except DeviceDisconnected:
+            self._add_samples(self._clock.flush())  # what the clock holds came before the link went
+            raise
         arrival = time.monotonic()
-        raws = []
+        if not data:
+            if keep and self._streaming:  # the host was reading and nothing came: the clock's evidence of a pause
+                self._add_samples(self._clock.feed([], arrival, since=since))
+            return None
+        raws, sizes, broken = [], [], 0
         for line in self._lines.feed(data):
+            self._bytes_since_raw += len(line) + 2  # CR LF (Arduino println)
             try:
                 kind, values = parse_line(line)
             except ValueError:
                 self.bad_lines += 1
+                broken += 1
                 continue
             if kind == "raw":
                 self.raw_lines += 1
                 raws.append(values)
+                sizes.append(self._bytes_since_raw)
+                self._bytes_since_raw = 0
             elif kind == "cal1":
                 self._cal1 = values
             elif kind == "cal2":
                 self._cal2 = values
+            elif "Raw:" in values:   # a line that lost its end: bytes were lost on the link
+                self.bad_lines += 1
+                broken += 1
             elif len(self.text_lines) < 100:
                 self.text_lines.append(values)
-        if raws and keep and self._streaming:
-            self._add_samples(self._clock.feed(raws, arrival))
+        if keep and self._streaming:
+            tail = self._bytes_since_raw + self._lines.pending_bytes
+            self._add_samples(self._clock.feed(raws, arrival, sizes=sizes, tail=tail, since=since, broken=broken))
         return len(raws)
 
     def _add_samples(self, stamped):
         if not stamped:
             return
         si = np.asarray([raw for _, raw in stamped], dtype=np.float64) * self._scales
-        maps = (self.axis_map, self.axis_map, self.mag_axis_map)  # accel, gyro, mag
+        maps = (self._axes[0], self._axes[1], self._axes[2])  # accel, gyro, mag (the base applies the mount)
         body = np.concatenate([si[:, k:k + 3] @ p.T for k, p in zip((0, 3, 6), maps)], axis=1).tolist()
         for (t, _), row in zip(stamped, body):
             self._pending.append(Sample(t, (row[0], row[1], row[2]), (row[3], row[4], row[5]),
@@ -255,7 +280,13 @@ class MotionCalBoard(PendingReader, Board):
             if remaining <= 0:
                 raise DeviceTimeout(f"{self.name} sent no {what} within {timeout:g} s; is a MotionCal-compatible "
                                     "sketch running and the baud rate right?")
-            self._pump(remaining)
+            try:
+                self._pump(remaining)
+            except DeviceDisconnected as exc:
+                if not ready():
+                    raise
+                self._deferred_error = exc  # what came before the end is what was asked for; report it next
+                return
 
     # --- Board interface ----------------------------------------------------------------------------------
 
@@ -270,29 +301,23 @@ class MotionCalBoard(PendingReader, Board):
         self._streaming = False
         self.discard_backlog()
         self._lost_before += self._clock.lost_lines
-        self._clock = LineClock(NOMINAL_RATE_HZ)
+        self._clock = LineClock(1.0 / self._clock.period, byte_rate=self._byte_rate)  # starts from the rate seen
         self._streaming = True
 
     def _stop_stream(self) -> None:
         self._add_samples(self._clock.flush())
         self._streaming = False
 
-    @property
-    def axis_map(self) -> np.ndarray:
-        """body = axis_map @ chip for the accelerometer and gyro: the profile's map (the axes= option), then the
-        mount set by set_mount."""
-        return self._mount @ self._axes[0]
+    def _chip_axis_map(self) -> np.ndarray:
+        """body = map @ chip for the accelerometer and gyro: the profile's map (the axes= option); the Board base
+        turns it by the mount."""
+        return self._axes[0]
 
     @property
     def mag_axis_map(self) -> np.ndarray:
-        """The same for the magnetometer, whose chip may sit in other axes (axes=imu:MAP;mag:MAP)."""
-        return self._mount @ self._axes[2]
-
-    def set_mount(self, rotation: Any) -> None:
-        """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far); samples not yet
-        handed out are dropped, as they are in the old frame. Calibrations read and written follow the new frame."""
-        self._mount = np.asarray(rotation, dtype=float) @ self._mount
-        self._pending.clear()
+        """The same for the magnetometer (before the mount), whose chip may sit in other axes
+        (axes=imu:MAP;mag:MAP)."""
+        return self._axes[2]
 
     @property
     def gaps(self) -> list[Gap]:
@@ -359,7 +384,7 @@ class MotionCalBoard(PendingReader, Board):
         return {"accel": list(cal1[0:3]), "gyro": list(cal1[3:6]), "accel_unit": "m/s²", "gyro_unit": "rad/s",
                 "axes": "chip"}
 
-    def set_calibration(self, record: CalibrationRecord) -> None:
+    def _set_calibration(self, record: CalibrationRecord) -> None:
         """Send the record's hard iron, soft iron and field, keeping the board's accel/gyro offsets; confirm."""
         soft_b = np.asarray(record.soft_iron, dtype=float).reshape(3, 3)
         if np.abs(soft_b - soft_b.T).max() > 1e-6:
@@ -376,11 +401,11 @@ class MotionCalBoard(PendingReader, Board):
         accel, gyro = self._offsets_to_send(cal1)
         self._send_and_confirm(accel, gyro, hard_c, float(record.field_uT), soft_c)
 
-    def set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> None:
-        """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame, for the next packet
-        (the sketch subtracts them from its readings); None keeps what the board holds. The body frame is the one
-        samples come in, so a mount set by set_mount is undone too."""
-        p = self.axis_map
+    def _set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> bool:
+        """Measured accelerometer (m/s²) and gyroscope (rad/s) zero offsets in the body frame (the base has undone
+        the mount), for the next packet (the sketch subtracts them from its readings); None keeps what the board
+        holds."""
+        p = self._axes[0]
         for key, value in (("accel", accel), ("gyro", gyro)):
             if value is not None:
                 chip = p.T @ np.asarray(value, dtype=float).reshape(3)
@@ -388,6 +413,7 @@ class MotionCalBoard(PendingReader, Board):
                     raise DeviceError(f"The measured {key} offsets must be three finite numbers, not {value!r}.")
                 self._exact[key] = tuple(chip.tolist())
                 self._measured.add(key)
+        return True
 
     def _offsets_to_send(self, cal1):
         out = []

@@ -143,7 +143,7 @@ class GuidedSession:
                                           candidates=methods_the_board_can_hold(board.info),
                                           deviation=board_holds_deviation(board.info),
                                           earth_field=self.options.earth_field,
-                                          axis_map=lambda: getattr(board, "axis_map", None))
+                                          axis_map=lambda: board.axis_map)
         self.result = SessionResult(exit_code=0, message="")
         self.stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer = None
@@ -258,8 +258,7 @@ class GuidedSession:
                 "board": info.name, "board_kind": info.kind, "firmware": info.firmware, "uid": info.uid,
                 "recorded_utc": self.stamp, "method": self.options.method,
                 "steps": " ".join(f"{i + 1}={name}" for i, name in enumerate(STEPS))}
-        if hasattr(self.board, "metadata"):  # the simulated board knows its true calibration
-            meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})
+        meta.update({f"sim_{k}": v for k, v in self.board.metadata().items()})  # a simulator's truth
         path = self.options.out_dir / f"{self._stem('session')}.csv"
         self._meta = meta
         try:
@@ -327,6 +326,8 @@ class GuidedSession:
                 continue
             step, attempt = machine.state, machine.attempt
             events = machine.feed(batch)
+            # Recorded before a Remount the batch causes is handled (its rows are turned with the early ones), and
+            # after the feed, which tells which part of the fit each sample went into (the fit_part column).
             self._record(batch, step, attempt, machine.capture.parts(batch))
             for event in events:
                 if isinstance(event, Remount):
@@ -334,8 +335,7 @@ class GuidedSession:
                 self._emit(event)
         self.board.stop_stream()
         self._writer.flush()
-        check = getattr(self.board, "orientation_check", None)   # a vehicle's compass mounting, seen over the turn
-        said = check() if check is not None else None
+        said = self.board.orientation_check()   # a vehicle's compass mounting, seen over the turn
         if said and "mounted differently" in said:
             self._emit(Warning("fit", "orientation", said))
         if machine.failure is not None:
@@ -346,14 +346,7 @@ class GuidedSession:
 
     def _remount(self, event: Remount) -> None:
         """Turn the board's axes by the machine's quarter-turn map, and the rows recorded so far with them."""
-        set_mount = getattr(self.board, "set_mount", None)
-        if set_mount is None:
-            current = getattr(self.board, "axis_map", None)
-            hint = (f"axes={format_axes(event.matrix @ current)}" if current is not None
-                    else "the axes= map of its address, if it takes one")
-            raise UsageError(f"The board {event.description} and its driver cannot turn its axes; lay it face up, "
-                             f"or open it with {hint}.")
-        set_mount(event.matrix)
+        self.board.set_mount(event.matrix)   # every board turns its axes (devices.board.Board)
         r = np.asarray(event.matrix, dtype=float)
         self._writer.close()
         meta = {**self._meta, "mount": f"{event.description} (axes turned by {format_axes(r)})"}
@@ -389,6 +382,9 @@ class GuidedSession:
                 self._emit(StepDone("confirm", {"confirmed": False}))
                 return
             self._emit(StepDone("confirm", {"confirmed": True}))
+        still = self.machine.start_still
+        if still is not None:  # the gyro's zero rate measured at rest goes with the calibration (a MotionCal sketch)
+            self.board.set_imu_offsets(gyro=still.gyro_bias)
         try:
             done = write_calibration(self.board, fit.calibration, backup_dir=o.out_dir, commit=o.commit,
                                      address=o.address or None, command="calibrate")
