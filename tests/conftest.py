@@ -15,19 +15,11 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data" / "broad"
 
 
-@pytest.fixture(scope="session", autouse=True)
-def private_user_data(tmp_path_factory):
-    """The user data folder (default backups, write journals: magcal.paths) is a fresh one for the test run, so
-    a journal a test leaves behind never meets another test, nor the user's own."""
-    import os
-
-    previous = os.environ.get("XDG_DATA_HOME")
-    os.environ["XDG_DATA_HOME"] = str(tmp_path_factory.mktemp("user-data"))
-    yield
-    if previous is None:
-        os.environ.pop("XDG_DATA_HOME", None)
-    else:
-        os.environ["XDG_DATA_HOME"] = previous
+@pytest.fixture(autouse=True)
+def private_user_data(tmp_path_factory, monkeypatch):
+    """The user data folder (default backups, write journals: magcal.paths) is a fresh one for each test, so a
+    journal a test leaves behind never meets another test, nor the user's own."""
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("user-data")))
 
 
 @pytest.fixture(scope="session")
