@@ -13,14 +13,15 @@ import abc
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from types import TracebackType
-from typing import Any, ClassVar, Protocol
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from firmware_protocol.record import CalibrationRecord
 
 from devices.capabilities import Capability
 from devices.errors import DeviceError
+
+if TYPE_CHECKING:
+    import numpy as np  # at run time imported where a mount is turned: listing boards (`magcal devices`) needs none
 
 __all__ = ["Backend", "Board", "BoardInfo", "CaptureSink", "Capability", "Detected", "Found", "Sample"]
 
@@ -122,6 +123,8 @@ class Board(abc.ABC):
         samples = self._read_samples(max(0.0, float(timeout)))
         if self._mount is None or not samples:
             return samples
+        import numpy as np
+
         r = self._mount
         turn = np.array([(*s.accel, *s.gyro) for s in samples], dtype=float).reshape(-1, 2, 3) @ r.T
         out = []
@@ -178,6 +181,8 @@ class Board(abc.ABC):
     def set_imu_offsets(self, accel: Any = None, gyro: Any = None) -> bool:
         """Measured accelerometer (m/s²) and gyro (rad/s) zero offsets in the (mounted) body frame, for the board
         to keep with the next calibration written; None keeps what it holds. False: the board keeps none."""
+        import numpy as np
+
         back = None if self._mount is None else self._mount.T
 
         def turn(v: Any) -> Any:
@@ -192,11 +197,15 @@ class Board(abc.ABC):
     @property
     def mount(self) -> np.ndarray:
         """The quarter-turn applied to everything the board gives and takes (identity until set_mount)."""
+        import numpy as np
+
         return np.eye(3) if self._mount is None else self._mount.copy()
 
     def set_mount(self, rotation: Any) -> None:
         """Turn the body frame by a quarter-turn map (level body = rotation @ the body so far). Samples handed
         out from now on, and calibrations read and written, are in the new frame."""
+        import numpy as np
+
         r = np.asarray(rotation, dtype=float).reshape(3, 3)
         if not (np.allclose(r @ r.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(r), 1.0)):
             raise DeviceError("A mount is a rotation (a proper orthogonal 3x3 matrix).")
@@ -283,6 +292,8 @@ class Board(abc.ABC):
 def _turned(record: CalibrationRecord, r: np.ndarray) -> CalibrationRecord:
     """The record in a frame turned by r: corrected' = r corrected and raw' = r raw give h' = r h, S' = r S r^T.
     (Heading-deviation terms are kept as they are: they belong to the level heading, which the mount keeps.)"""
+    import numpy as np
+
     hard = r @ np.asarray(record.hard_iron_uT, dtype=float)
     soft = r @ np.asarray(record.soft_iron, dtype=float).reshape(3, 3) @ r.T
     return replace(record, hard_iron_uT=tuple(float(v) for v in hard),

@@ -34,7 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "flash": ("magcal.cli_board:flash", "Write a calibration file into a board."),
     "restore": ("magcal.cli_board:restore", "Write a backup made by `magcal flash` back into the board."),
     "convert": ("magcal.cli_logs:convert",
-                "Write a log (ArduPilot DataFlash .bin, ROS 2 bag folder or .mcap) as a magcal recording CSV."),
+                "Write a log as a magcal recording CSV; its kind is told by its content."),
 }
 
 

@@ -19,7 +19,6 @@ from devices.errors import EndOfCapture
 from devices.registry import open_board
 from magcal.errors import DEVICE_FAILURES, BoardError, device_errors
 from magcal.exit_codes import ExitCode
-from magcal.logs import refuse_log_as_device
 
 NO_DATA_S = 5.0      # a streaming board silent this long (wall time) has stopped
 POLL_S = 0.05        # how long one read may wait; batches samples without busy-waiting
@@ -27,6 +26,8 @@ POLL_S = 0.05        # how long one read may wait; batches samples without busy-
 
 def open_device(address: str):
     """The board at `address`, opened; a bad address is a UsageError, a board that fails to open a BoardError."""
+    from magcal.logs import refuse_log_as_device  # here: magcal.logs loads numpy, which `devices --help` does without
+
     refuse_log_as_device(address)  # mavlink://flight.tlog would replay the log as if it were a vehicle
     with device_errors():
         return open_board(address)

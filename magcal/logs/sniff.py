@@ -53,6 +53,12 @@ def looks_like_tlog(head: bytes) -> bool:
     return checked >= _CHECKED_RECORDS or (checked > 0 and offset == len(head))
 
 
+def _mostly_text(data: bytes) -> bool:
+    """Printable ASCII, line breaks and tabs make up nearly all of it: text in some 8-bit encoding."""
+    printable = sum(1 for b in data if 32 <= b < 127 or b in (9, 10, 13))
+    return printable >= 0.9 * len(data)
+
+
 def describe_unknown(head: bytes) -> str | None:
     """None when `head` is text a recording CSV could be; else what the file looks like, as a phrase that follows
     "it" ("is empty", "looks like a ZIP archive", ...)."""
@@ -73,6 +79,9 @@ def describe_unknown(head: bytes) -> str | None:
         decoded = text.decode("utf-8")
     except UnicodeDecodeError as exc:
         if exc.start < len(text) - 4:  # not merely a character cut at the end of the head
+            if _mostly_text(text):  # a spreadsheet's "CSV" in Windows-1252 or Latin-1 (µ as 0xB5)
+                return (f"is text, but not UTF-8 (byte {exc.start + 1} is 0x{text[exc.start]:02x}, as Latin-1 or "
+                        "Windows-1252 write µ or °); save it as UTF-8")
             return f"holds binary data of no format magcal knows (it starts {text[:8].hex(' ')})"
         decoded = text[:exc.start].decode("utf-8")
     stripped = decoded.lstrip()

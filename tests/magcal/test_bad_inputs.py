@@ -89,7 +89,7 @@ def _cases(turn: Recording, tumbled: Recording) -> dict:
         "3 rows": (turn.select(slice(0, 3)), ".csv", "magnetometer reading"),
         "UTF-16": (csv.decode().encode("utf-16"), ".csv", "UTF-16"),
         "Latin-1 header": ("# µT\n".encode("latin-1") + b"t,ax,ay,az,gx,gy,gz,mx,my,m\xb5\n0,0,0,-9.8,0,0,0,1,2,3\n",
-                           ".csv", "missing required column"),
+                           ".csv", "not UTF-8"),
         "repeated time": (_with(turn, t=np.where(np.arange(len(turn)) == 50, turn.t[49], turn.t)), ".csv",
                           "time does not increase"),
         **{f"garbage {suffix}": (garbage, suffix, "") for suffix in (".csv", ".bin", ".ulg", ".bag", ".tlog", ".mcap")},

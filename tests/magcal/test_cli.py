@@ -32,7 +32,8 @@ def test_the_listing_and_a_light_command_load_no_numpy():
     light = listing.replace("['--help']", "['devices', '--help']")
     assert _loaded_after(light) == []
     heavy = listing.replace("['--help']", "['fit', '--help']")
-    assert "scipy" in _loaded_after(heavy)  # the probe can see an import: fit's module does load scipy
+    assert "numpy" in _loaded_after(heavy)  # the probe can see an import: fit's module does load numpy
+    assert "scipy" not in _loaded_after(heavy)  # and not scipy: its fits are numpy's (magcal/fit/lsq.py)
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))

@@ -167,7 +167,7 @@ def test_a_torn_or_foreign_journal_is_ignored(tmp_path):
 
 pytest.importorskip("pymavlink")
 
-from devices.mavlink.board import MavlinkBoard, open_mavlink  # noqa: E402
+from devices.mavlink.board import ArduPilotBoard, open_mavlink, wait_heartbeat  # noqa: E402
 from tests.doubles.ardupilot_vehicle import FakeArduPilotVehicle  # noqa: E402
 
 
@@ -222,7 +222,7 @@ def half_written(tmp_path):
 
     link = mavutil.mavlink_connection(vehicle.address, baud=115200, source_system=255, source_component=190,
                                       autoreconnect=False)
-    board = MavlinkBoard(link, address, reply_timeout=0.15, retries=2)
+    board = ArduPilotBoard(link, address, wait_heartbeat(link, address, 5.0), reply_timeout=0.15, retries=2)
     with pytest.raises(WriteBackError) as failed:
         write_calibration(board, vehicle_cal(), backup_dir=tmp_path / "backups", address=address, command="flash")
     board.close()
