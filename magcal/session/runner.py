@@ -38,6 +38,8 @@ from devices.errors import DeviceDisconnected, DeviceTimeout
 from magcal.errors import DEVICE_FAILURES, BoardError, MagcalError, UsageError, device_failure_message
 from magcal.fit.common import heading_rms_vs_gyro
 from magcal.methods import PLAIN_IRON_NAMES
+from magcal.exit_codes import ExitCode
+from magcal.plausibility import ImplausibleRecording
 from magcal.plot import save_session_plot
 from magcal.recording import RecordingWriter
 from magcal.signals import interrupt_on_signals
@@ -310,6 +312,20 @@ class GuidedSession:
     # --- steps 2-5 ----------------------------------------------------------------------------------------
 
     def _calibrate(self) -> FitDone | None:
+        try:
+            return self._turn_and_fit()
+        except ImplausibleRecording as exc:
+            # A magnetometer turned against the gyro: a vehicle can say which mounting parameter fixes it
+            # (COMPASS_ORIENT, CAL_MAGn_ROT), which beats an axes= map that a vehicle's address does not take.
+            said = self.board.orientation_check()
+            if not (said and "mounted differently" in said):
+                raise
+            self._emit(Warning("fit", "orientation", said))
+            self.result.exit_code = ExitCode.CALIBRATION_REFUSED
+            self.result.message = f"{said}; nothing was written ({exc})"
+            return None
+
+    def _turn_and_fit(self) -> FitDone | None:
         machine = self.machine
         self.board.start_stream()
         for event in machine.start():
