@@ -29,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from magcal.logs.dataflash_format import parse_dataflash, read_dataflash_log  # noqa: E402
+from magcal.logs.flight_fit import fit_flight  # noqa: E402
 from magcal.recording import read_recording, write_recording  # noqa: E402
 
 LOG171 = REPO.parent / "shared" / "data" / "logs" / "log171.bin"
@@ -133,6 +134,10 @@ def main():
         read_only = median_time(lambda: read_recording(path), args.runs)
         convert = median_time(read_and_convert, args.runs)
         rec = rec_holder["rec"]
+        start = time.process_time()  # once: the fit of a long flight is the slow figure, and it is deterministic
+        wall = time.perf_counter()
+        outcome = fit_flight(rec)
+        fit_cpu, fit_wall = time.process_time() - start, time.perf_counter() - wall
         slice_bytes = data[:SLICE_MB * 1_000_000]
         try:
             df = statistics.median(dfreader_seconds(slice_bytes) for _ in range(args.runs))
@@ -149,6 +154,7 @@ def main():
               f"(timed on {SLICE_MB} MB: {df:.2f} s, extrapolated)")
     print(f"read as a recording         {read_only:8.2f}  {mb / read_only:7.1f}")
     print(f"read + convert to CSV       {convert:8.2f}")
+    print(f"fit (compass 1, auto)       {fit_wall:8.2f}   ({fit_cpu:.2f} s CPU; {outcome.result.method})")
 
 
 if __name__ == "__main__":

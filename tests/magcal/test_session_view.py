@@ -102,8 +102,11 @@ def test_the_live_view_redraws_in_place_at_40_columns(tmp_path):
     command = (f"{sys.executable} -m magcal calibrate 'sim://?place=A&seed=1' --yes --verify-time 1 "
                f"--out {tmp_path}; echo EXIT=$?; sleep 60")
     tmux = ["tmux", "-L", socket]
+    # COLUMNS and LINES would override the terminal's own size (shutil.get_terminal_size reads them first), and a
+    # test runner may set them (pytest-xdist's workers do).
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
     subprocess.run(tmux + ["new-session", "-d", "-x", "40", "-y", "30", command], check=True,
-                   env={**os.environ, "TERM": "xterm"})
+                   env={**env, "TERM": "xterm"})
     try:
         screen = ""
         deadline = time.monotonic() + 180
