@@ -5,7 +5,7 @@ The excerpt is whole messages of the original, in their order, byte for byte: ev
 (the FMT, PARM and MSG records), then, from 138 s to 152 s of the flight (a full turn with a GPS fix), the messages a
 log reader needs (IMU, IMU2, MAG, MAG2, ATT, GPS, CURR, CTUN).
 
-    python tools/make_log_fixture.py ../shared/data/logs/log171.bin
+    python tools/make_log_fixture.py PATH/TO/log171.bin
 """
 
 import sys
@@ -36,4 +36,6 @@ def main(source):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/logs/log171.bin")
+    if len(sys.argv) != 2:
+        sys.exit("usage: python tools/make_log_fixture.py PATH/TO/log171.bin")
+    main(sys.argv[1])
