@@ -83,7 +83,27 @@ def default_params(offsets_mG=(85.0, -60.0, 35.0), diagonals=(1.04, 0.97, 1.01),
 
 class VehicleLink:
     """The link of a fake vehicle: a pty, UDP (the vehicle sends to the ground station's port) or TCP (as SITL,
-    the ground station connects). Subclasses parse what `_read` returns and write through `write`."""
+    the ground station connects). Subclasses parse what `_read` returns and write through `write`, and give
+    `_handle` (one message from the ground station), `_heartbeat` (1 Hz) and `_stream` (the telemetry due now);
+    `_run` is the vehicle's loop, in its own thread."""
+
+    def _run(self):  # both autopilots: read what came in, a HEARTBEAT each second, the streams, send
+        next_heartbeat = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            with self._lock:
+                for _ in range(20):
+                    data = self._read()
+                    if not data:
+                        break
+                    for msg in self.mav.parse_buffer(data) or []:
+                        self._handle(msg)
+                if now >= next_heartbeat:
+                    self._heartbeat()
+                    next_heartbeat = now + 1.0
+                self._stream(now)
+                self._flush()
+            time.sleep(0.002)
 
     def _setup_link(self, link):
         self.link = link
@@ -217,24 +237,6 @@ class FakeArduPilotVehicle(VehicleLink):
         self._thread.start()
 
     # --- the vehicle's loop -------------------------------------------------------------------------------
-
-    def _run(self):
-        next_heartbeat = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            with self._lock:
-                for _ in range(20):
-                    data = self._read()
-                    if not data:
-                        break
-                    for msg in self.mav.parse_buffer(data) or []:
-                        self._handle(msg)
-                if now >= next_heartbeat:
-                    self._heartbeat()
-                    next_heartbeat = now + 1.0
-                self._stream(now)
-                self._flush()
-            time.sleep(0.002)
 
     def _heartbeat(self):
         mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)

@@ -113,24 +113,9 @@ class FakePx4Vehicle(VehicleLink):
 
     # --- loop -----------------------------------------------------------------------------------------------
 
-    def _run(self):
-        next_heartbeat = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            with self._lock:
-                for _ in range(20):
-                    data = self._read()
-                    if not data:
-                        break
-                    for msg in self.mav.parse_buffer(data) or []:
-                        self._handle(msg)
-                if now >= next_heartbeat:
-                    mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                    self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, mode, 0, 3)
-                    next_heartbeat = now + 1.0
-                self._stream(now)
-                self._flush()
-            time.sleep(0.002)
+    def _heartbeat(self):
+        mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.mav.heartbeat_send(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, mode, 0, 3)
 
     def _handle(self, msg):
         kind = msg.get_type()
