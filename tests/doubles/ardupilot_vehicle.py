@@ -105,6 +105,17 @@ class VehicleLink:
                 self._flush()
             time.sleep(0.002)
 
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self._close_link()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
     def _setup_link(self, link):
         self.link = link
         self._out = bytearray()
@@ -447,14 +458,3 @@ class FakeArduPilotVehicle(VehicleLink):
         """(hard µT, soft) of the COMPASS_* values it holds, in magcal's form."""
         with self._lock:
             return ardupilot.as_hard_soft(self.params, compass)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self._close_link()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()

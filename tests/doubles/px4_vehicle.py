@@ -230,14 +230,3 @@ class FakePx4Vehicle(VehicleLink):
         with self._lock:
             self.params = dict(self.storage)
             self._intervals.clear()
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self._close_link()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
