@@ -72,6 +72,20 @@ class RecordingError(InputDataError):
         super().__init__(f"{where}: {problem}")
 
 
+@contextlib.contextmanager
+def reading(path, what: str = "a recording file") -> Iterator[None]:
+    """Reading an input file: its OSErrors as one RecordingError each (missing, a folder, unreadable), the same
+    sentence for every reader."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise RecordingError(path, None, "no such file; check the path") from None
+    except IsADirectoryError:
+        raise RecordingError(path, None, f"is a directory, not {what}") from None
+    except OSError as exc:
+        raise RecordingError(path, None, f"cannot be read ({exc.strerror})") from None
+
+
 # What the layers below raise when a board or its link fails: the devices layer's own family, a message the
 # protocol cannot decode, and an OSError a transport let through (pyserial's SerialException is an OSError).
 DEVICE_FAILURES: tuple[type[Exception], ...] = (dev.DeviceError, ProtocolError, OSError)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from magcal.errors import OutputError, RecordingError
+from magcal.errors import OutputError, RecordingError, reading
 from magcal.logs import log_kind, read_log, refuse_foreign_options
 from magcal.logs.current_metadata import from_metadata
 from magcal.outputs import open_atomic, open_streaming
@@ -122,7 +122,7 @@ def read_recording(path, **log_options) -> Recording:
     if kind is not None:
         return Recording(**read_log(path, kind, **log_options))
     refuse_foreign_options(path, None, log_options)
-    try:
+    with reading(path):
         size = path.stat().st_size
         if path.is_file() and size > MAX_RECORDING_BYTES:
             raise RecordingError(path, None, f"is {size / 1e6:,.0f} MB, and magcal reads recordings up to "
@@ -135,12 +135,6 @@ def read_recording(path, **log_options) -> Recording:
             if recording is not None:
                 return recording
         data = head if size <= len(head) else path.read_bytes()
-    except FileNotFoundError:
-        raise RecordingError(path, None, "no such file; check the path") from None
-    except IsADirectoryError:
-        raise RecordingError(path, None, "is a directory, not a recording file") from None
-    except OSError as exc:
-        raise RecordingError(path, None, f"cannot be read ({exc.strerror})") from None
     return parse_recording(data, source=str(path))
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from magcal.errors import RecordingError
+from magcal.errors import RecordingError, reading
 from magcal.progress import progress
 
 HEADER = b"\xa3\x95"
@@ -131,17 +131,11 @@ def read_dataflash_log(path, names=None, *, describe_progress: str | None = None
     """Parse the DataFlash log at `path`; decode the messages named in `names` (all when None). A file that is not
     a DataFlash log is a RecordingError naming what it looks like."""
     path = Path(path)
-    try:
+    with reading(path, "an ArduPilot DataFlash log"):
         with open(path, "rb") as handle:
             _refuse_unless_dataflash(handle.read(_START_SEARCH_BYTES + len(FMT_OF_FMT)), path)  # a large file of
             handle.seek(0)  # another kind is refused before it is read
             data = handle.read()
-    except FileNotFoundError:
-        raise RecordingError(path, None, "no such file; check the path") from None
-    except IsADirectoryError:
-        raise RecordingError(path, None, "is a directory, not an ArduPilot DataFlash log") from None
-    except OSError as exc:
-        raise RecordingError(path, None, f"cannot be read ({exc.strerror})") from None
     return parse_dataflash(data, names, source=str(path), describe_progress=describe_progress or f"reading {path.name}")
 
 

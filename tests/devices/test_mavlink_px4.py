@@ -14,17 +14,10 @@ from devices.mavlink.link import decode_bytewise, encode_bytewise  # noqa: E402
 from devices.mavlink.rotations import px4_rotation  # noqa: E402
 from devices.registry import open_board  # noqa: E402
 from firmware_protocol.record import CalibrationRecord  # noqa: E402
+from tests.devices.test_mavlink import _stream  # noqa: E402  (the same read loop)
 from tests.doubles.px4_vehicle import FakePx4Vehicle, default_params  # noqa: E402
 
 SOFT = (1.02, 0.01, 0.0, 0.01, 0.98, -0.02, 0.0, -0.02, 1.0)
-
-
-def _stream(board, seconds):
-    samples = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        samples += board.read_samples(0.3)
-    return samples
 
 
 def test_bytewise_encoding_round_trips_integers_and_floats():

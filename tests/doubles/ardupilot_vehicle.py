@@ -87,6 +87,16 @@ class VehicleLink:
     `_handle` (one message from the ground station), `_heartbeat` (1 Hz) and `_stream` (the telemetry due now);
     `_run` is the vehicle's loop, in its own thread."""
 
+    def _start(self, link, dialect, system: int, name: str) -> None:
+        """Open the link and start the vehicle's loop: the last step of a vehicle's constructor."""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._names = list(self.params)
+        self._setup_link(link)
+        self.mav = dialect.MAVLink(self, srcSystem=system, srcComponent=1)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
     def _run(self):  # both autopilots: read what came in, a HEARTBEAT each second, the streams, send
         next_heartbeat = 0.0
         while not self._stop.is_set():
@@ -239,13 +249,7 @@ class FakeArduPilotVehicle(VehicleLink):
         self._field = {c: np.zeros(3) for c in self.compass_updates}   # the frontend's field (mG), 10 Hz
         self._next_read = 0.0
         self._battery_A = self._read_battery()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._names = list(self.params)
-        self._setup_link(link)
-        self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=1)
-        self._thread = threading.Thread(target=self._run, name="fake-ardupilot", daemon=True)
-        self._thread.start()
+        self._start(link, mavlink, system, "fake-ardupilot")
 
     # --- the vehicle's loop -------------------------------------------------------------------------------
 

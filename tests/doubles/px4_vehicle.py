@@ -21,7 +21,6 @@ magcal uses, each fact from PX4's source:
 from __future__ import annotations
 
 import struct
-import threading
 import time
 
 import numpy as np
@@ -103,13 +102,7 @@ class FakePx4Vehicle(VehicleLink):
         self._next_send: dict[int, float] = {}
         self._mag = {n: np.zeros(3) for n in self.mag_readings}   # the last sensor_mag (gauss, sensor frame)
         self._clock_started = None
-        self._names = list(self.params)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._setup_link(link)
-        self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=1)
-        self._thread = threading.Thread(target=self._run, name="fake-px4", daemon=True)
-        self._thread.start()
+        self._start(link, mavlink, system, "fake-px4")
 
     # --- loop -----------------------------------------------------------------------------------------------
 
