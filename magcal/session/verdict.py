@@ -58,12 +58,25 @@ def _beside_limits(value: float) -> str:
 
 def refuse_poor(quality: dict, *, force: bool, source: str = "The calibration") -> tuple[Verdict, list[str]]:
     """The verdict of a fit's quality figures; a "poor" one is refused (CalibrationRefused, exit 1) as `calibrate`
-    refuses it, unless `force`, which returns it with a warning."""
+    refuses it, unless `force`, which returns it with a warning.
+
+    A poor estimate is not refused when the calibration itself is sound in field units: its readings fit one
+    ellipsoid within ArduPilot's fitness (FIT_RESIDUAL_LIMIT_UT), and it is clearly better than the calibration it
+    replaces on the recording's own held-out evidence (improvement_z beyond the judge's significance). The
+    estimate is heading against the gyro track, so it also holds what no calibration removes (a room whose field
+    varies, a gyro that drifts); shipping the clearly better calibration is then right, with a warning saying so."""
     from magcal.errors import CalibrationRefused
+    from magcal.fit.evidence import SIGNIFICANCE
 
     result = verdict(quality.get("est_heading_rms_deg"), quality.get("fit_rms_uT"))
     if result.label != "poor":
         return result, []
+    residual, z = _number(quality.get("fit_rms_uT")), _number(quality.get("improvement_z"))
+    if residual is not None and residual <= FIT_RESIDUAL_LIMIT_UT and z is not None and z > SIGNIFICANCE:
+        return result, [f"{source} has a poor estimate ({result.reason}), but it fits the field to {residual:.2f} µT "
+                        f"(≤ {FIT_RESIDUAL_LIMIT_UT:g} µT) and is clearly better than the calibration it replaces "
+                        f"({z:.1f} standard errors): what disagrees is the heading reference (a disturbed room or a "
+                        "drifting gyro); it was kept, so check the heading away from steel and magnets."]
     if not force:
         raise CalibrationRefused(f"{source} is poor: {result.reason}; nothing was saved (turn again away from steel "
                                  "and magnets, or pass --force to use it anyway).")

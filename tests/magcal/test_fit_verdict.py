@@ -35,14 +35,28 @@ def test_a_poor_calibration_is_refused_unless_forced():
     assert refuse_poor({"est_heading_rms_deg": 1.2}, force=False) == (verdict(1.2), [])
 
 
+def test_a_poor_estimate_of_a_sound_and_clearly_better_calibration_is_kept_with_a_warning():
+    """The estimate is heading against the gyro, so a disturbed room makes it poor however good the calibration:
+    one that fits the field within ArduPilot's fitness and is clearly better than what it replaces is kept."""
+    sound = {"est_heading_rms_deg": 9.4, "fit_rms_uT": 0.7, "improvement_z": 8.2}
+    judged, warnings = refuse_poor(sound, force=False)
+    assert judged.label == "poor" and "fits the field to 0.70 µT" in warnings[0] and "disturbed room" in warnings[0]
+    for unsound in ({**sound, "fit_rms_uT": 1.7}, {**sound, "improvement_z": 1.5}, {"est_heading_rms_deg": 9.4,
+                                                                                    "improvement_z": 8.2}):
+        with pytest.raises(Exception, match="is poor"):
+            refuse_poor(unsound, force=False)
+
+
 @pytest.fixture
 def poor_fit(monkeypatch):
-    """`fit` whose method returns a calibration with an estimated error of 7.2° (the verdict is all under test)."""
+    """`fit` whose method returns a calibration with an estimated error of 7.2° and a fit residual of 2.5 µT, above
+    ArduPilot's fitness (the verdict is all under test)."""
     real_fit = cli_offline.fit_flight
 
     def fit(rec, **options):
         outcome = real_fit(rec, **{**options, "method": "conventional", "force": True})
         outcome.result.quality["est_heading_rms_deg"] = 7.2
+        outcome.result.quality["fit_rms_uT"] = 2.5
         outcome.result.quality.pop("kept_current", None)
         return outcome
 
