@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from magcal.bounds import bound_problems
 from magcal.calibration import Calibration
 from magcal.fit.judge import keep_current
 from magcal.fit.preparation import fit_input
@@ -61,7 +62,19 @@ def _fit_session(rec, method, force, gyro_bias, current, earth_field):
     inp = fit_input(rec, None, gyro_bias)
     data = inp.data
     session = fit_input_session(inp, method, force=force, current=current, earth_field=earth_field)
-    result = session.result()
+    unusable = None
+    if session.chosen is None:
+        unusable = session.refusal
+    elif not session.chosen.quality.get("kept_current") and bound_problems(session.chosen.calibration):
+        unusable = f"the {session.chosen.method} fit is outside the physical bounds " \
+                   f"({'; '.join(bound_problems(session.chosen.calibration))})"
+    if unusable is not None and current.method != "identity" and not force:
+        # Never worse than before: a log's vehicle flew with a calibration, and a flight that no method can fit
+        # within the bounds (too little turning, a wild deviation curve) leaves it as it is, saying why.
+        result = keep_current(current, data, f"no method can replace the current {current.method} calibration: "
+                                             f"{unusable}; kept the current one")
+    else:
+        result = session.result()
     if data.gyro_bias is not None:
         result.quality.setdefault("gyro_bias_from_still", float(data.gyro_bias.source == "still"))
     result.gyro_bias = data.gyro_bias
