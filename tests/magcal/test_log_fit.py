@@ -40,6 +40,35 @@ def test_a_worse_flown_calibration_is_replaced(rec):
     assert outcome.calibration.device["params"] == rec.current.device["params"]
 
 
+@pytest.mark.parametrize("how", ["no method fits", "a fit outside the bounds"])
+def test_a_flight_no_method_can_fit_within_the_bounds_keeps_the_flown_calibration(rec, monkeypatch, how):
+    """Never worse than before: with a flown calibration in the log, a flight whose fits are all refused, or whose
+    chosen fit is outside magcal.bounds (a deviation term beyond ±45°), keeps the flown one and says why; with an
+    identity current the refusal stands."""
+    from magcal.errors import CalibrationRefused
+    from magcal.logs import flight_fit
+
+    real = flight_fit.fit_input_session
+
+    def spoiled(inp, method, **options):
+        session = real(inp, method, **options)
+        if how == "no method fits":
+            session.chosen, session.refusal = None, CalibrationRefused("no method can calibrate this recording")
+        else:
+            session.chosen.calibration.deviation = np.array([60.0, 0.0, 0.0, 0.0, 0.0])
+        return session
+
+    monkeypatch.setattr(flight_fit, "fit_input_session", spoiled)
+    rec.current = flown(HARD + [10.0, -6.0, 0.0], np.eye(3))
+    outcome = fit_flight(rec)
+    assert outcome.kept_current and outcome.calibration.method == "flown"
+    assert "no method can replace the current flown calibration" in outcome.result.reason
+    if how == "no method fits":
+        rec.current = Calibration.identity()
+        with pytest.raises(CalibrationRefused, match="no method can calibrate"):
+            fit_flight(rec)
+
+
 def test_the_agreement_table_takes_out_the_declination(rec):
     """A vehicle turning with known yaw: the true calibration agrees with the autopilot's yaw to the noise once
     the declination is taken out; a wrong one shows its error."""
